@@ -1,0 +1,104 @@
+//! The library's one error type. Every variant names the file it is about,
+//! and where it applies the key and what was expected, so a user can fix
+//! the input without reading the source.
+
+use std::path::PathBuf;
+
+/// Result alias used across the library.
+pub type Result<T, E = Error> = std::result::Result<T, E>;
+
+/// Everything that can go wrong while reading, evaluating or writing.
+#[derive(Debug, thiserror::Error)]
+pub enum Error {
+    /// The operating system refused a read or write.
+    #[error("{path}: {source}")]
+    Io {
+        /// File that was being read or written.
+        path: PathBuf,
+        /// The underlying error.
+        #[source]
+        source: std::io::Error,
+    },
+    /// The file is not a well-formed instance of its container format
+    /// (truncated, bad magic, inconsistent header).
+    #[error("{path}: not a valid {format} file: {detail}")]
+    Corrupt {
+        /// File being parsed.
+        path: PathBuf,
+        /// Container format, e.g. "pickle", "npy", "npz".
+        format: &'static str,
+        /// What was wrong, with the byte offset where known.
+        detail: String,
+    },
+    /// A pickle asked for a global that bodyport never loads.
+    #[error(
+        "{path}: the pickle references the global '{global}', which bodyport does not accept \
+         (pickles are parsed, never executed; accepted globals: {allowed})"
+    )]
+    ForbiddenGlobal {
+        /// File being parsed.
+        path: PathBuf,
+        /// `module.name` of the rejected global.
+        global: String,
+        /// The accepted globals, for the message.
+        allowed: String,
+    },
+    /// A required key is absent.
+    #[error("{path}: missing key '{key}' (expected {expected})")]
+    MissingKey {
+        /// File being read.
+        path: PathBuf,
+        /// The absent key.
+        key: String,
+        /// What the key should hold.
+        expected: String,
+    },
+    /// A key is present but its value has the wrong type, shape or content.
+    #[error("{path}: key '{key}': expected {expected}, found {found}")]
+    BadValue {
+        /// File being read.
+        path: PathBuf,
+        /// Offending key.
+        key: String,
+        /// What was expected.
+        expected: String,
+        /// What was found.
+        found: String,
+    },
+    /// The input is valid but asks for something bodyport does not do.
+    #[error("{path}: unsupported: {detail}")]
+    Unsupported {
+        /// File concerned.
+        path: PathBuf,
+        /// What is unsupported.
+        detail: String,
+    },
+    /// Command-line or API arguments that cannot be honoured.
+    #[error("{0}")]
+    Usage(String),
+}
+
+impl Error {
+    /// Shorthand for [`Error::BadValue`].
+    pub fn bad(
+        path: impl Into<PathBuf>,
+        key: impl Into<String>,
+        expected: impl Into<String>,
+        found: impl Into<String>,
+    ) -> Self {
+        Error::BadValue {
+            path: path.into(),
+            key: key.into(),
+            expected: expected.into(),
+            found: found.into(),
+        }
+    }
+
+    /// Shorthand for [`Error::Io`].
+    pub fn io(path: impl Into<PathBuf>, source: std::io::Error) -> Self {
+        Error::Io {
+            path: path.into(),
+            source,
+        }
+    }
+}

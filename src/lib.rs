@@ -1,0 +1,13 @@
+//! bodyport: SMPL-family parametric body models and their motion, read
+//! exactly and evaluated exactly, for conversion to rigged avatars.
+//!
+//! Pipeline: [`model`] (load) → [`eval`] (evaluate) → writers.
+#![deny(missing_docs)]
+
+pub mod error;
+pub mod eval;
+pub mod io;
+pub mod model;
+pub mod motion;
+
+pub use error::{Error, Result};

@@ -1,0 +1,52 @@
+//! Stage 1, load: [`BodyModel`] and its readers.
+//!
+//! Every reader turns its file into an [`ArrayMap`] (named arrays as
+//! stored); [`BodyModel::from_arrays`] gives them meaning and checks them.
+
+pub mod arrays;
+mod body;
+pub mod names;
+pub mod npy;
+pub mod pickle;
+pub mod pkl;
+
+use std::path::Path;
+
+pub use arrays::{Array, ArrayData, ArrayMap, CscMatrix, Entry};
+pub use body::{
+    BodyModel, Family, HandPca, HandSide, ModelParts, ShapeKind, ShapeRange, SparseRows, Uvs,
+};
+
+use crate::error::{Error, Result};
+
+/// Read the named arrays of a `.pkl` or `.npz` file.
+pub fn read_arrays(path: &Path) -> Result<ArrayMap> {
+    match extension(path).as_str() {
+        "pkl" => pkl::read_pkl(path),
+        "npz" => npy::read_npz(path),
+        other => Err(Error::Unsupported {
+            path: path.to_path_buf(),
+            detail: format!(
+                "model files are .pkl or .npz, not '.{other}' (MakeHuman folders go through `bodyport convert`)"
+            ),
+        }),
+    }
+}
+
+/// Read a body model from a `.pkl` or `.npz` file.
+pub fn load(path: &Path) -> Result<BodyModel> {
+    BodyModel::from_arrays(&read_arrays(path)?)
+}
+
+/// Read a DMPL file (`dmpls.npz` with `eigvec`) and append it to `model`.
+pub fn add_dmpl(model: BodyModel, dmpl: &Path) -> Result<BodyModel> {
+    model.with_dmpl(&read_arrays(dmpl)?)
+}
+
+/// Lower-case extension of `path`, or "".
+pub(crate) fn extension(path: &Path) -> String {
+    path.extension()
+        .and_then(|e| e.to_str())
+        .unwrap_or("")
+        .to_ascii_lowercase()
+}
