@@ -4,10 +4,13 @@
 //! Pipeline: [`model`] (load) → [`eval`] (evaluate) → writers.
 #![deny(missing_docs)]
 
+pub mod app;
 pub mod error;
 pub mod eval;
+pub mod export;
 pub mod io;
 pub mod model;
 pub mod motion;
+pub mod pose;
 
 pub use error::{Error, Result};

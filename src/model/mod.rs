@@ -5,6 +5,7 @@
 
 pub mod arrays;
 mod body;
+mod info;
 pub mod names;
 pub mod npy;
 pub mod pickle;
@@ -16,6 +17,7 @@ pub use arrays::{Array, ArrayData, ArrayMap, CscMatrix, Entry};
 pub use body::{
     BodyModel, Family, HandPca, HandSide, ModelParts, ShapeKind, ShapeRange, SparseRows, Uvs,
 };
+pub use info::ModelInfo;
 
 use crate::error::{Error, Result};
 

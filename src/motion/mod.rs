@@ -100,3 +100,57 @@ pub fn sample(clip: &Clip, range: FrameRange, fps: Option<f64>) -> Result<Sample
         detail: "resampling is not implemented yet".into(),
     })
 }
+
+impl FrameRange {
+    /// The selected indices among `n` frames.
+    pub fn indices(&self, n: usize) -> Vec<usize> {
+        let start = self.start.unwrap_or(0).min(n);
+        let end = self.end.unwrap_or(n).min(n);
+        let step = self.step.unwrap_or(1).max(1);
+        (start..end).step_by(step).collect()
+    }
+}
+
+impl FrameRange {
+    /// Parse `A:B[:STEP]`, `A:` or `N` (one frame).
+    pub fn parse(s: &str) -> Result<FrameRange> {
+        let bad = || {
+            Error::Usage(format!(
+                "--frames: expected A:B[:STEP] with whole numbers, got {s:?}"
+            ))
+        };
+        let num = |p: &str| -> Result<Option<usize>> {
+            if p.trim().is_empty() {
+                Ok(None)
+            } else {
+                p.trim().parse().map(Some).map_err(|_| bad())
+            }
+        };
+        let parts: Vec<&str> = s.split(':').collect();
+        let r = match parts.as_slice() {
+            [a] => {
+                let a = num(a)?.ok_or_else(bad)?;
+                FrameRange {
+                    start: Some(a),
+                    end: Some(a + 1),
+                    step: None,
+                }
+            }
+            [a, b] => FrameRange {
+                start: num(a)?,
+                end: num(b)?,
+                step: None,
+            },
+            [a, b, c] => FrameRange {
+                start: num(a)?,
+                end: num(b)?,
+                step: num(c)?,
+            },
+            _ => return Err(bad()),
+        };
+        if r.step == Some(0) {
+            return Err(bad());
+        }
+        Ok(r)
+    }
+}

@@ -1,0 +1,199 @@
+//! The forward-pass kernels of FORMATS.md §1, as free functions over
+//! slices. Each says which space its inputs live in; none knows about
+//! files or CLI options.
+//!
+//! Spaces: *model space* is the model's own frame (metres, Y-up for SMPL);
+//! every rest quantity (template, joints J, posed-but-unskinned vertices)
+//! lives there. A joint's *local* frame is its parent's frame translated to
+//! the joint.
+
+use nalgebra::{Matrix3, Vector3};
+
+use crate::model::SparseRows;
+
+/// A rigid transform `p ↦ R·p + t`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Rigid {
+    /// Rotation part.
+    pub rot: Matrix3<f64>,
+    /// Translation part.
+    pub trans: Vector3<f64>,
+}
+
+impl Rigid {
+    /// The identity transform.
+    pub fn identity() -> Rigid {
+        Rigid {
+            rot: Matrix3::identity(),
+            trans: Vector3::zeros(),
+        }
+    }
+
+    /// `self ∘ other` (apply `other` first).
+    pub fn then_after(&self, other: &Rigid) -> Rigid {
+        Rigid {
+            rot: self.rot * other.rot,
+            trans: self.rot * other.trans + self.trans,
+        }
+    }
+
+    /// Apply to a point.
+    pub fn apply(&self, p: &Vector3<f64>) -> Vector3<f64> {
+        self.rot * p + self.trans
+    }
+}
+
+/// Axis-angle (rotation vector) to rotation matrix: R = I + sin θ·K +
+/// (1 − cos θ)·K², with K the skew matrix of the unit axis. Small angles
+/// use the series form so the zero rotation is exact and smooth.
+pub fn rodrigues(r: [f64; 3]) -> Matrix3<f64> {
+    let v = Vector3::new(r[0], r[1], r[2]);
+    let theta2 = v.norm_squared();
+    let k = skew(&v);
+    if theta2 < 1e-16 {
+        // sin θ/θ → 1, (1 − cos θ)/θ² → 1/2; the error is O(θ²) ≤ 1e-16.
+        return Matrix3::identity() + k + k * k * 0.5;
+    }
+    let theta = theta2.sqrt();
+    let a = theta.sin() / theta;
+    let b = (1.0 - theta.cos()) / theta2;
+    Matrix3::identity() + k * a + k * k * b
+}
+
+fn skew(v: &Vector3<f64>) -> Matrix3<f64> {
+    Matrix3::new(0.0, -v.z, v.y, v.z, 0.0, -v.x, -v.y, v.x, 0.0)
+}
+
+/// Pose feature f = concat over joints 1..K of (R_k − I), each flattened
+/// row-major: `out[(k−1)·9 + 3·row + col]`. The root joint is excluded.
+pub fn pose_features(rots: &[Matrix3<f64>], out: &mut [f64]) {
+    debug_assert_eq!(out.len(), 9 * (rots.len() - 1));
+    for (k, r) in rots.iter().enumerate().skip(1) {
+        let o = &mut out[(k - 1) * 9..k * 9];
+        for row in 0..3 {
+            for col in 0..3 {
+                let id = if row == col { 1.0 } else { 0.0 };
+                o[3 * row + col] = r[(row, col)] - id;
+            }
+        }
+    }
+}
+
+/// `out = base + coeffs · basis` for a component-major basis (S, N):
+/// `out[n] = base[n] + Σ_s coeffs[s]·basis[s·N + n]`.
+pub fn blend(base: &[f64], basis: &[f64], coeffs: &[f64], out: &mut [f64]) {
+    let n = base.len();
+    out.copy_from_slice(base);
+    for (s, &c) in coeffs.iter().enumerate() {
+        if c == 0.0 {
+            continue;
+        }
+        let row = &basis[s * n..(s + 1) * n];
+        for (o, &b) in out.iter_mut().zip(row) {
+            *o += c * b;
+        }
+    }
+}
+
+/// Batched `C = A·B + beta·C` with A (m, k), B (k, n), C (m, n), all
+/// row-major. One GEMM call, so many frames' blend shapes cost one product.
+pub fn gemm(m: usize, k: usize, n: usize, a: &[f64], b: &[f64], beta: f64, c: &mut [f64]) {
+    assert!(a.len() >= m * k && b.len() >= k * n && c.len() >= m * n);
+    if m == 0 || n == 0 {
+        return;
+    }
+    // SAFETY: the slices hold at least m·k, k·n and m·n elements (asserted
+    // above) and the strides describe dense row-major matrices within them.
+    unsafe {
+        matrixmultiply::dgemm(
+            m,
+            k,
+            n,
+            1.0,
+            a.as_ptr(),
+            k as isize,
+            1,
+            b.as_ptr(),
+            n as isize,
+            1,
+            beta,
+            c.as_mut_ptr(),
+            n as isize,
+            1,
+        );
+    }
+}
+
+/// Joints J = 𝒥 · v, with `verts` (V, 3) in model space; returns (K, 3).
+pub fn regress_joints(regressor: &SparseRows, verts: &[f64]) -> Vec<Vector3<f64>> {
+    (0..regressor.rows)
+        .map(|k| {
+            let mut j = Vector3::zeros();
+            for (v, w) in regressor.row(k) {
+                j += w * Vector3::new(verts[3 * v], verts[3 * v + 1], verts[3 * v + 2]);
+            }
+            j
+        })
+        .collect()
+}
+
+/// The kinematic chain. Inputs: local rotations R_k, rest joints J_k (model
+/// space) and parents (parents before children). Returns, per joint,
+/// `model_from_joint` G_k (local `T_k = [R_k | J_k − J_parent]`, root
+/// `[R_0 | J_0]`) and the skinning transform `A_k = G_k · Translate(−J_k)`,
+/// which maps rest model space to posed model space.
+pub fn kinematic_chain(
+    parents: &[Option<usize>],
+    rots: &[Matrix3<f64>],
+    joints: &[Vector3<f64>],
+) -> (Vec<Rigid>, Vec<Rigid>) {
+    let k = parents.len();
+    let mut global: Vec<Rigid> = Vec::with_capacity(k);
+    for j in 0..k {
+        let g = match parents[j] {
+            None => Rigid {
+                rot: rots[j],
+                trans: joints[j],
+            },
+            Some(p) => global[p].then_after(&Rigid {
+                rot: rots[j],
+                trans: joints[j] - joints[p],
+            }),
+        };
+        global.push(g);
+    }
+    let skinning = global
+        .iter()
+        .zip(joints)
+        .map(|(g, jk)| Rigid {
+            rot: g.rot,
+            trans: g.trans - g.rot * jk,
+        })
+        .collect();
+    (global, skinning)
+}
+
+/// Linear blend skinning: `out_v = Σ_k W[v,k]·A_k·posed_v + trans`, with
+/// `posed` (V, 3) the rest-space vertices after blend shapes and `out`
+/// (V, 3) in posed model space.
+pub fn skin_lbs(
+    weights: &SparseRows,
+    skinning: &[Rigid],
+    posed: &[f64],
+    trans: [f64; 3],
+    out: &mut [f64],
+) {
+    for v in 0..weights.rows {
+        let p = Vector3::new(posed[3 * v], posed[3 * v + 1], posed[3 * v + 2]);
+        let mut rot = Matrix3::zeros();
+        let mut t = Vector3::zeros();
+        for (k, w) in weights.row(v) {
+            rot += skinning[k].rot * w;
+            t += skinning[k].trans * w;
+        }
+        let q = rot * p + t;
+        out[3 * v] = q.x + trans[0];
+        out[3 * v + 1] = q.y + trans[1];
+        out[3 * v + 2] = q.z + trans[2];
+    }
+}

@@ -1,0 +1,4 @@
+//! Stage 4, write. Each writer reads evaluated or assembled data and never
+//! reaches back into readers.
+
+pub mod mesh;

@@ -1,0 +1,407 @@
+//! From user input (betas, a pose file, a motion clip) to a checked
+//! [`Batch`] for the forward pass. Every rule about which input wins and how
+//! a clip's joints map onto a model's joints lives here.
+
+use std::path::{Path, PathBuf};
+
+use nalgebra::{Matrix3, UnitQuaternion, Vector3};
+
+use crate::error::{Error, Result};
+use crate::eval::{rodrigues, Batch, Coeffs};
+use crate::model::{BodyModel, Family, ShapeKind};
+use crate::motion::Sampled;
+
+/// Whether to add the model's mean hand pose to the finger joints.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum HandMean {
+    /// Use rotations as given (AMASS, `.smpl`, smplx `flat_hand_mean=True`).
+    #[default]
+    None,
+    /// Add the model's `hands_mean` (smplx `flat_hand_mean=False` inputs).
+    Model,
+}
+
+/// Axis-angle poses read from a file: F frames of J joints.
+#[derive(Debug, Clone)]
+pub struct PoseArray {
+    /// Where they came from, for messages.
+    pub source: PathBuf,
+    /// Frames F.
+    pub n_frames: usize,
+    /// Joints per frame J.
+    pub n_joints: usize,
+    /// (F, J, 3) row-major.
+    pub axis_angle: Vec<f64>,
+}
+
+impl PoseArray {
+    /// Interpret an array of shape (3J,), (F, 3J) or (F, J, 3).
+    pub fn from_array(path: &Path, shape: &[usize], data: Vec<f64>) -> Result<PoseArray> {
+        let expected = "axis-angle poses shaped (3K,), (F, 3K) or (F, K, 3)";
+        let (f, j) = match *shape {
+            [w] if w % 3 == 0 => (1, w / 3),
+            [f, w] if w % 3 == 0 => (f, w / 3),
+            [f, j, 3] => (f, j),
+            _ => {
+                return Err(Error::bad(
+                    path,
+                    "pose",
+                    expected,
+                    format!("shape {}", crate::model::arrays::shape_str(shape)),
+                ))
+            }
+        };
+        if f == 0 || j == 0 {
+            return Err(Error::bad(
+                path,
+                "pose",
+                "at least one frame and one joint",
+                "an empty array",
+            ));
+        }
+        check_finite(path, "pose", &data)?;
+        Ok(PoseArray {
+            source: path.to_path_buf(),
+            n_frames: f,
+            n_joints: j,
+            axis_angle: data,
+        })
+    }
+}
+
+/// Everything the `pose` command (and later the exporters) take as input.
+#[derive(Debug, Clone, Default)]
+pub struct PoseInput {
+    /// Shape β; overrides the clip's.
+    pub betas: Option<Vec<f64>>,
+    /// Expression ψ; overrides the clip's.
+    pub expression: Option<Vec<f64>>,
+    /// DMPL coefficients; override the clip's.
+    pub dmpl: Option<Vec<f64>>,
+    /// Translation; overrides the clip's.
+    pub trans: Option<[f64; 3]>,
+    /// Poses from a file.
+    pub pose: Option<PoseArray>,
+    /// A sampled motion clip.
+    pub motion: Option<Sampled>,
+    /// Hand mean convention.
+    pub hand_mean: HandMean,
+}
+
+/// A batch plus what the user should be told about it.
+#[derive(Debug, Clone)]
+pub struct Prepared {
+    /// The frames to evaluate.
+    pub batch: Batch,
+    /// Warnings (truncated betas, ignored DMPL coefficients, ...).
+    pub warnings: Vec<String>,
+}
+
+fn check_finite(path: &Path, key: &str, v: &[f64]) -> Result<()> {
+    match v.iter().position(|x| !x.is_finite()) {
+        Some(i) => Err(Error::bad(
+            path,
+            key,
+            "finite numbers",
+            format!("{} at flat index {i}", v[i]),
+        )),
+        None => Ok(()),
+    }
+}
+
+/// For each model joint, the source joint that drives it (`None`: rest).
+/// Equal counts map one to one; otherwise only the documented subsets:
+/// an SMPL-H or SMPL-X pose on SMPL (body joints 0–21, SMPL's two hand
+/// joints at rest), SMPL-X on SMPL-H (body and fingers; jaw and eyes
+/// dropped) and SMPL-H on SMPL-X (jaw and eyes at rest).
+pub fn joint_map(
+    source_joints: usize,
+    model: &BodyModel,
+    source: &Path,
+    key: &str,
+) -> Result<Vec<Option<usize>>> {
+    let k = model.n_joints();
+    let body = |n: usize| (0..n).map(Some);
+    let map: Vec<Option<usize>> = match (source_joints, model.family) {
+        (j, _) if j == k => (0..k).map(Some).collect(),
+        (52 | 55, Family::Smpl) => body(22).chain([None, None]).collect(),
+        (55, Family::SmplH) => body(22).chain((25..55).map(Some)).collect(),
+        (52, Family::SmplX) => body(22)
+            .chain([None, None, None])
+            .chain((22..52).map(Some))
+            .collect(),
+        _ => {
+            return Err(Error::bad(
+                source,
+                key,
+                format!(
+                    "{} values per frame ({k} joints × 3) for this {} model (or an SMPL-H/SMPL-X pose on a smaller body model)",
+                    3 * k,
+                    model.family.name()
+                ),
+                format!("{} values ({source_joints} joints)", 3 * source_joints),
+            ))
+        }
+    };
+    Ok(map)
+}
+
+/// Place `values` into the model's `kind` range of a coefficient row.
+fn put(
+    row: &mut [f64],
+    model: &BodyModel,
+    kind: ShapeKind,
+    values: &[f64],
+    what: &str,
+    strict: bool,
+    warnings: &mut Vec<String>,
+) -> Result<()> {
+    let range = model.range(kind);
+    let n = range.map_or(0, |r| r.len);
+    if values.len() > n {
+        let extra_nonzero = values[n..].iter().any(|&x| x != 0.0);
+        if strict && extra_nonzero {
+            return Err(Error::Usage(format!(
+                "{what}: {} values given, but the model has {n}",
+                values.len()
+            )));
+        }
+        if extra_nonzero {
+            warnings.push(format!(
+                "{what}: using the first {n} of {} values (the model has {n})",
+                values.len()
+            ));
+        }
+    }
+    if let Some(r) = range {
+        let m = values.len().min(n);
+        row[r.start..r.start + m].copy_from_slice(&values[..m]);
+    }
+    Ok(())
+}
+
+/// Build the batch for `input` on `model`.
+pub fn prepare(model: &BodyModel, input: &PoseInput) -> Result<Prepared> {
+    let mut warnings = Vec::new();
+    let k = model.n_joints();
+    let s = model.n_shape_total();
+    let cli = Path::new("command line");
+    for (key, v) in [
+        ("--betas", &input.betas),
+        ("--expression", &input.expression),
+        ("--dmpl-coeffs", &input.dmpl),
+    ] {
+        if let Some(v) = v {
+            check_finite(cli, key, v)?;
+        }
+    }
+    if let Some(t) = &input.trans {
+        check_finite(cli, "--trans", t)?;
+    }
+    if input.pose.is_some() && input.motion.is_some() {
+        return Err(Error::Usage(
+            "give either --pose or --motion, not both".into(),
+        ));
+    }
+    if input.dmpl.is_some() && model.range(ShapeKind::Dmpl).is_none() {
+        return Err(Error::Usage(
+            "--dmpl-coeffs needs a model with DMPL components (pass --dmpl DMPL.npz)".into(),
+        ));
+    }
+    if input.expression.is_some() && model.range(ShapeKind::Expression).is_none() {
+        return Err(Error::Usage(format!(
+            "--expression: this {} model has no expression space",
+            model.family.name()
+        )));
+    }
+
+    if input.hand_mean == HandMean::Model && model.hands.is_empty() {
+        return Err(Error::Usage(format!(
+            "--hand-mean model: {} has no hands_mean (AMASS model.npz files have none; their clips need no mean)",
+            model.source().display()
+        )));
+    }
+    let mean = hand_mean_offsets(model, input.hand_mean);
+
+    // Rotations.
+    let (n_frames, rotations) = if let Some(p) = &input.pose {
+        let map = joint_map(p.n_joints, model, &p.source, "pose")?;
+        let mut rots = Vec::with_capacity(p.n_frames * k);
+        for f in 0..p.n_frames {
+            for (jk, src) in map.iter().enumerate() {
+                let mut r = [0.0; 3];
+                if let Some(j) = src {
+                    let o = (f * p.n_joints + j) * 3;
+                    r.copy_from_slice(&p.axis_angle[o..o + 3]);
+                }
+                add(&mut r, &mean[jk]);
+                rots.push(rodrigues(r));
+            }
+        }
+        (p.n_frames, rots)
+    } else if let Some(m) = &input.motion {
+        let source = Path::new("motion clip");
+        let map = joint_map(m.n_joints, model, source, "poses")?;
+        let f = m.times.len();
+        let mut rots = Vec::with_capacity(f * k);
+        for fr in 0..f {
+            for (jk, src) in map.iter().enumerate() {
+                let q = src.map(|j| m.rotations[fr * m.n_joints + j]);
+                rots.push(match (q, mean[jk]) {
+                    (Some(q), None) => q.to_rotation_matrix().into_inner(),
+                    (q, Some(h)) => {
+                        let mut r = q.map_or([0.0; 3], quat_to_axis_angle);
+                        add(&mut r, &Some(h));
+                        rodrigues(r)
+                    }
+                    (None, None) => Matrix3::identity(),
+                });
+            }
+        }
+        (f, rots)
+    } else {
+        let rots = (0..k)
+            .map(|jk| {
+                let mut r = [0.0; 3];
+                add(&mut r, &mean[jk]);
+                rodrigues(r)
+            })
+            .collect();
+        (1, rots)
+    };
+    if n_frames == 0 {
+        return Err(Error::Usage("no frames to evaluate".into()));
+    }
+
+    // Translation.
+    let trans: Vec<[f64; 3]> = match (&input.trans, &input.motion) {
+        (Some(t), _) => vec![*t; n_frames],
+        (None, Some(m)) => m
+            .trans
+            .chunks_exact(3)
+            .map(|c| [c[0], c[1], c[2]])
+            .collect(),
+        (None, None) => vec![[0.0; 3]; n_frames],
+    };
+
+    // Coefficients: constant unless the clip carries per-frame DMPL or
+    // expression values that the model can use.
+    let mut base = vec![0.0; s];
+    let betas = input
+        .betas
+        .as_deref()
+        .or(input.motion.as_ref().map(|m| m.betas.as_slice()));
+    if let Some(b) = betas {
+        put(
+            &mut base,
+            model,
+            ShapeKind::Shape,
+            b,
+            "betas",
+            input.betas.is_some(),
+            &mut warnings,
+        )?;
+    }
+    if let Some(e) = &input.expression {
+        put(
+            &mut base,
+            model,
+            ShapeKind::Expression,
+            e,
+            "--expression",
+            true,
+            &mut warnings,
+        )?;
+    }
+    if let Some(d) = &input.dmpl {
+        put(
+            &mut base,
+            model,
+            ShapeKind::Dmpl,
+            d,
+            "--dmpl-coeffs",
+            true,
+            &mut warnings,
+        )?;
+    }
+    let mut per_frame: Vec<(ShapeKind, usize, &[f64], &str)> = Vec::new();
+    if let Some(m) = &input.motion {
+        if let Some((d, vals)) = &m.dmpls {
+            if input.dmpl.is_none() {
+                if model.range(ShapeKind::Dmpl).is_some() {
+                    per_frame.push((ShapeKind::Dmpl, *d, vals, "clip dmpls"));
+                } else if vals.iter().any(|&x| x != 0.0) {
+                    warnings.push(
+                        "the clip has DMPL coefficients but the model has no DMPL basis: pass --dmpl DMPL.npz to use them".into(),
+                    );
+                }
+            }
+        }
+        if let Some((e, vals)) = &m.expression {
+            if input.expression.is_none() && model.range(ShapeKind::Expression).is_some() {
+                per_frame.push((ShapeKind::Expression, *e, vals, "clip expression"));
+            }
+        }
+    }
+    let coeffs = if per_frame.is_empty() {
+        Coeffs::Constant(base)
+    } else {
+        let mut all = Vec::with_capacity(n_frames * s);
+        for f in 0..n_frames {
+            let mut row = base.clone();
+            for (kind, width, vals, what) in &per_frame {
+                put(
+                    &mut row,
+                    model,
+                    *kind,
+                    &vals[f * width..(f + 1) * width],
+                    what,
+                    false,
+                    &mut warnings,
+                )?;
+            }
+            all.extend_from_slice(&row);
+        }
+        warnings.sort();
+        warnings.dedup();
+        Coeffs::PerFrame(all)
+    };
+
+    Ok(Prepared {
+        batch: Batch {
+            n_frames,
+            rotations,
+            trans,
+            coeffs,
+        },
+        warnings,
+    })
+}
+
+fn add(r: &mut [f64; 3], h: &Option<[f64; 3]>) {
+    if let Some(h) = h {
+        for c in 0..3 {
+            r[c] += h[c];
+        }
+    }
+}
+
+/// Per model joint, the axis-angle mean to add (finger joints only).
+fn hand_mean_offsets(model: &BodyModel, mode: HandMean) -> Vec<Option<[f64; 3]>> {
+    let mut out = vec![None; model.n_joints()];
+    if mode == HandMean::Model {
+        for h in &model.hands {
+            for i in 0..15 {
+                out[h.first_joint + i] =
+                    Some([h.mean[3 * i], h.mean[3 * i + 1], h.mean[3 * i + 2]]);
+            }
+        }
+    }
+    out
+}
+
+/// Rotation vector of a unit quaternion (angle in [0, π]).
+pub fn quat_to_axis_angle(q: UnitQuaternion<f64>) -> [f64; 3] {
+    let v: Vector3<f64> = q.scaled_axis();
+    [v.x, v.y, v.z]
+}
