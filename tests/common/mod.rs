@@ -1,0 +1,139 @@
+//! Shared test support: the one tolerance helper and synthetic models.
+#![allow(dead_code)] // each test binary uses a different subset
+
+use std::path::{Path, PathBuf};
+
+use bodyport::model::{BodyModel, Family, ModelParts, ShapeKind, ShapeRange, SparseRows};
+
+/// The shared tolerance in metres, read from tests/tolerances.json (the
+/// Python suite reads the same file).
+pub fn vertex_tolerance() -> f64 {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/tolerances.json");
+    let text = std::fs::read_to_string(&path).expect("tests/tolerances.json");
+    let v: serde_json::Value = serde_json::from_str(&text).expect("tolerances.json is JSON");
+    v["vertex_m"].as_f64().expect("vertex_m in tolerances.json")
+}
+
+/// Assert `actual` and `expected` agree element-wise within `tol`,
+/// reporting the largest error and where it is.
+pub fn assert_close(actual: &[f64], expected: &[f64], tol: f64, what: &str) {
+    assert_eq!(actual.len(), expected.len(), "{what}: lengths differ");
+    let (mut worst, mut at) = (0.0f64, 0usize);
+    for (i, (a, e)) in actual.iter().zip(expected).enumerate() {
+        let d = (a - e).abs();
+        if d.is_nan() || d > worst {
+            worst = if d.is_nan() { f64::INFINITY } else { d };
+            at = i;
+        }
+    }
+    assert!(
+        worst <= tol,
+        "{what}: max abs error {worst:e} at flat index {at} (actual {}, expected {}) exceeds {tol:e}",
+        actual[at],
+        expected[at]
+    );
+}
+
+/// A deterministic pseudo-random stream (splitmix64) for test inputs.
+pub struct Rng(pub u64);
+
+impl Rng {
+    /// Next value in [0, 1).
+    pub fn uniform(&mut self) -> f64 {
+        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        let mut z = self.0;
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        z ^= z >> 31;
+        (z >> 11) as f64 / (1u64 << 53) as f64
+    }
+
+    /// Next value in [lo, hi).
+    pub fn range(&mut self, lo: f64, hi: f64) -> f64 {
+        lo + (hi - lo) * self.uniform()
+    }
+}
+
+/// A small articulated model: `k` joints in a branching chain, vertices
+/// scattered around the bones, 1–6 influences per vertex, `s` shape
+/// components and full pose correctives. Not anatomical; exercises every
+/// term of the forward pass.
+pub fn synth_parts(k: usize, v: usize, s: usize, seed: u64) -> ModelParts {
+    let mut rng = Rng(seed);
+    // Parents: a tree where joint j hangs from a random earlier joint.
+    let parents: Vec<Option<usize>> = (0..k)
+        .map(|j| {
+            if j == 0 {
+                None
+            } else {
+                Some((rng.uniform() * j as f64) as usize)
+            }
+        })
+        .collect();
+    let mut template = Vec::with_capacity(3 * v);
+    for _ in 0..3 * v {
+        template.push(rng.range(-0.8, 0.8));
+    }
+    // Regressor: each joint the mean of 4 random vertices.
+    let mut dense_r = vec![0.0; k * v];
+    for j in 0..k {
+        for _ in 0..4 {
+            let vi = (rng.uniform() * v as f64) as usize;
+            dense_r[j * v + vi] += 0.25;
+        }
+    }
+    let joint_regressor = SparseRows::from_dense(k, v, &dense_r);
+    let mut dense_w = vec![0.0; v * k];
+    for vi in 0..v {
+        let n = 1 + (rng.uniform() * 6.0) as usize;
+        let mut total = 0.0;
+        let mut picks = Vec::new();
+        for _ in 0..n.min(k) {
+            let j = (rng.uniform() * k as f64) as usize;
+            let w = rng.range(0.1, 1.0);
+            picks.push((j, w));
+            total += w;
+        }
+        for (j, w) in picks {
+            dense_w[vi * k + j] += w / total;
+        }
+    }
+    let weights = SparseRows::from_dense(v, k, &dense_w);
+    let shapedirs: Vec<f64> = (0..s * 3 * v).map(|_| rng.range(-0.02, 0.02)).collect();
+    let p = 9 * (k - 1);
+    let posedirs: Vec<f64> = (0..p * 3 * v).map(|_| rng.range(-0.01, 0.01)).collect();
+    let faces = (0..v.saturating_sub(2))
+        .map(|i| [i as u32, i as u32 + 1, i as u32 + 2])
+        .collect();
+    ModelParts {
+        family: Family::from_joint_count(k),
+        gender: None,
+        v_template: template,
+        faces,
+        joint_names: (0..k).map(|j| format!("j{j}")).collect(),
+        parents,
+        joint_regressor,
+        weights,
+        shapedirs,
+        shape_ranges: vec![ShapeRange {
+            kind: ShapeKind::Shape,
+            start: 0,
+            len: s,
+        }],
+        shape_names: None,
+        posedirs,
+        uvs: None,
+        hands: Vec::new(),
+    }
+}
+
+/// [`synth_parts`] checked into a model.
+pub fn synth_model(k: usize, v: usize, s: usize, seed: u64) -> BodyModel {
+    BodyModel::new(synth_parts(k, v, s, seed), Path::new("synthetic"))
+        .expect("synthetic model is valid")
+}
+
+/// The built `bodyport` binary.
+pub fn bin() -> PathBuf {
+    PathBuf::from(env!("CARGO_BIN_EXE_bodyport"))
+}

@@ -1,0 +1,264 @@
+//! The forward pass against an independent, deliberately naive
+//! implementation of FORMATS.md §1 written here with dense 4×4 matrices,
+//! plus properties that pin each term.
+
+mod common;
+
+use bodyport::eval::{evaluate, kernels, rodrigues, Batch, Coeffs};
+use bodyport::model::BodyModel;
+use common::{assert_close, synth_model, vertex_tolerance, Rng};
+use nalgebra::{Matrix3, Rotation3, Vector3};
+
+type M4 = [[f64; 4]; 4];
+
+fn mul(a: &M4, b: &M4) -> M4 {
+    let mut c = [[0.0; 4]; 4];
+    for i in 0..4 {
+        for j in 0..4 {
+            for k in 0..4 {
+                c[i][j] += a[i][k] * b[k][j];
+            }
+        }
+    }
+    c
+}
+
+fn naive_rot(r: [f64; 3]) -> [[f64; 3]; 3] {
+    let th = (r[0] * r[0] + r[1] * r[1] + r[2] * r[2]).sqrt();
+    if th == 0.0 {
+        return [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]];
+    }
+    let (x, y, z) = (r[0] / th, r[1] / th, r[2] / th);
+    let (c, s) = (th.cos(), th.sin());
+    let t = 1.0 - c;
+    [
+        [t * x * x + c, t * x * y - s * z, t * x * z + s * y],
+        [t * x * y + s * z, t * y * y + c, t * y * z - s * x],
+        [t * x * z - s * y, t * y * z + s * x, t * z * z + c],
+    ]
+}
+
+/// Naive M(θ, β): returns (vertices, joints), both flat.
+fn naive(
+    model: &BodyModel,
+    pose: &[[f64; 3]],
+    coeffs: &[f64],
+    trans: [f64; 3],
+) -> (Vec<f64>, Vec<f64>) {
+    let v = model.n_verts();
+    let k = model.n_joints();
+    let n3 = 3 * v;
+    let mut shaped = model.v_template.clone();
+    for (s, c) in coeffs.iter().enumerate() {
+        for i in 0..n3 {
+            shaped[i] += c * model.shapedirs[s * n3 + i];
+        }
+    }
+    let reg = model.joint_regressor.to_dense();
+    let mut j = vec![[0.0; 3]; k];
+    for jk in 0..k {
+        for vi in 0..v {
+            for c in 0..3 {
+                j[jk][c] += reg[jk * v + vi] * shaped[3 * vi + c];
+            }
+        }
+    }
+    let rots: Vec<_> = pose.iter().map(|&r| naive_rot(r)).collect();
+    let mut posed = shaped.clone();
+    if model.n_pose_features() > 0 {
+        for jk in 1..k {
+            for row in 0..3 {
+                for col in 0..3 {
+                    let f = rots[jk][row][col] - if row == col { 1.0 } else { 0.0 };
+                    let idx = (jk - 1) * 9 + 3 * row + col;
+                    for i in 0..n3 {
+                        posed[i] += f * model.posedirs[idx * n3 + i];
+                    }
+                }
+            }
+        }
+    }
+    let mut g: Vec<M4> = Vec::new();
+    for jk in 0..k {
+        let off = match model.parents[jk] {
+            None => j[jk],
+            Some(p) => [j[jk][0] - j[p][0], j[jk][1] - j[p][1], j[jk][2] - j[p][2]],
+        };
+        let r = rots[jk];
+        let local: M4 = [
+            [r[0][0], r[0][1], r[0][2], off[0]],
+            [r[1][0], r[1][1], r[1][2], off[1]],
+            [r[2][0], r[2][1], r[2][2], off[2]],
+            [0.0, 0.0, 0.0, 1.0],
+        ];
+        let gk = match model.parents[jk] {
+            None => local,
+            Some(p) => mul(&g[p], &local),
+        };
+        g.push(gk);
+    }
+    let a: Vec<M4> = (0..k)
+        .map(|jk| {
+            let t: M4 = [
+                [1.0, 0.0, 0.0, -j[jk][0]],
+                [0.0, 1.0, 0.0, -j[jk][1]],
+                [0.0, 0.0, 1.0, -j[jk][2]],
+                [0.0, 0.0, 0.0, 1.0],
+            ];
+            mul(&g[jk], &t)
+        })
+        .collect();
+    let w = model.weights.to_dense();
+    let mut out = vec![0.0; n3];
+    for vi in 0..v {
+        let p = [posed[3 * vi], posed[3 * vi + 1], posed[3 * vi + 2], 1.0];
+        for jk in 0..k {
+            let wt = w[vi * k + jk];
+            for r in 0..3 {
+                let q: f64 = (0..4).map(|c| a[jk][r][c] * p[c]).sum();
+                out[3 * vi + r] += wt * q;
+            }
+        }
+        for c in 0..3 {
+            out[3 * vi + c] += trans[c];
+        }
+    }
+    let joints = g
+        .iter()
+        .flat_map(|m| [m[0][3] + trans[0], m[1][3] + trans[1], m[2][3] + trans[2]])
+        .collect();
+    (out, joints)
+}
+
+fn random_pose(rng: &mut Rng, k: usize, scale: f64) -> Vec<[f64; 3]> {
+    (0..k)
+        .map(|_| {
+            [
+                rng.range(-scale, scale),
+                rng.range(-scale, scale),
+                rng.range(-scale, scale),
+            ]
+        })
+        .collect()
+}
+
+fn batch_of(poses: &[Vec<[f64; 3]>], trans: &[[f64; 3]], coeffs: Coeffs) -> Batch {
+    Batch {
+        n_frames: poses.len(),
+        rotations: poses.iter().flatten().map(|&r| rodrigues(r)).collect(),
+        trans: trans.to_vec(),
+        coeffs,
+    }
+}
+
+#[test]
+fn rodrigues_matches_an_independent_rotation() {
+    let mut rng = Rng(1);
+    for i in 0..200 {
+        let scale = [1e-9, 1e-4, 1.0, 3.1][i % 4];
+        let r = [
+            rng.range(-scale, scale),
+            rng.range(-scale, scale),
+            rng.range(-scale, scale),
+        ];
+        let ours = rodrigues(r);
+        let theirs = Rotation3::from_scaled_axis(Vector3::new(r[0], r[1], r[2])).into_inner();
+        assert_close(ours.as_slice(), theirs.as_slice(), 1e-14, "rotation");
+    }
+}
+
+#[test]
+fn pose_features_are_row_major_r_minus_identity_without_the_root() {
+    let th: f64 = 0.3;
+    let rots = [Matrix3::identity(), rodrigues([0.0, 0.0, th])];
+    let mut f = [0.0; 9];
+    kernels::pose_features(&rots, &mut f);
+    // Rz(θ) - I = [[c-1, -s, 0], [s, c-1, 0], [0, 0, 0]]
+    let expect = [
+        th.cos() - 1.0,
+        -th.sin(),
+        0.0,
+        th.sin(),
+        th.cos() - 1.0,
+        0.0,
+        0.0,
+        0.0,
+        0.0,
+    ];
+    assert_close(&f, &expect, 1e-15, "features");
+}
+
+#[test]
+fn forward_pass_matches_naive_reference_on_random_poses() {
+    let model = synth_model(24, 300, 10, 7);
+    let mut rng = Rng(11);
+    let k = model.n_joints();
+    let tol = vertex_tolerance();
+    for _ in 0..20 {
+        let pose = random_pose(&mut rng, k, 1.2);
+        let coeffs: Vec<f64> = (0..10).map(|_| rng.range(-3.0, 3.0)).collect();
+        let trans = [
+            rng.range(-1.0, 1.0),
+            rng.range(-1.0, 1.0),
+            rng.range(-1.0, 1.0),
+        ];
+        let posed = evaluate(
+            &model,
+            &batch_of(&[pose.clone()], &[trans], Coeffs::Constant(coeffs.clone())),
+        );
+        let (ev, ej) = naive(&model, &pose, &coeffs, trans);
+        // Same maths in f64: far tighter than the shared tolerance.
+        assert_close(&posed.vertices, &ev, tol * 1e-3, "vertices");
+        assert_close(&posed.joints, &ej, tol * 1e-3, "joints");
+    }
+}
+
+#[test]
+fn per_frame_coefficients_and_chunking_match_frame_by_frame_evaluation() {
+    let model = synth_model(16, 120, 6, 3);
+    let mut rng = Rng(5);
+    let f = 150; // crosses the GEMM chunk boundary
+    let poses: Vec<_> = (0..f).map(|_| random_pose(&mut rng, 16, 0.8)).collect();
+    let trans: Vec<_> = (0..f).map(|i| [i as f64 * 0.01, 0.0, -0.5]).collect();
+    let coeffs: Vec<f64> = (0..f * 6).map(|_| rng.range(-2.0, 2.0)).collect();
+    let all = evaluate(
+        &model,
+        &batch_of(&poses, &trans, Coeffs::PerFrame(coeffs.clone())),
+    );
+    let n3 = 3 * model.n_verts();
+    for i in [0, 63, 64, 65, 149] {
+        let (ev, _) = naive(&model, &poses[i], &coeffs[i * 6..(i + 1) * 6], trans[i]);
+        assert_close(&all.vertices[i * n3..(i + 1) * n3], &ev, 1e-9, "frame");
+    }
+}
+
+#[test]
+fn rest_pose_with_zero_coefficients_returns_the_template() {
+    let model = synth_model(24, 200, 10, 9);
+    let pose = vec![[0.0; 3]; 24];
+    let posed = evaluate(
+        &model,
+        &batch_of(&[pose], &[[0.0; 3]], Coeffs::Constant(vec![0.0; 10])),
+    );
+    assert_close(&posed.vertices, &model.v_template, 1e-14, "rest vertices");
+}
+
+#[test]
+fn a_model_without_correctives_evaluates() {
+    let mut parts = common::synth_parts(5, 50, 2, 4);
+    parts.posedirs.clear();
+    let model = BodyModel::new(parts, std::path::Path::new("synthetic")).unwrap();
+    assert_eq!(model.n_pose_features(), 0);
+    let mut rng = Rng(2);
+    let pose = random_pose(&mut rng, 5, 1.0);
+    let posed = evaluate(
+        &model,
+        &batch_of(
+            &[pose.clone()],
+            &[[0.0; 3]],
+            Coeffs::Constant(vec![0.5, -1.0]),
+        ),
+    );
+    let (ev, _) = naive(&model, &pose, &[0.5, -1.0], [0.0; 3]);
+    assert_close(&posed.vertices, &ev, 1e-12, "no correctives");
+}
