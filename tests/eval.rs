@@ -2,6 +2,9 @@
 //! implementation of FORMATS.md §1 written here with dense 4×4 matrices,
 //! plus properties that pin each term.
 
+// The reference is written as plain index loops on purpose, to read like the formulas.
+#![allow(clippy::needless_range_loop)]
+
 mod common;
 
 use bodyport::eval::{evaluate, kernels, rodrigues, Batch, Coeffs};
