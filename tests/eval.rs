@@ -207,7 +207,11 @@ fn forward_pass_matches_naive_reference_on_random_poses() {
         ];
         let posed = evaluate(
             &model,
-            &batch_of(&[pose.clone()], &[trans], Coeffs::Constant(coeffs.clone())),
+            &batch_of(
+                std::slice::from_ref(&pose),
+                &[trans],
+                Coeffs::Constant(coeffs.clone()),
+            ),
         );
         let (ev, ej) = naive(&model, &pose, &coeffs, trans);
         // Same maths in f64: far tighter than the shared tolerance.
@@ -257,7 +261,7 @@ fn a_model_without_correctives_evaluates() {
     let posed = evaluate(
         &model,
         &batch_of(
-            &[pose.clone()],
+            std::slice::from_ref(&pose),
             &[[0.0; 3]],
             Coeffs::Constant(vec![0.5, -1.0]),
         ),
