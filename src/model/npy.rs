@@ -1,55 +1,868 @@
-//! `.npy` arrays and `.npz` archives: reading into [`ArrayMap`] and
-//! writing float32 results.
+//! `.npy` arrays and `.npz` archives: reading any numeric, boolean or
+//! fixed-width string array into an [`Array`] / [`ArrayMap`], and writing
+//! float, integer and string arrays that `numpy.load` reads back.
 //!
-//! (Stub: the full reader is being written.)
+//! Parsed by hand rather than with an npy crate: errors must name the file and member, and no allocation may exceed the real data length.
 
+use std::io::{Cursor, Read, Write};
 use std::path::Path;
 
-use super::arrays::{Array, ArrayMap};
+use zip::result::ZipError;
+use zip::write::SimpleFileOptions;
+use zip::{CompressionMethod, DateTime, ZipArchive, ZipWriter};
+
+use super::arrays::{shape_str, Array, ArrayData, ArrayMap, Entry};
 use crate::error::{Error, Result};
+
+/// The six bytes every `.npy` file starts with.
+const MAGIC: &[u8; 6] = b"\x93NUMPY";
+
+/// Deflate cannot expand data by more than about 1032:1, so a larger
+/// declared size is a lie.
+const MAX_DEFLATE_RATIO: u64 = 1032;
+
+/// Headers are padded so the data starts on this boundary (as numpy does).
+const HEADER_ALIGN: usize = 64;
+
+// ---------------------------------------------------------------- reading
 
 /// Read every entry of an `.npz` archive; object arrays are skipped.
 pub fn read_npz(path: &Path) -> Result<ArrayMap> {
-    Err(Error::Unsupported {
-        path: path.to_path_buf(),
-        detail: "npz reading is not implemented yet".into(),
-    })
+    let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+    parse_npz(path, &bytes)
 }
 
 /// Read one `.npy` file.
 pub fn read_npy(path: &Path) -> Result<Array> {
-    Err(Error::Unsupported {
-        path: path.to_path_buf(),
-        detail: "npy reading is not implemented yet".into(),
+    let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+    parse_npy(path, &bytes)
+}
+
+/// Parse the bytes of one `.npy` file; `path` names it in errors.
+/// Object (pickled) arrays are refused: bodyport never unpickles them.
+pub fn parse_npy(path: &Path, bytes: &[u8]) -> Result<Array> {
+    let ctx = Ctx {
+        path,
+        format: "npy",
+        member: None,
+    };
+    parse_payload(&ctx, bytes)?.ok_or_else(|| {
+        ctx.unsupported(
+            "the array has dtype 'O' (pickled Python objects), which bodyport never unpickles"
+                .into(),
+        )
     })
+}
+
+/// Parse the bytes of an `.npz` archive; `path` names it in errors.
+/// Keys are member names without `.npy`; object arrays (dtype `O`, e.g.
+/// SMPL-X `joint2num`) are left out of the map.
+pub fn parse_npz(path: &Path, bytes: &[u8]) -> Result<ArrayMap> {
+    let zip_err = |what: &str, e: ZipError| match e {
+        ZipError::UnsupportedArchive(m) => Error::Unsupported {
+            path: path.to_path_buf(),
+            detail: format!("{what}: {m}"),
+        },
+        other => corrupt(path, "npz", format!("{what}: {other}")),
+    };
+    let mut archive = ZipArchive::new(Cursor::new(bytes))
+        .map_err(|e| zip_err("cannot read the zip archive", e))?;
+    let mut map = ArrayMap::new(path);
+    for index in 0..archive.len() {
+        let mut file = archive
+            .by_index(index)
+            .map_err(|e| zip_err(&format!("zip member #{index}"), e))?;
+        let name = file.name().to_string();
+        let Some(key) = name.strip_suffix(".npy") else {
+            return Err(corrupt(
+                path,
+                "npz",
+                format!("member '{name}' is not an array: npz members are named '<key>.npy'"),
+            ));
+        };
+        let ctx = Ctx {
+            path,
+            format: "npz",
+            member: Some(key),
+        };
+        let declared = file.size();
+        let compressed = file.compressed_size();
+        let bound = match file.compression() {
+            CompressionMethod::Stored => compressed,
+            _ => compressed.saturating_mul(MAX_DEFLATE_RATIO),
+        };
+        if declared > bound {
+            return Err(ctx.corrupt(format!(
+                "declares {declared} uncompressed bytes from {compressed} stored bytes"
+            )));
+        }
+        // Capacity is only a hint: bounded by what the archive could really hold.
+        let hint = declared.min((bytes.len() as u64).saturating_mul(MAX_DEFLATE_RATIO));
+        let mut data = Vec::with_capacity(usize::try_from(hint).unwrap_or(0));
+        (&mut file)
+            .take(declared.saturating_add(1))
+            .read_to_end(&mut data)
+            .map_err(|e| ctx.corrupt(format!("cannot extract: {e}")))?;
+        if data.len() as u64 != declared {
+            return Err(ctx.corrupt(format!(
+                "zip entry declares {declared} bytes but holds {}",
+                data.len()
+            )));
+        }
+        if let Some(array) = parse_payload(&ctx, &data)? {
+            if map.entries.contains_key(key) {
+                return Err(ctx.corrupt("the key appears twice in the archive".into()));
+            }
+            map.entries.insert(key.to_string(), Entry::Dense(array));
+        }
+    }
+    Ok(map)
+}
+
+/// Which file (and npz member) an error is about.
+struct Ctx<'a> {
+    path: &'a Path,
+    format: &'static str,
+    member: Option<&'a str>,
+}
+
+impl Ctx<'_> {
+    fn prefixed(&self, detail: String) -> String {
+        match self.member {
+            Some(m) => format!("member '{m}': {detail}"),
+            None => detail,
+        }
+    }
+
+    fn corrupt(&self, detail: String) -> Error {
+        corrupt(self.path, self.format, self.prefixed(detail))
+    }
+
+    fn unsupported(&self, detail: String) -> Error {
+        Error::Unsupported {
+            path: self.path.to_path_buf(),
+            detail: self.prefixed(detail),
+        }
+    }
+}
+
+fn corrupt(path: &Path, format: &'static str, detail: String) -> Error {
+    Error::Corrupt {
+        path: path.to_path_buf(),
+        format,
+        detail,
+    }
+}
+
+/// Element kinds bodyport reads.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Kind {
+    Float,
+    Int,
+    Uint,
+    Bool,
+    /// `U`: UTF-32 code units.
+    Unicode,
+    /// `S`: raw bytes.
+    Bytes,
+    /// `O`: pickled objects, never decoded.
+    Object,
+}
+
+/// A parsed `descr`.
+#[derive(Debug, Clone, Copy)]
+struct Dtype {
+    kind: Kind,
+    /// Bytes per element.
+    size: usize,
+    big_endian: bool,
+}
+
+/// Decode one `.npy` payload; `None` for an object array.
+fn parse_payload(ctx: &Ctx, bytes: &[u8]) -> Result<Option<Array>> {
+    if bytes.len() < MAGIC.len() || &bytes[..MAGIC.len()] != MAGIC {
+        return Err(ctx.corrupt("does not start with the npy magic '\\x93NUMPY'".into()));
+    }
+    let (major, minor) = match bytes.get(6..8) {
+        Some(v) => (v[0], v[1]),
+        None => return Err(ctx.corrupt(truncated("the format version", 8, bytes.len()))),
+    };
+    let len_size = match (major, minor) {
+        (1, 0) => 2,
+        (2, 0) | (3, 0) => 4,
+        _ => {
+            return Err(ctx.unsupported(format!(
+                "npy format version {major}.{minor} (known: 1.0, 2.0, 3.0)"
+            )))
+        }
+    };
+    let start = 8 + len_size;
+    let header_len = match bytes.get(8..start) {
+        Some(&[a, b]) => u16::from_le_bytes([a, b]) as usize,
+        Some(&[a, b, c, d]) => u32::from_le_bytes([a, b, c, d]) as usize,
+        _ => return Err(ctx.corrupt(truncated("the header length", start, bytes.len()))),
+    };
+    let data_start = start
+        .checked_add(header_len)
+        .filter(|&end| end <= bytes.len())
+        .ok_or_else(|| {
+            ctx.corrupt(truncated(
+                &format!("the {header_len}-byte header"),
+                start.saturating_add(header_len),
+                bytes.len(),
+            ))
+        })?;
+    let raw = &bytes[start..data_start];
+    // Versions 1 and 2 are Latin-1, version 3 is UTF-8.
+    let text: String = if major == 3 {
+        std::str::from_utf8(raw)
+            .map_err(|e| ctx.corrupt(format!("header is not UTF-8: {e}")))?
+            .to_string()
+    } else {
+        raw.iter().map(|&b| b as char).collect()
+    };
+    let header = parse_header(&text).map_err(|(at, what)| {
+        ctx.corrupt(format!(
+            "header at byte {}: {what} (header: {})",
+            start + at,
+            snippet(&text)
+        ))
+    })?;
+    let dtype = parse_descr(&header.descr).map_err(|e| match e {
+        DescrError::Unsupported(m) => ctx.unsupported(m),
+        DescrError::Bad(m) => ctx.corrupt(m),
+    })?;
+    if dtype.kind == Kind::Object {
+        return Ok(None);
+    }
+    let data = &bytes[data_start..];
+    let count = element_count(&header.shape).ok_or_else(|| {
+        ctx.corrupt(format!(
+            "shape {} has more elements than memory can address",
+            shape_str(&header.shape)
+        ))
+    })?;
+    let expected = count.checked_mul(dtype.size).ok_or_else(|| {
+        ctx.corrupt(format!(
+            "shape {} of {}-byte elements overflows the address space",
+            shape_str(&header.shape),
+            dtype.size
+        ))
+    })?;
+    if expected != data.len() {
+        return Err(ctx.corrupt(format!(
+            "shape {} of {}-byte elements needs {expected} data bytes, the file has {}",
+            shape_str(&header.shape),
+            dtype.size,
+            data.len()
+        )));
+    }
+    let array_data = decode(ctx, dtype, data)?;
+    let array_data = if header.fortran_order {
+        match array_data {
+            ArrayData::Float(v) => ArrayData::Float(fortran_to_c(&header.shape, v)),
+            ArrayData::Int(v) => ArrayData::Int(fortran_to_c(&header.shape, v)),
+            ArrayData::Text(v) => ArrayData::Text(fortran_to_c(&header.shape, v)),
+        }
+    } else {
+        array_data
+    };
+    Ok(Some(Array {
+        shape: header.shape,
+        data: array_data,
+    }))
+}
+
+fn truncated(what: &str, needed: usize, have: usize) -> String {
+    format!("truncated: {what} needs {needed} bytes, the file has {have}")
+}
+
+/// The header, shortened for messages.
+fn snippet(text: &str) -> String {
+    let t = text.trim_end();
+    if t.chars().count() > 120 {
+        format!("{:?}...", t.chars().take(120).collect::<String>())
+    } else {
+        format!("{t:?}")
+    }
+}
+
+/// Product of the dimensions, `None` on overflow (a zero dimension wins).
+fn element_count(shape: &[usize]) -> Option<usize> {
+    if shape.contains(&0) {
+        return Some(0);
+    }
+    shape.iter().try_fold(1usize, |acc, &d| acc.checked_mul(d))
+}
+
+/// The header dict, before the descr is interpreted.
+struct Header {
+    descr: String,
+    fortran_order: bool,
+    shape: Vec<usize>,
+}
+
+/// Error of the dict parser: byte offset inside the header and message.
+type HeaderError = (usize, String);
+
+/// Parse `{'descr': '<f8', 'fortran_order': False, 'shape': (2, 3), }`
+/// strictly: exactly these three keys, each once, nothing but padding after.
+fn parse_header(text: &str) -> std::result::Result<Header, HeaderError> {
+    let mut p = Lexer {
+        s: text.as_bytes(),
+        at: 0,
+    };
+    let (mut descr, mut fortran, mut shape) = (None, None, None);
+    p.expect(b'{')?;
+    loop {
+        p.skip_ws();
+        if p.eat(b'}') {
+            break;
+        }
+        let key_at = p.at;
+        let key = p.string()?;
+        p.skip_ws();
+        p.expect(b':')?;
+        p.skip_ws();
+        let duplicate = match key.as_str() {
+            "descr" => {
+                if p.peek() == Some(b'[') {
+                    return Err((
+                        p.at,
+                        "structured dtypes (a list descr) are not supported".into(),
+                    ));
+                }
+                descr.replace(p.string()?).is_some()
+            }
+            "fortran_order" => fortran.replace(p.boolean()?).is_some(),
+            "shape" => shape.replace(p.shape()?).is_some(),
+            other => {
+                return Err((
+                    key_at,
+                    format!("unexpected key '{other}' (expected descr, fortran_order, shape)"),
+                ))
+            }
+        };
+        if duplicate {
+            return Err((key_at, format!("key '{key}' appears twice")));
+        }
+        p.skip_ws();
+        if p.eat(b',') {
+            continue;
+        }
+        p.expect(b'}')?;
+        break;
+    }
+    p.skip_ws();
+    if p.at != p.s.len() {
+        return Err((p.at, "unexpected text after the closing '}'".into()));
+    }
+    match (descr, fortran, shape) {
+        (Some(descr), Some(fortran_order), Some(shape)) => Ok(Header {
+            descr,
+            fortran_order,
+            shape,
+        }),
+        (d, f, _) => {
+            let missing = if d.is_none() {
+                "descr"
+            } else if f.is_none() {
+                "fortran_order"
+            } else {
+                "shape"
+            };
+            Err((p.at, format!("missing key '{missing}'")))
+        }
+    }
+}
+
+/// A cursor over the header text.
+struct Lexer<'a> {
+    s: &'a [u8],
+    at: usize,
+}
+
+impl Lexer<'_> {
+    fn peek(&self) -> Option<u8> {
+        self.s.get(self.at).copied()
+    }
+
+    fn skip_ws(&mut self) {
+        while matches!(self.peek(), Some(b' ' | b'\t' | b'\n' | b'\r')) {
+            self.at += 1;
+        }
+    }
+
+    fn eat(&mut self, c: u8) -> bool {
+        if self.peek() == Some(c) {
+            self.at += 1;
+            true
+        } else {
+            false
+        }
+    }
+
+    fn expect(&mut self, c: u8) -> std::result::Result<(), HeaderError> {
+        if self.eat(c) {
+            Ok(())
+        } else {
+            Err((
+                self.at,
+                format!("expected '{}', found {}", c as char, self.found()),
+            ))
+        }
+    }
+
+    fn found(&self) -> String {
+        match self.peek() {
+            Some(c) => format!("'{}'", c as char),
+            None => "the end of the header".into(),
+        }
+    }
+
+    /// A quoted string without escapes (`'...'` or `"..."`).
+    fn string(&mut self) -> std::result::Result<String, HeaderError> {
+        let quote = match self.peek() {
+            Some(q @ (b'\'' | b'"')) => q,
+            _ => {
+                return Err((
+                    self.at,
+                    format!("expected a quoted string, found {}", self.found()),
+                ))
+            }
+        };
+        let begin = self.at + 1;
+        let len = self.s[begin..]
+            .iter()
+            .position(|&c| c == quote)
+            .ok_or((self.at, "unterminated string".to_string()))?;
+        let body = &self.s[begin..begin + len];
+        if body.contains(&b'\\') {
+            return Err((begin, "escapes in header strings are not supported".into()));
+        }
+        self.at = begin + len + 1;
+        // `s` came from a &str and quotes are ASCII, so the slice is UTF-8.
+        Ok(String::from_utf8_lossy(body).into_owned())
+    }
+
+    fn boolean(&mut self) -> std::result::Result<bool, HeaderError> {
+        for (word, value) in [("True", true), ("False", false)] {
+            if self.s[self.at..].starts_with(word.as_bytes()) {
+                self.at += word.len();
+                return Ok(value);
+            }
+        }
+        Err((
+            self.at,
+            format!("expected True or False, found {}", self.found()),
+        ))
+    }
+
+    /// `()`, `(3,)` or `(3, 4)`; Python 2 long suffixes (`3L`) are accepted.
+    fn shape(&mut self) -> std::result::Result<Vec<usize>, HeaderError> {
+        let open = self.at;
+        self.expect(b'(')?;
+        let mut dims = Vec::new();
+        let mut trailing_comma = false;
+        loop {
+            self.skip_ws();
+            if self.eat(b')') {
+                break;
+            }
+            dims.push(self.dimension()?);
+            self.skip_ws();
+            trailing_comma = self.eat(b',');
+            if !trailing_comma {
+                self.skip_ws();
+                self.expect(b')')?;
+                break;
+            }
+        }
+        if dims.len() == 1 && !trailing_comma {
+            return Err((
+                open,
+                "a one-element shape needs a trailing comma: (n,)".into(),
+            ));
+        }
+        Ok(dims)
+    }
+
+    fn dimension(&mut self) -> std::result::Result<usize, HeaderError> {
+        let begin = self.at;
+        while matches!(self.peek(), Some(b'0'..=b'9')) {
+            self.at += 1;
+        }
+        if self.at == begin {
+            return Err((
+                begin,
+                format!("expected a dimension, found {}", self.found()),
+            ));
+        }
+        let digits = std::str::from_utf8(&self.s[begin..self.at]).unwrap_or("");
+        let value = digits
+            .parse::<usize>()
+            .map_err(|_| (begin, format!("dimension {digits} is too large")))?;
+        self.eat(b'L');
+        Ok(value)
+    }
+}
+
+enum DescrError {
+    Unsupported(String),
+    Bad(String),
+}
+
+/// Interpret a simple descr such as `<f8`, `|b1`, `<U6`, `|S6`, `|O`.
+fn parse_descr(descr: &str) -> std::result::Result<Dtype, DescrError> {
+    let unsupported = |why: &str| DescrError::Unsupported(format!("dtype '{descr}' ({why})"));
+    let (order, rest) = match descr.as_bytes().first() {
+        Some(&c @ (b'<' | b'>' | b'|' | b'=')) => (c, &descr[1..]),
+        _ => (b'=', descr),
+    };
+    // '|' ("not applicable") and '=' both mean native, as numpy reads them.
+    let big_endian = match order {
+        b'>' => true,
+        b'<' => false,
+        _ => cfg!(target_endian = "big"),
+    };
+    let mut chars = rest.chars();
+    let Some(code) = chars.next() else {
+        return Err(DescrError::Bad(format!("empty dtype descr '{descr}'")));
+    };
+    let digits = chars.as_str();
+    let size =
+        if digits.is_empty() {
+            None
+        } else if digits.bytes().all(|b| b.is_ascii_digit()) {
+            Some(digits.parse::<usize>().map_err(|_| {
+                DescrError::Bad(format!("dtype '{descr}' has an impossible item size"))
+            })?)
+        } else {
+            return Err(unsupported("not a plain numeric, boolean or string type"));
+        };
+    let dtype = |kind, size| {
+        Ok(Dtype {
+            kind,
+            size,
+            big_endian,
+        })
+    };
+    match (code, size) {
+        ('f', Some(s @ (2 | 4 | 8))) => dtype(Kind::Float, s),
+        ('f', Some(_)) => Err(unsupported("only 16-, 32- and 64-bit floats are read")),
+        ('i', Some(s @ (1 | 2 | 4 | 8))) => dtype(Kind::Int, s),
+        ('u', Some(s @ (1 | 2 | 4 | 8))) => dtype(Kind::Uint, s),
+        ('b', Some(1)) | ('?', None) => dtype(Kind::Bool, 1),
+        ('U', Some(n)) if n > 0 => match n.checked_mul(4) {
+            Some(s) => dtype(Kind::Unicode, s),
+            None => Err(DescrError::Bad(format!("dtype '{descr}' is too wide"))),
+        },
+        ('S' | 'a', Some(n)) if n > 0 => dtype(Kind::Bytes, n),
+        ('U' | 'S' | 'a', _) => Err(unsupported("zero-width strings")),
+        ('O', None | Some(4 | 8)) => dtype(Kind::Object, 0),
+        ('c', _) => Err(unsupported("complex numbers")),
+        ('M' | 'm', _) => Err(unsupported("dates and time deltas")),
+        ('V', _) => Err(unsupported("raw void records")),
+        _ => Err(unsupported(
+            "expected a float, integer, bool or fixed-width string type",
+        )),
+    }
+}
+
+/// Fixed-size little/big-endian words of `data`.
+fn words<const N: usize>(data: &[u8], big_endian: bool) -> impl Iterator<Item = [u8; N]> + '_ {
+    data.chunks_exact(N).map(move |c| {
+        let mut w = [0u8; N];
+        w.copy_from_slice(c);
+        if big_endian {
+            w.reverse();
+        }
+        w
+    })
+}
+
+/// Decode `data` (exactly the right length) as little-endian words into
+/// [`ArrayData`].
+fn decode(ctx: &Ctx, dtype: Dtype, data: &[u8]) -> Result<ArrayData> {
+    let be = dtype.big_endian;
+    Ok(match (dtype.kind, dtype.size) {
+        (Kind::Float, 2) => ArrayData::Float(
+            words::<2>(data, be)
+                .map(|w| f16_to_f64(u16::from_le_bytes(w)))
+                .collect(),
+        ),
+        (Kind::Float, 4) => ArrayData::Float(
+            words::<4>(data, be)
+                .map(|w| f32::from_le_bytes(w) as f64)
+                .collect(),
+        ),
+        (Kind::Float, _) => {
+            ArrayData::Float(words::<8>(data, be).map(f64::from_le_bytes).collect())
+        }
+        (Kind::Int, 1) => ArrayData::Int(data.iter().map(|&b| b as i8 as i64).collect()),
+        (Kind::Int, 2) => ArrayData::Int(
+            words::<2>(data, be)
+                .map(|w| i16::from_le_bytes(w) as i64)
+                .collect(),
+        ),
+        (Kind::Int, 4) => ArrayData::Int(
+            words::<4>(data, be)
+                .map(|w| i32::from_le_bytes(w) as i64)
+                .collect(),
+        ),
+        (Kind::Int, _) => ArrayData::Int(words::<8>(data, be).map(i64::from_le_bytes).collect()),
+        (Kind::Uint, 1) => ArrayData::Int(data.iter().map(|&b| b as i64).collect()),
+        (Kind::Uint, 2) => ArrayData::Int(
+            words::<2>(data, be)
+                .map(|w| u16::from_le_bytes(w) as i64)
+                .collect(),
+        ),
+        (Kind::Uint, 4) => ArrayData::Int(
+            words::<4>(data, be)
+                .map(|w| u32::from_le_bytes(w) as i64)
+                .collect(),
+        ),
+        (Kind::Uint, _) => {
+            let mut out = Vec::with_capacity(data.len() / 8);
+            for (i, w) in words::<8>(data, be).enumerate() {
+                let v = u64::from_le_bytes(w);
+                let v = i64::try_from(v).map_err(|_| {
+                    ctx.unsupported(format!(
+                        "uint64 value {v} at flat index {i} is above the largest supported \
+                         integer {}",
+                        i64::MAX
+                    ))
+                })?;
+                out.push(v);
+            }
+            ArrayData::Int(out)
+        }
+        (Kind::Bool, _) => ArrayData::Int(data.iter().map(|&b| i64::from(b != 0)).collect()),
+        (Kind::Unicode, size) => {
+            let mut out = Vec::with_capacity(data.len() / size);
+            for (i, item) in data.chunks_exact(size).enumerate() {
+                let units: Vec<u32> = words::<4>(item, be).map(u32::from_le_bytes).collect();
+                let end = units.iter().rposition(|&u| u != 0).map_or(0, |p| p + 1);
+                let s = units[..end]
+                    .iter()
+                    .map(|&u| char::from_u32(u))
+                    .collect::<Option<String>>()
+                    .ok_or_else(|| {
+                        ctx.corrupt(format!(
+                            "string at flat index {i} holds an invalid code point"
+                        ))
+                    })?;
+                out.push(s);
+            }
+            ArrayData::Text(out)
+        }
+        (Kind::Bytes, size) => ArrayData::Text(
+            data.chunks_exact(size)
+                .map(|item| {
+                    let end = item.iter().rposition(|&b| b != 0).map_or(0, |p| p + 1);
+                    let item = &item[..end];
+                    match std::str::from_utf8(item) {
+                        Ok(s) => s.to_string(),
+                        Err(_) => item.iter().map(|&b| b as char).collect(),
+                    }
+                })
+                .collect(),
+        ),
+        (Kind::Object, _) => {
+            return Err(ctx.unsupported("object arrays are never unpickled".into()))
+        }
+    })
+}
+
+/// IEEE 754 binary16 to f64 (exact: every half is a double).
+fn f16_to_f64(h: u16) -> f64 {
+    let sign = if h & 0x8000 != 0 { -1.0 } else { 1.0 };
+    let exponent = i32::from((h >> 10) & 0x1f);
+    let fraction = f64::from(h & 0x3ff);
+    match exponent {
+        0 => sign * fraction * 2f64.powi(-24),
+        31 if fraction == 0.0 => sign * f64::INFINITY,
+        31 => f64::NAN,
+        e => sign * (1.0 + fraction / 1024.0) * 2f64.powi(e - 15),
+    }
+}
+
+/// Reorder elements stored in Fortran (column-major) order into C order.
+fn fortran_to_c<T: Clone>(shape: &[usize], data: Vec<T>) -> Vec<T> {
+    if shape.len() < 2 || data.is_empty() {
+        return data;
+    }
+    let mut strides = Vec::with_capacity(shape.len());
+    let mut stride = 1;
+    for &d in shape {
+        strides.push(stride);
+        stride *= d;
+    }
+    let mut index = vec![0usize; shape.len()];
+    let mut offset = 0;
+    let mut out = Vec::with_capacity(data.len());
+    for _ in 0..data.len() {
+        out.push(data[offset].clone());
+        // Advance the C-order index: last axis fastest.
+        for k in (0..shape.len()).rev() {
+            index[k] += 1;
+            offset += strides[k];
+            if index[k] < shape[k] {
+                break;
+            }
+            offset -= strides[k] * shape[k];
+            index[k] = 0;
+        }
+    }
+    out
+}
+
+// ---------------------------------------------------------------- writing
+
+/// Borrowed element data to encode as one `.npy` array (C order).
+#[derive(Debug, Clone, Copy)]
+pub enum NpyData<'a> {
+    /// Written as `<f8`.
+    F64(&'a [f64]),
+    /// Written as `<f4`.
+    F32(&'a [f32]),
+    /// Written as `<i8`.
+    I64(&'a [i64]),
+    /// Written as `<i4`.
+    I32(&'a [i32]),
+    /// Written as `<U{longest}` (at least `<U1`, as numpy does).
+    Str(&'a [String]),
+}
+
+impl NpyData<'_> {
+    fn len(&self) -> usize {
+        match self {
+            NpyData::F64(v) => v.len(),
+            NpyData::F32(v) => v.len(),
+            NpyData::I64(v) => v.len(),
+            NpyData::I32(v) => v.len(),
+            NpyData::Str(v) => v.len(),
+        }
+    }
+}
+
+/// The bytes of a version 1.0 `.npy` file (version 2.0 if the header
+/// needs it) holding `data` with `shape`; the shape must match the length.
+pub fn encode_npy(shape: &[usize], data: NpyData<'_>) -> Result<Vec<u8>> {
+    let count = element_count(shape)
+        .ok_or_else(|| Error::Usage(format!("npy shape {} overflows", shape_str(shape))))?;
+    if count != data.len() {
+        return Err(Error::Usage(format!(
+            "npy shape {} needs {count} values, {} were given",
+            shape_str(shape),
+            data.len()
+        )));
+    }
+    let width = match data {
+        NpyData::Str(v) => v
+            .iter()
+            .map(|s| s.chars().count())
+            .max()
+            .unwrap_or(0)
+            .max(1),
+        _ => 0,
+    };
+    let descr = match data {
+        NpyData::F64(_) => "<f8".to_string(),
+        NpyData::F32(_) => "<f4".to_string(),
+        NpyData::I64(_) => "<i8".to_string(),
+        NpyData::I32(_) => "<i4".to_string(),
+        NpyData::Str(_) => format!("<U{width}"),
+    };
+    let mut header = format!(
+        "{{'descr': '{descr}', 'fortran_order': False, 'shape': {}, }}",
+        shape_str(shape)
+    );
+    // Pad (with the final '\n') so the data starts on a 64-byte boundary.
+    let mut prefix = 10;
+    let padded =
+        |prefix: usize, len: usize| (len + 1 + prefix).next_multiple_of(HEADER_ALIGN) - prefix;
+    let mut header_len = padded(prefix, header.len());
+    let version = if header_len > usize::from(u16::MAX) {
+        prefix = 12;
+        header_len = padded(prefix, header.len());
+        2u8
+    } else {
+        1u8
+    };
+    let header_len_u32 = u32::try_from(header_len).map_err(|_| {
+        Error::Usage(format!(
+            "npy header for shape {} is too long",
+            shape_str(shape)
+        ))
+    })?;
+    while header.len() + 1 < header_len {
+        header.push(' ');
+    }
+    header.push('\n');
+    let item = match data {
+        NpyData::F64(_) | NpyData::I64(_) => 8,
+        NpyData::F32(_) | NpyData::I32(_) => 4,
+        NpyData::Str(_) => 4 * width,
+    };
+    let mut out = Vec::with_capacity(prefix + header_len + count * item);
+    out.extend_from_slice(MAGIC);
+    out.extend_from_slice(&[version, 0]);
+    if version == 1 {
+        out.extend_from_slice(&(header_len_u32 as u16).to_le_bytes());
+    } else {
+        out.extend_from_slice(&header_len_u32.to_le_bytes());
+    }
+    out.extend_from_slice(header.as_bytes());
+    match data {
+        NpyData::F64(v) => v
+            .iter()
+            .for_each(|x| out.extend_from_slice(&x.to_le_bytes())),
+        NpyData::F32(v) => v
+            .iter()
+            .for_each(|x| out.extend_from_slice(&x.to_le_bytes())),
+        NpyData::I64(v) => v
+            .iter()
+            .for_each(|x| out.extend_from_slice(&x.to_le_bytes())),
+        NpyData::I32(v) => v
+            .iter()
+            .for_each(|x| out.extend_from_slice(&x.to_le_bytes())),
+        NpyData::Str(v) => {
+            for s in v {
+                let mut n = 0;
+                for c in s.chars() {
+                    out.extend_from_slice(&u32::from(c).to_le_bytes());
+                    n += 1;
+                }
+                out.resize(out.len() + 4 * (width - n), 0);
+            }
+        }
+    }
+    Ok(out)
 }
 
 /// Write a float32 `.npy` file (C order) atomically.
 pub fn write_npy_f32(path: &Path, shape: &[usize], data: &[f32]) -> Result<()> {
-    let _ = (shape, data);
-    Err(Error::Unsupported {
-        path: path.to_path_buf(),
-        detail: "npy writing is not implemented yet".into(),
-    })
+    let bytes = encode_npy(shape, NpyData::F32(data)).map_err(|e| with_path(path, e))?;
+    crate::io::write_atomic(path, |w| w.write_all(&bytes).map_err(crate::io::werr(path)))
 }
 
-/// Parse the bytes of one `.npy` file; `path` names it in errors.
-pub fn parse_npy(path: &Path, bytes: &[u8]) -> Result<Array> {
-    let _ = bytes;
-    read_npy(path)
-}
-
-/// Parse the bytes of an `.npz` archive; `path` names it in errors.
-pub fn parse_npz(path: &Path, bytes: &[u8]) -> Result<ArrayMap> {
-    let _ = bytes;
-    read_npz(path)
+fn with_path(path: &Path, e: Error) -> Error {
+    match e {
+        Error::Usage(m) => Error::Usage(format!("{}: {m}", path.display())),
+        other => other,
+    }
 }
 
 /// Builds an `.npz` archive (stored, uncompressed members, fixed
 /// timestamps) so the same arrays always give the same bytes.
+///
+/// Errors in `add_*` (shape/length mismatch, repeated key) are kept and
+/// reported by [`NpzWriter::to_bytes`] / [`NpzWriter::write`].
 #[derive(Debug, Default)]
 pub struct NpzWriter {
     members: Vec<(String, Vec<u8>)>,
+    problem: Option<String>,
 }
 
 impl NpzWriter {
@@ -57,32 +870,67 @@ impl NpzWriter {
     pub fn new() -> Self {
         Self::default()
     }
+
+    fn add(&mut self, key: &str, shape: &[usize], data: NpyData<'_>) {
+        if self.problem.is_some() {
+            return;
+        }
+        if self.members.iter().any(|(k, _)| k == key) {
+            self.problem = Some(format!("npz key '{key}' added twice"));
+            return;
+        }
+        match encode_npy(shape, data) {
+            Ok(bytes) => self.members.push((key.to_string(), bytes)),
+            Err(e) => self.problem = Some(format!("npz key '{key}': {e}")),
+        }
+    }
+
     /// Add a float64 array.
     pub fn add_f64(&mut self, key: &str, shape: &[usize], data: &[f64]) {
-        let _ = (key, shape, data);
+        self.add(key, shape, NpyData::F64(data));
     }
     /// Add a float32 array.
     pub fn add_f32(&mut self, key: &str, shape: &[usize], data: &[f32]) {
-        let _ = (key, shape, data);
+        self.add(key, shape, NpyData::F32(data));
     }
     /// Add an int64 array.
     pub fn add_i64(&mut self, key: &str, shape: &[usize], data: &[i64]) {
-        let _ = (key, shape, data);
+        self.add(key, shape, NpyData::I64(data));
     }
     /// Add an int32 array.
     pub fn add_i32(&mut self, key: &str, shape: &[usize], data: &[i32]) {
-        let _ = (key, shape, data);
+        self.add(key, shape, NpyData::I32(data));
     }
     /// Add a unicode (`<U`) string array.
     pub fn add_str(&mut self, key: &str, shape: &[usize], data: &[String]) {
-        let _ = (key, shape, data);
+        self.add(key, shape, NpyData::Str(data));
     }
+
+    /// The archive's bytes: members `<key>.npy` in insertion order, stored,
+    /// dated 1980-01-01.
+    pub fn to_bytes(&self) -> Result<Vec<u8>> {
+        if let Some(p) = &self.problem {
+            return Err(Error::Usage(p.clone()));
+        }
+        let zip_fail = |e: ZipError| Error::Usage(format!("cannot build the npz archive: {e}"));
+        let mut zip = ZipWriter::new(Cursor::new(Vec::new()));
+        for (key, bytes) in &self.members {
+            let options = SimpleFileOptions::default()
+                .compression_method(CompressionMethod::Stored)
+                .last_modified_time(DateTime::default())
+                .unix_permissions(0o644)
+                .large_file(bytes.len() as u64 >= u64::from(u32::MAX));
+            zip.start_file(format!("{key}.npy"), options)
+                .map_err(zip_fail)?;
+            zip.write_all(bytes)
+                .map_err(|e| Error::Usage(format!("cannot build the npz archive: {e}")))?;
+        }
+        Ok(zip.finish().map_err(zip_fail)?.into_inner())
+    }
+
     /// Write the archive atomically.
     pub fn write(&self, path: &Path) -> Result<()> {
-        let _ = &self.members;
-        Err(Error::Unsupported {
-            path: path.to_path_buf(),
-            detail: "npz writing is not implemented yet".into(),
-        })
+        let bytes = self.to_bytes().map_err(|e| with_path(path, e))?;
+        crate::io::write_atomic(path, |w| w.write_all(&bytes).map_err(crate::io::werr(path)))
     }
 }
