@@ -4,7 +4,7 @@
 //!
 //! Parsed by hand rather than with an npy crate: errors must name the file and member, and no allocation may exceed the real data length.
 
-use std::io::{Cursor, Read, Write};
+use std::io::{Cursor, Read, Seek, Write};
 use std::path::Path;
 
 use zip::result::ZipError;
@@ -66,7 +66,7 @@ pub fn parse_npz(path: &Path, bytes: &[u8]) -> Result<ArrayMap> {
         other => corrupt(path, "npz", format!("{what}: {other}")),
     };
     let mut archive = ZipArchive::new(Cursor::new(bytes))
-        .map_err(|e| zip_err("cannot read the zip archive", e))?;
+        .map_err(|e| zip_err("cannot read the zip directory (is the file truncated?)", e))?;
     let mut map = ArrayMap::new(path);
     for index in 0..archive.len() {
         let mut file = archive
@@ -180,7 +180,10 @@ struct Dtype {
 
 /// Decode one `.npy` payload; `None` for an object array.
 fn parse_payload(ctx: &Ctx, bytes: &[u8]) -> Result<Option<Array>> {
-    if bytes.len() < MAGIC.len() || &bytes[..MAGIC.len()] != MAGIC {
+    if bytes.len() < MAGIC.len() && MAGIC.starts_with(bytes) {
+        return Err(ctx.corrupt(truncated("the npy magic", MAGIC.len(), bytes.len())));
+    }
+    if !bytes.starts_with(MAGIC) {
         return Err(ctx.corrupt("does not start with the npy magic '\\x93NUMPY'".into()));
     }
     let (major, minor) = match bytes.get(6..8) {
@@ -912,25 +915,39 @@ impl NpzWriter {
         if let Some(p) = &self.problem {
             return Err(Error::Usage(p.clone()));
         }
-        let zip_fail = |e: ZipError| Error::Usage(format!("cannot build the npz archive: {e}"));
-        let mut zip = ZipWriter::new(Cursor::new(Vec::new()));
+        let sink = self
+            .write_zip(Cursor::new(Vec::new()))
+            .map_err(|e| Error::Usage(format!("cannot build the npz archive: {e}")))?;
+        Ok(sink.into_inner())
+    }
+
+    /// Write the archive atomically (streamed: members are not copied again).
+    pub fn write(&self, path: &Path) -> Result<()> {
+        if let Some(p) = &self.problem {
+            return Err(Error::Usage(format!("{}: {p}", path.display())));
+        }
+        crate::io::write_atomic(path, |w| {
+            self.write_zip(w).map(|_| ()).map_err(|e| match e {
+                ZipError::Io(io) => Error::io(path, io),
+                other => Error::Usage(format!(
+                    "{}: cannot build the npz archive: {other}",
+                    path.display()
+                )),
+            })
+        })
+    }
+
+    fn write_zip<W: Write + Seek>(&self, sink: W) -> std::result::Result<W, ZipError> {
+        let mut zip = ZipWriter::new(sink);
         for (key, bytes) in &self.members {
             let options = SimpleFileOptions::default()
                 .compression_method(CompressionMethod::Stored)
                 .last_modified_time(DateTime::default())
                 .unix_permissions(0o644)
                 .large_file(bytes.len() as u64 >= u64::from(u32::MAX));
-            zip.start_file(format!("{key}.npy"), options)
-                .map_err(zip_fail)?;
-            zip.write_all(bytes)
-                .map_err(|e| Error::Usage(format!("cannot build the npz archive: {e}")))?;
+            zip.start_file(format!("{key}.npy"), options)?;
+            zip.write_all(bytes)?;
         }
-        Ok(zip.finish().map_err(zip_fail)?.into_inner())
-    }
-
-    /// Write the archive atomically.
-    pub fn write(&self, path: &Path) -> Result<()> {
-        let bytes = self.to_bytes().map_err(|e| with_path(path, e))?;
-        crate::io::write_atomic(path, |w| w.write_all(&bytes).map_err(crate::io::werr(path)))
+        zip.finish()
     }
 }
