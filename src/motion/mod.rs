@@ -1,13 +1,68 @@
 //! Motion clips: readers (AMASS SMPL-H / SMPL-X `.npz`, Meshcapade
 //! `.smpl`) and resampling to an output frame rate.
 //!
-//! (Stub: the full readers are being written.)
+//! A reader turns an [`ArrayMap`] into a [`Clip`]: axis-angle poses per
+//! source frame, root translation, β and optional per-frame DMPL and
+//! expression coefficients. [`sample`] then evaluates the clip at the
+//! output instants (slerp for rotations, linear for the rest).
+//!
+//! # Layouts read
+//!
+//! - **AMASS SMPL-H**: `poses` (T, 156) = 52 joints × 3, `trans` (T, 3),
+//!   `betas` (N,), optional `dmpls` (T, D), `mocap_framerate`, `gender`.
+//! - **AMASS SMPL-X "G"**: `poses` (T, 165), `mocap_frame_rate`,
+//!   `surface_model_type`, `betas`, optional `expression` (T, E) and
+//!   `dmpls`. Without `poses`, the per-part keys are assembled in joint
+//!   order: `root_orient` (T, 3), `pose_body` (T, 63), `pose_jaw` (T, 3),
+//!   `pose_eye` (T, 6), `pose_hand` (T, 90); absent jaw/eye/hand parts
+//!   are zero. Per-part files with `pose_hand` but neither jaw, eyes nor
+//!   `surface_model_type` = smplx are SMPL-H (root, body, hands: 52
+//!   joints); root and body alone give a 22-joint generic clip.
+//! - Any other `poses` width 3·J (or a (T, J, 3) array) is
+//!   [`ClipFormat::Generic`].
+//! - **Meshcapade `.smpl`**, as written by Meshcapade's `smplcodec`
+//!   package (checked against its source): an npz of int32/float32 arrays
+//!   with camelCase keys. `smplVersion` 0-d int (0 SMPL, 1 SMPL-H,
+//!   2 SMPL-X, 3 SUPR, 4 SMPL++, 5 SKEL; absent means SMPL-X), `gender`
+//!   0-d int (0 neutral, 1 male, 2 female), `shapeParameters` (N,),
+//!   `expressionParameters` (T, E), `frameCount` 0-d int, `frameRate` 0-d
+//!   float (absent for single poses), `bodyTranslation` (T, 3) (absent for
+//!   single poses: read as zero), `bodyPose` (T, 22, 3) pelvis..right wrist
+//!   (SMPL: (T, 24, 3)), `headPose` (T, 3, 3) jaw, left eye, right eye,
+//!   `leftHandPose` / `rightHandPose` (T, 15, 3). Absent parts are zero, as
+//!   in the codec's `full_pose`. Full pose order: body, head, left hand,
+//!   right hand (55 joints for SMPL-X and SUPR, 52 for SMPL-H). SMPL++ and
+//!   SKEL store 46 non-axis-angle parameters and are refused. Flattened
+//!   (T, 3·J) pose parts are accepted too.
+//!
+//! # Frame rates
+//!
+//! A stored rate that is non-finite, ≤ 0 or above [`MAX_RATE`] is ignored
+//! with a warning. A rate within [`RATE_SNAP_REL`] (relative) of a whole
+//! number is taken as that number: AMASS stores 120 fps as the float32
+//! value 120.00004577, and snapping makes 120 → 30 land exactly on every
+//! fourth source frame. A clip without a usable rate is played at
+//! [`DEFAULT_RATE`] with a warning unless the caller sets one
+//! ([`Clip::with_rate`]).
+
+mod formats;
+mod resample;
 
 use std::path::{Path, PathBuf};
 
 use nalgebra::UnitQuaternion;
 
 use crate::error::{Error, Result};
+use crate::model::arrays::ArrayMap;
+
+pub use resample::slerp_shortest;
+
+/// Rates this close (relative) to a whole number are snapped to it.
+pub const RATE_SNAP_REL: f64 = 1e-4;
+/// Highest plausible frame rate, source or output.
+pub const MAX_RATE: f64 = 1000.0;
+/// Source rate assumed when the file gives none.
+pub const DEFAULT_RATE: f64 = 30.0;
 
 /// What kind of file a clip came from.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -29,9 +84,10 @@ pub struct Clip {
     pub source: PathBuf,
     /// Format it was read as.
     pub format: ClipFormat,
-    /// Source frame rate, if the file gives one.
+    /// Source frame rate after the plausibility and snapping rules, if the
+    /// file gives a usable one.
     pub fps: Option<f64>,
-    /// Number of frames T.
+    /// Number of frames T (at least 1).
     pub n_frames: usize,
     /// Joints per frame J (poses are (T, 3·J)).
     pub n_joints: usize,
@@ -45,28 +101,87 @@ pub struct Clip {
     pub dmpls: Option<(usize, Vec<f64>)>,
     /// Expression coefficients per frame, (T, E), if present.
     pub expression: Option<(usize, Vec<f64>)>,
-    /// Gender, if the file says.
+    /// Gender, lower case, if the file says.
     pub gender: Option<String>,
+    /// Warnings found while reading (implausible rate, ignored parts).
+    pub warnings: Vec<String>,
 }
 
-/// Which source frames to use: `A:B[:STEP]` (Python slice semantics on
-/// the output frames).
+impl Clip {
+    /// Build a clip from the arrays of a motion file (see the module doc
+    /// for the layouts).
+    pub fn from_arrays(map: &ArrayMap) -> Result<Clip> {
+        formats::from_arrays(map)
+    }
+
+    /// The source rate, or [`DEFAULT_RATE`] and a warning saying so.
+    pub fn rate_or_default(&self) -> (f64, Option<String>) {
+        match self.fps {
+            Some(r) => (r, None),
+            None => (
+                DEFAULT_RATE,
+                Some(format!(
+                    "{}: no usable frame rate in the file; assuming {DEFAULT_RATE} fps \
+                     (give the source rate explicitly to override)",
+                    self.source.display()
+                )),
+            ),
+        }
+    }
+
+    /// The same clip with its source rate set by the caller (same rules as
+    /// a stored rate, but an implausible value is an error).
+    pub fn with_rate(mut self, fps: f64) -> Result<Clip> {
+        self.fps = Some(normalize_rate(fps).ok_or_else(|| {
+            Error::Usage(format!(
+                "source frame rate {fps}: expected a number in (0, {MAX_RATE}]"
+            ))
+        })?);
+        Ok(self)
+    }
+
+    /// Duration from the first to the last frame, in seconds, at the
+    /// source rate (or the default).
+    pub fn duration(&self) -> f64 {
+        (self.n_frames.saturating_sub(1)) as f64 / self.rate_or_default().0
+    }
+}
+
+/// Apply the rate rules: `None` for an implausible rate, else the rate with
+/// float32 noise around a whole number removed.
+pub fn normalize_rate(raw: f64) -> Option<f64> {
+    if !raw.is_finite() || raw <= 0.0 || raw > MAX_RATE {
+        return None;
+    }
+    let whole = raw.round();
+    if whole >= 1.0 && (raw - whole).abs() <= RATE_SNAP_REL * raw {
+        Some(whole)
+    } else {
+        Some(raw)
+    }
+}
+
+/// Which output frames to keep: `A:B[:STEP]` with Python slice semantics
+/// (start inclusive, end exclusive, both clamped to the frame count),
+/// applied to the frames **after** resampling to the output rate.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub struct FrameRange {
-    /// First frame (inclusive).
+    /// First frame (inclusive); default 0.
     pub start: Option<usize>,
-    /// End frame (exclusive).
+    /// End frame (exclusive); default the frame count.
     pub end: Option<usize>,
-    /// Step.
+    /// Step, at least 1; default 1.
     pub step: Option<usize>,
 }
 
 /// A clip sampled at the output instants.
 #[derive(Debug, Clone)]
 pub struct Sampled {
-    /// Output frame rate (the source rate when not resampled).
+    /// Rate of the returned frames: the output rate divided by the range
+    /// step (the source rate when not resampled).
     pub fps: f64,
-    /// Time of each output frame in seconds from the clip start.
+    /// Time of each returned frame in seconds from the clip start
+    /// (output frame i is at i / output rate).
     pub times: Vec<f64>,
     /// Joints per frame J.
     pub n_joints: usize,
@@ -80,23 +195,34 @@ pub struct Sampled {
     pub dmpls: Option<(usize, Vec<f64>)>,
     /// Expression per output frame, (F, E), linearly interpolated.
     pub expression: Option<(usize, Vec<f64>)>,
+    /// Gender from the clip, if it says.
+    pub gender: Option<String>,
     /// Warnings for the user (implausible rate and the like).
     pub warnings: Vec<String>,
 }
 
-/// Read a motion clip.
-pub fn read_clip(path: &Path) -> Result<Clip> {
-    Err(Error::Unsupported {
-        path: path.to_path_buf(),
-        detail: "clip reading is not implemented yet".into(),
-    })
+impl Sampled {
+    /// Number of frames F.
+    pub fn n_frames(&self) -> usize {
+        self.times.len()
+    }
+
+    /// Axis-angle vector (log map, angle in [0, π]) of `joint` at `frame`.
+    /// Panics if either index is out of range.
+    pub fn axis_angle(&self, frame: usize, joint: usize) -> [f64; 3] {
+        assert!(joint < self.n_joints, "joint {joint} of {}", self.n_joints);
+        let v = self.rotations[frame * self.n_joints + joint].scaled_axis();
+        [v.x, v.y, v.z]
+    }
 }
 
-/// Select frames and resample `clip` to `fps` (None: keep the source rate).
+/// Read a motion clip (`.npz` or `.smpl`, both npz archives).
+pub fn read_clip(path: &Path) -> Result<Clip> {
+    Clip::from_arrays(&crate::model::npy::read_npz(path)?)
+}
+
+/// Resample `clip` to `fps` (None: keep the source frames, no
+/// interpolation), then keep the output frames `range` selects.
 pub fn sample(clip: &Clip, range: FrameRange, fps: Option<f64>) -> Result<Sampled> {
-    let _ = (range, fps);
-    Err(Error::Unsupported {
-        path: clip.source.clone(),
-        detail: "resampling is not implemented yet".into(),
-    })
+    resample::sample(clip, range, fps)
 }
