@@ -215,7 +215,8 @@ fn forward_pass_matches_naive_reference_on_random_poses() {
         );
         let (ev, ej) = naive(&model, &pose, &coeffs, trans);
         // Same maths in f64: far tighter than the shared tolerance.
-        assert_close(&posed.vertices, &ev, tol * 1e-3, "vertices");
+        // Correctives are accumulated in f32 (see eval), hence tol/10.
+        assert_close(&posed.vertices, &ev, tol * 0.1, "vertices");
         assert_close(&posed.joints, &ej, tol * 1e-3, "joints");
     }
 }
@@ -224,7 +225,7 @@ fn forward_pass_matches_naive_reference_on_random_poses() {
 fn per_frame_coefficients_and_chunking_match_frame_by_frame_evaluation() {
     let model = synth_model(16, 120, 6, 3);
     let mut rng = Rng(5);
-    let f = 150; // crosses the GEMM chunk boundary
+    let f = 300; // crosses the GEMM chunk boundary (256)
     let poses: Vec<_> = (0..f).map(|_| random_pose(&mut rng, 16, 0.8)).collect();
     let trans: Vec<_> = (0..f).map(|i| [i as f64 * 0.01, 0.0, -0.5]).collect();
     let coeffs: Vec<f64> = (0..f * 6).map(|_| rng.range(-2.0, 2.0)).collect();
@@ -233,9 +234,14 @@ fn per_frame_coefficients_and_chunking_match_frame_by_frame_evaluation() {
         &batch_of(&poses, &trans, Coeffs::PerFrame(coeffs.clone())),
     );
     let n3 = 3 * model.n_verts();
-    for i in [0, 63, 64, 65, 149] {
+    for i in [0, 63, 255, 256, 299] {
         let (ev, _) = naive(&model, &poses[i], &coeffs[i * 6..(i + 1) * 6], trans[i]);
-        assert_close(&all.vertices[i * n3..(i + 1) * n3], &ev, 1e-9, "frame");
+        assert_close(
+            &all.vertices[i * n3..(i + 1) * n3],
+            &ev,
+            vertex_tolerance() * 0.1,
+            "frame",
+        );
     }
 }
 

@@ -124,6 +124,33 @@ pub fn gemm(m: usize, k: usize, n: usize, a: &[f64], b: &[f64], beta: f64, c: &m
     }
 }
 
+/// Single-precision [`gemm`] with `beta = 0`: `C = A·B`.
+pub fn sgemm(m: usize, k: usize, n: usize, a: &[f32], b: &[f32], c: &mut [f32]) {
+    assert!(a.len() >= m * k && b.len() >= k * n && c.len() >= m * n);
+    if m == 0 || n == 0 {
+        return;
+    }
+    // SAFETY: as in `gemm`: sizes asserted, dense row-major strides.
+    unsafe {
+        matrixmultiply::sgemm(
+            m,
+            k,
+            n,
+            1.0,
+            a.as_ptr(),
+            k as isize,
+            1,
+            b.as_ptr(),
+            n as isize,
+            1,
+            0.0,
+            c.as_mut_ptr(),
+            n as isize,
+            1,
+        );
+    }
+}
+
 /// Joints J = 𝒥 · v, with `verts` (V, 3) in model space; returns (K, 3).
 pub fn regress_joints(regressor: &SparseRows, verts: &[f64]) -> Vec<Vector3<f64>> {
     (0..regressor.rows)
@@ -173,27 +200,60 @@ pub fn kinematic_chain(
     (global, skinning)
 }
 
-/// Linear blend skinning: `out_v = Σ_k W[v,k]·A_k·posed_v + trans`, with
-/// `posed` (V, 3) the rest-space vertices after blend shapes and `out`
-/// (V, 3) in posed model space.
+/// Linear blend skinning: `out_v = Σ_k W[v,k]·A_k·(shaped_v + corr_v) +
+/// trans`, with `shaped` (V, 3) the shaped rest vertices, `corr` (V, 3) the
+/// pose-corrective offsets (empty: none), both in rest model space, and
+/// `out` (V, 3) in posed model space.
 pub fn skin_lbs(
     weights: &SparseRows,
     skinning: &[Rigid],
-    posed: &[f64],
+    shaped: &[f64],
+    corr: &[f32],
     trans: [f64; 3],
     out: &mut [f64],
 ) {
+    // Flat 3×4 rows keep the per-vertex blend in registers.
+    let flat: Vec<[f64; 12]> = skinning
+        .iter()
+        .map(|a| {
+            let (r, t) = (&a.rot, &a.trans);
+            [
+                r[(0, 0)],
+                r[(0, 1)],
+                r[(0, 2)],
+                t.x,
+                r[(1, 0)],
+                r[(1, 1)],
+                r[(1, 2)],
+                t.y,
+                r[(2, 0)],
+                r[(2, 1)],
+                r[(2, 2)],
+                t.z,
+            ]
+        })
+        .collect();
     for v in 0..weights.rows {
-        let p = Vector3::new(posed[3 * v], posed[3 * v + 1], posed[3 * v + 2]);
-        let mut rot = Matrix3::zeros();
-        let mut t = Vector3::zeros();
-        for (k, w) in weights.row(v) {
-            rot += skinning[k].rot * w;
-            t += skinning[k].trans * w;
+        let mut p = [shaped[3 * v], shaped[3 * v + 1], shaped[3 * v + 2]];
+        if !corr.is_empty() {
+            for c in 0..3 {
+                p[c] += corr[3 * v + c] as f64;
+            }
         }
-        let q = rot * p + t;
-        out[3 * v] = q.x + trans[0];
-        out[3 * v + 1] = q.y + trans[1];
-        out[3 * v + 2] = q.z + trans[2];
+        let mut m = [0.0f64; 12];
+        let (a, b) = (weights.indptr[v], weights.indptr[v + 1]);
+        for (&k, &w) in weights.indices[a..b].iter().zip(&weights.values[a..b]) {
+            let t = &flat[k as usize];
+            for e in 0..12 {
+                m[e] += w * t[e];
+            }
+        }
+        for r in 0..3 {
+            out[3 * v + r] = m[4 * r] * p[0]
+                + m[4 * r + 1] * p[1]
+                + m[4 * r + 2] * p[2]
+                + m[4 * r + 3]
+                + trans[r];
+        }
     }
 }

@@ -48,8 +48,8 @@ pub struct Posed {
 }
 
 /// Frames per GEMM: bounds the temporaries to a few tens of MB while
-/// keeping the products large enough to run at full speed.
-const CHUNK: usize = 64;
+/// packing the corrective basis only once per 256 frames.
+const CHUNK: usize = 256;
 
 /// Evaluate `batch` on `model`. The batch must match the model (K
 /// rotations per frame, S coefficients); callers build it with
@@ -84,39 +84,39 @@ pub fn evaluate(model: &BodyModel, batch: &Batch) -> Posed {
     let n3 = 3 * v;
     for c0 in (0..f).step_by(CHUNK) {
         let n = CHUNK.min(f - c0);
-        // v_shaped for every frame of the chunk, (n, 3V).
-        let mut posed = vec![0.0; n * n3];
-        let mut chunk_joints: Vec<Vec<Vector3<f64>>> = Vec::with_capacity(n);
-        match (&constant, &batch.coeffs) {
-            (Some((shaped, j)), _) => {
-                for row in posed.chunks_exact_mut(n3) {
-                    row.copy_from_slice(shaped);
+        // Shaped rest vertices and joints of each frame of the chunk; one
+        // shared row when the coefficients are constant.
+        let (shaped, chunk_joints, shared): (Vec<f64>, Vec<Vec<Vector3<f64>>>, bool) =
+            match (&constant, &batch.coeffs) {
+                (Some((shaped, j)), _) => (shaped.clone(), vec![j.clone()], true),
+                (None, Coeffs::PerFrame(c)) => {
+                    let mut rows = Vec::with_capacity(n * n3);
+                    for _ in 0..n {
+                        rows.extend_from_slice(&model.v_template);
+                    }
+                    if s > 0 {
+                        let cs = &c[c0 * s..(c0 + n) * s];
+                        kernels::gemm(n, s, n3, cs, &model.shapedirs, 1.0, &mut rows);
+                    }
+                    let j = rows
+                        .par_chunks_exact(n3)
+                        .map(|row| kernels::regress_joints(&model.joint_regressor, row))
+                        .collect();
+                    (rows, j, false)
                 }
-                chunk_joints.resize(n, j.clone());
-            }
-            (None, Coeffs::PerFrame(c)) => {
-                for row in posed.chunks_exact_mut(n3) {
-                    row.copy_from_slice(&model.v_template);
-                }
-                if s > 0 {
-                    let cs = &c[c0 * s..(c0 + n) * s];
-                    kernels::gemm(n, s, n3, cs, &model.shapedirs, 1.0, &mut posed);
-                }
-                chunk_joints = posed
-                    .par_chunks_exact(n3)
-                    .map(|row| kernels::regress_joints(&model.joint_regressor, row))
-                    .collect();
-            }
-            (None, Coeffs::Constant(_)) => unreachable!("constant coefficients handled above"),
-        }
+                (None, Coeffs::Constant(_)) => unreachable!("constant coefficients handled above"),
+            };
         let rots = &batch.rotations[c0 * k..(c0 + n) * k];
-        // Pose correctives: features (n, P) times basis (P, 3V), added in place.
+        // Pose correctives: features (n, P) times basis (P, 3V), one GEMM.
+        let mut corr = Vec::new();
         if p > 0 {
             let mut feats = vec![0.0; n * p];
             for (i, fr) in feats.chunks_exact_mut(p).enumerate() {
                 kernels::pose_features(&rots[i * k..(i + 1) * k], fr);
             }
-            kernels::gemm(n, p, n3, &feats, &model.posedirs, 1.0, &mut posed);
+            let feats: Vec<f32> = feats.iter().map(|&x| x as f32).collect();
+            corr = vec![0.0f32; n * n3];
+            kernels::sgemm(n, p, n3, &feats, model.posedirs_f32(), &mut corr);
         }
         // Chain and skinning per frame, in parallel.
         let out_v = &mut vertices[c0 * n3..(c0 + n) * n3];
@@ -126,17 +126,23 @@ pub fn evaluate(model: &BodyModel, batch: &Batch) -> Posed {
             .zip(out_j.par_chunks_exact_mut(3 * k))
             .enumerate()
             .for_each(|(i, (ov, oj))| {
-                let fr = c0 + i;
+                let row = if shared { 0 } else { i };
                 let (global, skinning) = kernels::kinematic_chain(
                     &model.parents,
                     &rots[i * k..(i + 1) * k],
-                    &chunk_joints[i],
+                    &chunk_joints[row],
                 );
-                let t = batch.trans[fr];
+                let t = batch.trans[c0 + i];
+                let corr_i = if corr.is_empty() {
+                    &[][..]
+                } else {
+                    &corr[i * n3..(i + 1) * n3]
+                };
                 kernels::skin_lbs(
                     &model.weights,
                     &skinning,
-                    &posed[i * n3..(i + 1) * n3],
+                    &shaped[row * n3..(row + 1) * n3],
+                    corr_i,
                     t,
                     ov,
                 );

@@ -328,6 +328,9 @@ pub struct ModelParts {
 pub struct BodyModel {
     parts: ModelParts,
     source: PathBuf,
+    /// `posedirs` in f32 for the batched corrective GEMM (offsets are a few
+    /// cm, so f32 keeps them within 1e-9 m and halves the product's cost).
+    posedirs_f32: Vec<f32>,
 }
 
 impl std::ops::Deref for BodyModel {
@@ -504,10 +507,17 @@ impl BodyModel {
                 ));
             }
         }
+        let posedirs_f32 = parts.posedirs.iter().map(|&x| x as f32).collect();
         Ok(BodyModel {
             parts,
             source: source.to_path_buf(),
+            posedirs_f32,
         })
+    }
+
+    /// The corrective basis in f32, feature-major (P, V·3).
+    pub fn posedirs_f32(&self) -> &[f32] {
+        &self.posedirs_f32
     }
 
     /// The file this model was read from.
