@@ -27,7 +27,7 @@ pub fn load_model(path: Option<&Path>, dmpl: Option<&Path>) -> Result<BodyModel>
     if !path.exists() {
         return Err(Error::io(
             &path,
-            std::io::Error::new(std::io::ErrorKind::NotFound, "model file not found"),
+            std::io::Error::new(std::io::ErrorKind::NotFound, "no such model file"),
         ));
     }
     let m = model::load(&path)?;
