@@ -278,3 +278,100 @@ fn write_folder<'a>(
         .map(|i| dir.join(format!("frame_{i:05}.obj")))
         .collect())
 }
+
+/// Settings of `bodyport export`.
+#[derive(Debug, Clone, Default)]
+pub struct ExportSettings {
+    /// Model, DMPL, shape, pose and clip inputs, as for `pose` (its
+    /// `output`, `joints` and `fps` are unused; `frames` picks nothing).
+    pub input: PoseSettings,
+    /// The frame of the pose file or clip to pose the avatar in.
+    pub frame: Option<usize>,
+    /// Avatar options (bind coefficients are filled in from the input).
+    pub avatar: crate::rig::AvatarOptions,
+    /// Output `.glb` or `.gltf`.
+    pub output: PathBuf,
+}
+
+/// What `bodyport export` did.
+#[derive(Debug, Clone)]
+pub struct ExportReport {
+    /// The glTF writer's report.
+    pub gltf: crate::export::gltf::GltfReport,
+    /// Largest weight fraction removed from one vertex by `--max-influences`.
+    pub max_dropped_weight: f64,
+    /// Influences the model has at most.
+    pub model_max_influences: usize,
+    /// Seconds spent building and writing (excluding loading the model).
+    pub seconds: f64,
+    /// Warnings.
+    pub warnings: Vec<String>,
+}
+
+/// `bodyport export`.
+pub fn export(s: &ExportSettings) -> Result<ExportReport> {
+    let model = load_model(s.input.model.as_deref(), s.input.dmpl.as_deref())?;
+    let t0 = std::time::Instant::now();
+    let i = &s.input;
+    let mut input = PoseInput {
+        betas: i.betas.clone(),
+        expression: i.expression.clone(),
+        dmpl: i.dmpl_coeffs.clone(),
+        trans: i.trans,
+        hand_mean: i.hand_mean,
+        ..Default::default()
+    };
+    let mut warnings = Vec::new();
+    if let Some(p) = &i.pose {
+        let a = model::npy::read_npy(p)?;
+        let data = match a.data {
+            model::ArrayData::Float(v) => v,
+            model::ArrayData::Int(v) => v.into_iter().map(|x| x as f64).collect(),
+            model::ArrayData::Text(_) => return Err(Error::bad(p, "pose", "a float array", "a text array")),
+        };
+        let pa = PoseArray::from_array(p, &a.shape, data)?;
+        let f = s.frame.unwrap_or(0);
+        if f >= pa.n_frames {
+            return Err(Error::Usage(format!(
+                "--frame {f}: {} has {} frame(s)",
+                p.display(),
+                pa.n_frames
+            )));
+        }
+        input.pose = Some(select_pose_frames(pa, FrameRange { start: Some(f), end: Some(f + 1), step: None })?);
+    } else if let Some(m) = &i.motion {
+        let clip = motion::read_clip(m)?;
+        let f = s.frame.unwrap_or(0);
+        let sampled = motion::sample(&clip, FrameRange { start: Some(f), end: Some(f + 1), step: None }, i.fps)?;
+        warnings.extend(sampled.warnings.iter().cloned());
+        input.motion = Some(sampled);
+    } else if s.frame.is_some() {
+        return Err(Error::Usage("--frame needs --pose or --motion".into()));
+    }
+    let posed = input.pose.is_some() || input.motion.is_some() || input.trans.is_some() || input.dmpl.is_some();
+    let prepared = prepare(&model, &input)?;
+    warnings.extend(prepared.warnings);
+    let b = &prepared.batch;
+    let sdim = model.n_shape_total();
+    let coeffs: Vec<f64> = match &b.coeffs {
+        crate::eval::Coeffs::Constant(c) => c.clone(),
+        crate::eval::Coeffs::PerFrame(c) => c[..sdim].to_vec(),
+    };
+    let mut bind = coeffs.clone();
+    if let Some(r) = model.range(model::ShapeKind::Dmpl) {
+        bind[r.start..r.start + r.len].iter_mut().for_each(|x| *x = 0.0);
+    }
+    let mut opts = s.avatar.clone();
+    opts.bind_coeffs = bind;
+    let k = model.n_joints();
+    let pose = posed.then(|| (&b.rotations[..k], b.trans[0], coeffs.as_slice()));
+    let avatar = crate::rig::build_avatar(&model, &opts, pose)?;
+    let report = crate::export::gltf::write(&avatar, &s.output)?;
+    Ok(ExportReport {
+        gltf: report,
+        max_dropped_weight: avatar.skin.max_dropped_weight,
+        model_max_influences: avatar.skin.model_max_influences,
+        seconds: t0.elapsed().as_secs_f64(),
+        warnings,
+    })
+}

@@ -12,5 +12,6 @@ pub mod io;
 pub mod model;
 pub mod motion;
 pub mod pose;
+pub mod rig;
 
 pub use error::{Error, Result};

@@ -9,6 +9,7 @@ use clap::{Parser, Subcommand, ValueEnum};
 use bodyport::app;
 use bodyport::motion::FrameRange;
 use bodyport::pose::HandMean;
+use bodyport::rig::{Axes, AvatarOptions, CorrectiveSel, ShapeMorphs, Units, Up};
 
 #[derive(Parser)]
 #[command(
@@ -42,47 +43,13 @@ enum Command {
         json: bool,
     },
     /// Evaluate M(θ, β) and write the posed vertices.
-    #[command(
-        after_help = "Examples:\n  bodyport pose -o body.obj\n  bodyport pose SMPL_NEUTRAL.pkl --betas 2,0,-1 --pose pose.npy -o posed.npy --joints joints.npy\n  bodyport pose model.npz --dmpl dmpls.npz --motion walk.npz --fps 30 --frames 0:60 -o walk.npy\n\nOUT is .npy (float32, (frames, V, 3), metres, the model's axes), .obj or .ply (one frame),\nor a folder (one OBJ per frame). With --motion the clip's betas, DMPL coefficients and\ntranslation are used unless given here. Resampling (--fps) slerps rotations and\ninterpolates translation and coefficients linearly; correctives come from the\nresampled rotations."
-    )]
+    #[command(after_help = "Examples:\n  bodyport pose -o body.obj\n  bodyport pose SMPL_NEUTRAL.pkl --betas 2,0,-1 --pose pose.npy -o posed.npy --joints joints.npy\n  bodyport pose model.npz --dmpl dmpls.npz --motion walk.npz --fps 30 --frames 0:60 -o walk.npy\n\nOUT is .npy (float32, (frames, V, 3), metres, the model's axes), .obj or .ply (one frame),\nor a folder (one OBJ per frame). With --motion the clip's betas, DMPL coefficients and\ntranslation are used unless given here. Resampling (--fps) slerps rotations and\ninterpolates translation and coefficients linearly; correctives come from the\nresampled rotations.")]
     Pose {
-        /// Model file (.pkl or .npz); the bundled sample when omitted.
-        model: Option<PathBuf>,
-        /// Shape coefficients β, comma-separated (missing ones are 0).
-        #[arg(long, value_delimiter = ',', allow_negative_numbers = true)]
-        betas: Option<Vec<f64>>,
-        /// Expression coefficients ψ (SMPL-X).
-        #[arg(long, value_delimiter = ',', allow_negative_numbers = true)]
-        expression: Option<Vec<f64>>,
-        /// DMPL components (dmpls.npz with `eigvec`) to append to the model.
-        #[arg(long)]
-        dmpl: Option<PathBuf>,
-        /// DMPL coefficients (needs --dmpl).
-        #[arg(long, value_delimiter = ',', allow_negative_numbers = true)]
-        dmpl_coeffs: Option<Vec<f64>>,
-        /// Root translation X,Y,Z in metres.
-        #[arg(
-            long,
-            value_delimiter = ',',
-            allow_negative_numbers = true,
-            num_args = 1
-        )]
-        trans: Option<Vec<f64>>,
-        /// Axis-angle poses (.npy shaped (3K,), (F, 3K) or (F, K, 3)).
-        #[arg(long, conflicts_with = "motion")]
-        pose: Option<PathBuf>,
-        /// Motion clip (AMASS .npz or Meshcapade .smpl).
-        #[arg(long)]
-        motion: Option<PathBuf>,
+        #[command(flatten)]
+        input: InputArgs,
         /// Output frames A:B[:STEP] (after resampling).
         #[arg(long)]
         frames: Option<String>,
-        /// Output frame rate: resample the clip.
-        #[arg(long)]
-        fps: Option<f64>,
-        /// Add the model's mean hand pose (for smplx flat_hand_mean=False inputs).
-        #[arg(long, value_enum, default_value = "none")]
-        hand_mean: HandMeanArg,
         /// Output: .npy, .obj, .ply or a folder.
         #[arg(short, long)]
         output: PathBuf,
@@ -90,6 +57,118 @@ enum Command {
         #[arg(long)]
         joints: Option<PathBuf>,
     },
+    /// Write a rigged glTF 2.0 avatar: one node per joint, inverse binds from
+    /// the rest joints, skinning weights, and morph targets for the pose
+    /// correctives (driven by R − I of each joint), DMPL and optionally shape.
+    #[command(after_help = "Examples:\n  bodyport export -o avatar.glb\n  bodyport export SMPLX_NEUTRAL.npz --betas 1,0.5 --expression 0.3 -o smplx.glb\n  bodyport export model.npz --dmpl dmpls.npz --motion clip.npz --frame 120 -o posed.glb\n  bodyport export SMPL_NEUTRAL.pkl --max-influences 4 --up z --units cm -o engine.glb\n\nThe shape (betas, expression) is baked into the rest mesh and the skeleton (joints at J(β)).\nShape morph targets (--shape-morphs) cannot move joints: glTF has no way to, so a body\nreshaped with them keeps its joints at the baked J(β) (elbows drift by the joint offset\nthe component would cause). Axis and unit conversion is applied once, at the root node.\nThe corrective map is in mesh.extras.bodyport (see docs/GUIDE.md).")]
+    Export {
+        #[command(flatten)]
+        input: InputArgs,
+        /// Frame of --pose or --motion to pose the avatar in (after --fps resampling).
+        #[arg(long)]
+        frame: Option<usize>,
+        /// Shape components as morph targets: N, all or none.
+        #[arg(long, default_value = "none")]
+        shape_morphs: String,
+        /// Pose-corrective morph targets: all, none or JOINT,JOINT,...
+        #[arg(long, default_value = "all")]
+        correctives: String,
+        /// Influences per vertex: N or all (more than 4 add JOINTS_1/WEIGHTS_1).
+        #[arg(long, default_value = "all")]
+        max_influences: String,
+        /// Up axis of the file.
+        #[arg(long, value_enum, default_value = "y")]
+        up: UpArg,
+        /// Length unit of the file.
+        #[arg(long, value_enum, default_value = "m")]
+        units: UnitsArg,
+        /// Output .glb or .gltf.
+        #[arg(short, long)]
+        output: PathBuf,
+    },
+}
+
+/// Inputs shared by `pose` and `export`.
+#[derive(clap::Args)]
+struct InputArgs {
+    /// Model file (.pkl or .npz); the bundled sample when omitted.
+    model: Option<PathBuf>,
+    /// Shape coefficients β, comma-separated (missing ones are 0).
+    #[arg(long, value_delimiter = ',', allow_negative_numbers = true)]
+    betas: Option<Vec<f64>>,
+    /// Expression coefficients ψ (SMPL-X).
+    #[arg(long, value_delimiter = ',', allow_negative_numbers = true)]
+    expression: Option<Vec<f64>>,
+    /// DMPL components (dmpls.npz with `eigvec`) to append to the model.
+    #[arg(long)]
+    dmpl: Option<PathBuf>,
+    /// DMPL coefficients (needs --dmpl).
+    #[arg(long, value_delimiter = ',', allow_negative_numbers = true)]
+    dmpl_coeffs: Option<Vec<f64>>,
+    /// Root translation X,Y,Z in metres.
+    #[arg(long, value_delimiter = ',', allow_negative_numbers = true)]
+    trans: Option<Vec<f64>>,
+    /// Axis-angle poses (.npy shaped (3K,), (F, 3K) or (F, K, 3)).
+    #[arg(long, conflicts_with = "motion")]
+    pose: Option<PathBuf>,
+    /// Motion clip (AMASS .npz or Meshcapade .smpl).
+    #[arg(long)]
+    motion: Option<PathBuf>,
+    /// Output frame rate: resample the clip.
+    #[arg(long)]
+    fps: Option<f64>,
+    /// Add the model's mean hand pose (for smplx flat_hand_mean=False inputs).
+    #[arg(long, value_enum, default_value = "none")]
+    hand_mean: HandMeanArg,
+}
+
+impl InputArgs {
+    fn settings(self) -> Result<app::PoseSettings> {
+        let trans = match self.trans.as_deref() {
+            None => None,
+            Some([x, y, z]) => Some([*x, *y, *z]),
+            Some(t) => return Err(anyhow!("--trans takes X,Y,Z, got {} values", t.len())),
+        };
+        if let Some(f) = self.fps {
+            if !(f.is_finite() && f > 0.0) {
+                return Err(anyhow!("--fps must be a positive number, got {f}"));
+            }
+        }
+        Ok(app::PoseSettings {
+            model: self.model,
+            dmpl: self.dmpl,
+            betas: self.betas,
+            expression: self.expression,
+            dmpl_coeffs: self.dmpl_coeffs,
+            trans,
+            pose: self.pose,
+            motion: self.motion,
+            frames: None,
+            fps: self.fps,
+            hand_mean: match self.hand_mean {
+                HandMeanArg::None => HandMean::None,
+                HandMeanArg::Model => HandMean::Model,
+            },
+            output: PathBuf::new(),
+            joints: None,
+        })
+    }
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+enum UpArg {
+    /// Y up (glTF's convention).
+    Y,
+    /// Z up (Blender, Unreal, USD pipelines that expect it).
+    Z,
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+enum UnitsArg {
+    /// Metres.
+    M,
+    /// Centimetres (Unreal).
+    Cm,
 }
 
 #[derive(Clone, Copy, ValueEnum)]
@@ -111,53 +190,19 @@ fn run(cli: Cli) -> Result<()> {
             }
         }
         Command::Pose {
-            model,
-            betas,
-            expression,
-            dmpl,
-            dmpl_coeffs,
-            trans,
-            pose,
-            motion,
+            input,
             frames,
-            fps,
-            hand_mean,
             output,
             joints,
         } => {
-            let trans = match trans.as_deref() {
-                None => None,
-                Some([x, y, z]) => Some([*x, *y, *z]),
-                Some(t) => return Err(anyhow!("--trans takes X,Y,Z, got {} values", t.len())),
-            };
-            let frames = frames
+            let mut settings = input.settings()?;
+            settings.frames = frames
                 .as_deref()
                 .map(FrameRange::parse)
                 .transpose()
                 .context("--frames")?;
-            if let Some(f) = fps {
-                if !(f.is_finite() && f > 0.0) {
-                    return Err(anyhow!("--fps must be a positive number, got {f}"));
-                }
-            }
-            let settings = app::PoseSettings {
-                model,
-                dmpl,
-                betas,
-                expression,
-                dmpl_coeffs,
-                trans,
-                pose,
-                motion,
-                frames,
-                fps,
-                hand_mean: match hand_mean {
-                    HandMeanArg::None => HandMean::None,
-                    HandMeanArg::Model => HandMean::Model,
-                },
-                output,
-                joints,
-            };
+            settings.output = output;
+            settings.joints = joints;
             let report = app::pose(&settings)?;
             for w in &report.warnings {
                 eprintln!("warning: {w}");
@@ -171,6 +216,77 @@ fn run(cli: Cli) -> Result<()> {
                     .first()
                     .map(|p| p.display().to_string())
                     .unwrap_or_default()
+            );
+        }
+        Command::Export {
+            input,
+            frame,
+            shape_morphs,
+            correctives,
+            max_influences,
+            up,
+            units,
+            output,
+        } => {
+            let avatar = AvatarOptions {
+                shape_morphs: match shape_morphs.as_str() {
+                    "none" => ShapeMorphs::None,
+                    "all" => ShapeMorphs::All,
+                    n => ShapeMorphs::First(
+                        n.parse()
+                            .map_err(|_| anyhow!("--shape-morphs takes N, all or none, got {n:?}"))?,
+                    ),
+                },
+                correctives: match correctives.as_str() {
+                    "all" => CorrectiveSel::All,
+                    "none" => CorrectiveSel::None,
+                    list => CorrectiveSel::Joints(list.split(',').map(|s| s.trim().to_string()).collect()),
+                },
+                max_influences: match max_influences.as_str() {
+                    "all" => None,
+                    n => Some(
+                        n.parse()
+                            .map_err(|_| anyhow!("--max-influences takes N or all, got {n:?}"))?,
+                    ),
+                },
+                axes: Axes {
+                    up: match up {
+                        UpArg::Y => Up::Y,
+                        UpArg::Z => Up::Z,
+                    },
+                    units: match units {
+                        UnitsArg::M => Units::Metres,
+                        UnitsArg::Cm => Units::Centimetres,
+                    },
+                },
+                ..Default::default()
+            };
+            let settings = app::ExportSettings {
+                input: input.settings()?,
+                frame,
+                avatar,
+                output: output.clone(),
+            };
+            let r = app::export(&settings)?;
+            for w in &r.warnings {
+                eprintln!("warning: {w}");
+            }
+            if r.max_dropped_weight > 0.0 {
+                eprintln!(
+                    "note: --max-influences {} of the model's {}: up to {:.4}% of a vertex's weight was dropped and the rest renormalised",
+                    r.gltf.influences,
+                    r.model_max_influences,
+                    100.0 * r.max_dropped_weight
+                );
+            }
+            eprintln!(
+                "wrote {} ({} bytes, {} morph targets of which {} sparse, {} influences) in {:.1} ms",
+                output.display(),
+                r.gltf.bytes,
+                r.gltf.morph_targets,
+                r.gltf.sparse_targets,
+                r.gltf.influences,
+                r.seconds * 1e3
             );
         }
     }

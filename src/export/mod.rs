@@ -1,4 +1,5 @@
 //! Stage 4, write. Each writer reads evaluated or assembled data and never
 //! reaches back into readers.
 
+pub mod gltf;
 pub mod mesh;

@@ -1,0 +1,421 @@
+//! glTF 2.0 writer: reads only the [`Avatar`] and builds the document
+//! through `gltf_json::Root::push` (typed indices, no hand-computed
+//! accessor numbers).
+//!
+//! Layout: a root node `bodyport_root` carries the axis/unit conversion;
+//! below it, one node per joint (rest translation J_k − J_parent, identity
+//! rest rotation); the skinned mesh node sits at the scene root with an
+//! identity transform. Inverse binds are Translate(−J_k). Morph targets
+//! and the map that drives them are named in `mesh.extras`.
+
+mod buffer;
+
+use std::borrow::Cow;
+use std::path::Path;
+
+use gltf_json::accessor::{sparse, IndexComponentType, Type};
+use gltf_json::buffer::Target;
+use gltf_json::mesh::{Mode, MorphTarget, Primitive, Semantic};
+use gltf_json::scene::UnitQuaternion as GQuat;
+use gltf_json::validation::{Checked, USize64};
+use gltf_json::{Index, Node, Root};
+use serde_json::json;
+
+use crate::error::{Error, Result};
+use crate::io::write_atomic;
+use crate::rig::{Avatar, FrameState, MorphKind, Units, Up};
+use buffer::{accessor, bounds3, flat3, Bin, Elem};
+
+/// Container of the written file.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Container {
+    /// Binary `.glb`.
+    Glb,
+    /// JSON `.gltf` with the buffer embedded as a data URI.
+    Gltf,
+}
+
+/// What the writer produced.
+#[derive(Debug, Clone)]
+pub struct GltfReport {
+    /// File size in bytes.
+    pub bytes: usize,
+    /// Morph targets written.
+    pub morph_targets: usize,
+    /// Morph targets stored as sparse accessors.
+    pub sparse_targets: usize,
+    /// Influences per vertex written.
+    pub influences: usize,
+}
+
+/// Build the document and its binary buffer.
+pub fn build(avatar: &Avatar) -> Result<(Root, Vec<u8>, GltfReport)> {
+    let mut root = Root {
+        asset: gltf_json::Asset {
+            generator: Some(format!("bodyport {}", env!("CARGO_PKG_VERSION"))),
+            version: "2.0".into(),
+            ..Default::default()
+        },
+        ..Default::default()
+    };
+    let mut bin = Bin::default();
+    let mesh = &avatar.mesh;
+    let nv = mesh.positions.len();
+
+    // Vertex attributes.
+    let mut attributes = std::collections::BTreeMap::new();
+    let pos_view = bin.view_of(&mut root, &flat3(&mesh.positions), Some(Target::ArrayBuffer));
+    let pos = accessor(&mut root, Some(pos_view), nv, Elem::F32, Type::Vec3, Some(bounds3(&mesh.positions)));
+    attributes.insert(Checked::Valid(Semantic::Positions), root.push(pos));
+    let nrm_view = bin.view_of(&mut root, &flat3(&mesh.normals), Some(Target::ArrayBuffer));
+    let nrm = accessor(&mut root, Some(nrm_view), nv, Elem::F32, Type::Vec3, None);
+    attributes.insert(Checked::Valid(Semantic::Normals), root.push(nrm));
+    if let Some(uv) = &mesh.uvs {
+        let flat: Vec<f32> = uv.iter().flatten().copied().collect();
+        let view = bin.view_of(&mut root, &flat, Some(Target::ArrayBuffer));
+        let acc = accessor(&mut root, Some(view), nv, Elem::F32, Type::Vec2, None);
+        attributes.insert(Checked::Valid(Semantic::TexCoords(0)), root.push(acc));
+    }
+
+    // Skinning weights, in sets of four.
+    let skin = &avatar.skin;
+    let n = skin.influences;
+    let sets = n.div_ceil(4);
+    let k = avatar.skeleton.names.len();
+    for set in 0..sets {
+        let mut joints16 = Vec::with_capacity(nv * 4);
+        let mut weights = Vec::with_capacity(nv * 4);
+        for v in 0..nv {
+            for slot in 4 * set..4 * set + 4 {
+                if slot < n {
+                    joints16.push(skin.joints[v * n + slot]);
+                    weights.push(skin.weights[v * n + slot]);
+                } else {
+                    joints16.push(0);
+                    weights.push(0.0);
+                }
+            }
+        }
+        let (jview, elem) = if k <= 256 {
+            let j8: Vec<u8> = joints16.iter().map(|&j| j as u8).collect();
+            (bin.view_of(&mut root, &j8, Some(Target::ArrayBuffer)), Elem::U8)
+        } else {
+            (bin.view_of(&mut root, &joints16, Some(Target::ArrayBuffer)), Elem::U16)
+        };
+        let jacc = accessor(&mut root, Some(jview), nv, elem, Type::Vec4, None);
+        attributes.insert(Checked::Valid(Semantic::Joints(set as u32)), root.push(jacc));
+        let wview = bin.view_of(&mut root, &weights, Some(Target::ArrayBuffer));
+        let wacc = accessor(&mut root, Some(wview), nv, Elem::F32, Type::Vec4, None);
+        attributes.insert(Checked::Valid(Semantic::Weights(set as u32)), root.push(wacc));
+    }
+
+    // Indices: u16 when every index fits below the primitive-restart value.
+    let indices = if nv < 65535 {
+        let i16: Vec<u16> = mesh.indices.iter().map(|&i| i as u16).collect();
+        let view = bin.view_of(&mut root, &i16, Some(Target::ElementArrayBuffer));
+        accessor(&mut root, Some(view), i16.len(), Elem::U16, Type::Scalar, None)
+    } else {
+        let view = bin.view_of(&mut root, &mesh.indices, Some(Target::ElementArrayBuffer));
+        accessor(&mut root, Some(view), mesh.indices.len(), Elem::U32, Type::Scalar, None)
+    };
+    let indices = root.push(indices);
+
+    // Morph targets: sparse where that is smaller.
+    let mut targets = Vec::with_capacity(avatar.morphs.len());
+    let mut sparse_targets = 0;
+    for m in &avatar.morphs {
+        let nz: Vec<u32> = m
+            .offsets
+            .iter()
+            .enumerate()
+            .filter(|(_, o)| o.iter().any(|&x| x != 0.0))
+            .map(|(i, _)| i as u32)
+            .collect();
+        let idx_size = if nv <= 65536 { 2 } else { 4 };
+        let (lo, hi) = bounds3(&m.offsets);
+        let acc = if nz.len() * (12 + idx_size) < nv * 12 {
+            sparse_targets += 1;
+            // An all-zero target still needs one sparse entry (count ≥ 1).
+            let nz = if nz.is_empty() { vec![0] } else { nz };
+            let values: Vec<f32> = nz.iter().flat_map(|&i| m.offsets[i as usize]).collect();
+            let (iview, ielem) = if idx_size == 2 {
+                let i16: Vec<u16> = nz.iter().map(|&i| i as u16).collect();
+                (bin.view_of(&mut root, &i16, None), Elem::U16)
+            } else {
+                (bin.view_of(&mut root, &nz, None), Elem::U32)
+            };
+            let vview = bin.view_of(&mut root, &values, None);
+            let mut a = accessor(&mut root, None, nv, Elem::F32, Type::Vec3, Some((lo, hi)));
+            a.sparse = Some(sparse::Sparse {
+                count: USize64(nz.len() as u64),
+                indices: sparse::Indices {
+                    buffer_view: iview,
+                    byte_offset: USize64(0),
+                    component_type: Checked::Valid(IndexComponentType(match ielem {
+                        Elem::U16 => gltf_json::accessor::ComponentType::U16,
+                        _ => gltf_json::accessor::ComponentType::U32,
+                    })),
+                    extensions: None,
+                    extras: Default::default(),
+                },
+                values: sparse::Values {
+                    buffer_view: vview,
+                    byte_offset: USize64(0),
+                    extensions: None,
+                    extras: Default::default(),
+                },
+                extensions: None,
+                extras: Default::default(),
+            });
+            a
+        } else {
+            let view = bin.view_of(&mut root, &flat3(&m.offsets), Some(Target::ArrayBuffer));
+            accessor(&mut root, Some(view), nv, Elem::F32, Type::Vec3, Some((lo, hi)))
+        };
+        targets.push(MorphTarget {
+            positions: Some(root.push(acc)),
+            normals: None,
+            tangents: None,
+        });
+    }
+
+    // Joint nodes: node index of joint k is first_joint + k.
+    let root_index = root.push(Node {
+        name: Some("bodyport_root".into()),
+        ..empty_node()
+    });
+    let first_joint = root.nodes.len() as u32;
+    let state = avatar.pose.as_ref().unwrap_or(&avatar.rest);
+    for (j, name) in avatar.skeleton.names.iter().enumerate() {
+        let mut node = empty_node();
+        node.name = Some(name.clone());
+        set_trs(&mut node, state, j);
+        root.push(node);
+    }
+    for (j, p) in avatar.skeleton.parents.iter().enumerate() {
+        let child = Index::new(first_joint + j as u32);
+        let parent = match p {
+            Some(p) => first_joint + *p as u32,
+            None => root_index.value() as u32,
+        };
+        root.nodes[parent as usize]
+            .children
+            .get_or_insert_with(Vec::new)
+            .push(child);
+    }
+    let conv = &mut root.nodes[root_index.value()];
+    let q = avatar.axes.rotation();
+    if avatar.axes.up != Up::Y {
+        conv.rotation = Some(GQuat([q.i as f32, q.j as f32, q.k as f32, q.w as f32]));
+    }
+    if avatar.axes.units != Units::Metres {
+        let s = avatar.axes.scale() as f32;
+        conv.scale = Some([s, s, s]);
+    }
+
+    // Skin.
+    let ibm: Vec<f32> = avatar
+        .skeleton
+        .bind_joints
+        .iter()
+        .flat_map(|j| {
+            [
+                1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, -j.x as f32, -j.y as f32,
+                -j.z as f32, 1.0,
+            ]
+        })
+        .collect();
+    let ibm_view = bin.view_of(&mut root, &ibm, None);
+    let ibm_acc = accessor(&mut root, Some(ibm_view), k, Elem::F32, Type::Mat4, None);
+    let ibm_acc = root.push(ibm_acc);
+    let skin_index = root.push(gltf_json::Skin {
+        extensions: None,
+        extras: Default::default(),
+        inverse_bind_matrices: Some(ibm_acc),
+        joints: (0..k).map(|j| Index::new(first_joint + j as u32)).collect(),
+        name: Some("body_skin".into()),
+        skeleton: Some(Index::new(first_joint)),
+    });
+
+    // Mesh and its node.
+    let weights: Option<Vec<f32>> = if avatar.morphs.is_empty() {
+        None
+    } else {
+        Some(state.morph_weights.iter().map(|&w| w as f32).collect())
+    };
+    let extras = mesh_extras(avatar, first_joint)?;
+    let mesh_index = root.push(gltf_json::Mesh {
+        extensions: None,
+        extras: Some(extras),
+        name: Some("body".into()),
+        primitives: vec![Primitive {
+            attributes,
+            extensions: None,
+            extras: Default::default(),
+            indices: Some(indices),
+            material: None,
+            mode: Checked::Valid(Mode::Triangles),
+            targets: if targets.is_empty() { None } else { Some(targets) },
+        }],
+        weights: weights.clone(),
+    });
+    let mesh_node = root.push(Node {
+        name: Some("body".into()),
+        mesh: Some(mesh_index),
+        skin: Some(skin_index),
+        weights,
+        ..empty_node()
+    });
+    let scene = root.push(gltf_json::Scene {
+        extensions: None,
+        extras: Default::default(),
+        name: Some("bodyport".into()),
+        nodes: vec![root_index, mesh_node],
+    });
+    root.scene = Some(scene);
+    while bin.data.len() % 4 != 0 {
+        bin.data.push(0);
+    }
+    root.push(gltf_json::Buffer {
+        byte_length: USize64(bin.data.len() as u64),
+        name: None,
+        uri: None,
+        extensions: None,
+        extras: Default::default(),
+    });
+    let report = GltfReport {
+        bytes: 0,
+        morph_targets: avatar.morphs.len(),
+        sparse_targets,
+        influences: n,
+    };
+    Ok((root, bin.data, report))
+}
+
+fn empty_node() -> Node {
+    Node {
+        camera: None,
+        children: None,
+        extensions: None,
+        extras: Default::default(),
+        matrix: None,
+        mesh: None,
+        name: None,
+        rotation: None,
+        scale: None,
+        translation: None,
+        skin: None,
+        weights: None,
+    }
+}
+
+fn set_trs(node: &mut Node, state: &FrameState, j: usize) {
+    let p = &state.joints[j];
+    let t = p.translation;
+    node.translation = Some([t.x as f32, t.y as f32, t.z as f32]);
+    let q = p.rotation;
+    if q.angle() != 0.0 {
+        node.rotation = Some(GQuat([q.i as f32, q.j as f32, q.k as f32, q.w as f32]));
+    }
+}
+
+/// `mesh.extras`: target names and the machine-readable map (schema in docs/GUIDE.md).
+fn mesh_extras(avatar: &Avatar, first_joint: u32) -> Result<Box<serde_json::value::RawValue>> {
+    let names: Vec<&str> = avatar.morphs.iter().map(|m| m.name.as_str()).collect();
+    let mut correctives = Vec::new();
+    let (mut shape, mut dmpl, mut expression) = (Vec::new(), Vec::new(), Vec::new());
+    for (i, m) in avatar.morphs.iter().enumerate() {
+        match m.kind {
+            MorphKind::Corrective { joint, row, col } => {
+                correctives.push(json!({"target": i, "joint": joint, "row": row, "col": col}))
+            }
+            MorphKind::Shape { component } => shape.push(json!({"target": i, "component": component})),
+            MorphKind::Dmpl { component } => dmpl.push(json!({"target": i, "component": component})),
+            MorphKind::Expression { component } => {
+                expression.push(json!({"target": i, "component": component}))
+            }
+        }
+    }
+    let n_model = avatar.mesh.n_model_verts();
+    let extras = json!({
+        "targetNames": names,
+        "bodyport": {
+            "version": 1,
+            "family": avatar.family.name(),
+            "joints": avatar.skeleton.names,
+            "jointNodes": (0..avatar.skeleton.names.len()).map(|j| first_joint as usize + j).collect::<Vec<_>>(),
+            "parents": avatar.skeleton.parents.iter().map(|p| p.map_or(-1, |p| p as i64)).collect::<Vec<_>>(),
+            "betas": avatar.betas,
+            "expression": avatar.expression,
+            "up": avatar.axes.up,
+            "units": avatar.axes.units,
+            "correctives": {
+                "feature": "R - I of the joint's local rotation, row-major",
+                "targets": correctives,
+            },
+            "shape": {
+                "note": "shape targets do not move the joints",
+                "targets": shape,
+            },
+            "expression_targets": expression,
+            "dmpl": {"targets": dmpl},
+            "modelVertices": n_model,
+            "seamSources": avatar.mesh.source[n_model..],
+        }
+    });
+    serde_json::value::RawValue::from_string(extras.to_string())
+        .map_err(|e| Error::Usage(format!("internal: extras did not serialise: {e}")))
+}
+
+/// Serialise to `.glb` or `.gltf` bytes.
+pub fn to_bytes(avatar: &Avatar, container: Container) -> Result<(Vec<u8>, GltfReport)> {
+    let (mut root, bin, mut report) = build(avatar)?;
+    let ser = |e: gltf_json::Error| Error::Usage(format!("internal: glTF JSON did not serialise: {e}"));
+    let bytes = match container {
+        Container::Glb => {
+            let json = root.to_vec().map_err(ser)?;
+            let glb = gltf::binary::Glb {
+                header: gltf::binary::Header {
+                    magic: *b"glTF",
+                    version: 2,
+                    length: 0, // computed by to_vec
+                },
+                json: Cow::Owned(json),
+                bin: Some(Cow::Owned(bin)),
+            };
+            glb.to_vec()
+                .map_err(|e| Error::Usage(format!("internal: GLB did not serialise: {e}")))?
+        }
+        Container::Gltf => {
+            use base64::Engine as _;
+            let uri = format!(
+                "data:application/octet-stream;base64,{}",
+                base64::engine::general_purpose::STANDARD.encode(&bin)
+            );
+            root.buffers[0].uri = Some(uri);
+            root.to_vec_pretty().map_err(ser)?
+        }
+    };
+    report.bytes = bytes.len();
+    Ok((bytes, report))
+}
+
+/// Write `avatar` to `path` (`.glb` or `.gltf`), atomically.
+pub fn write(avatar: &Avatar, path: &Path) -> Result<GltfReport> {
+    let container = match crate::model::extension(path).as_str() {
+        "glb" => Container::Glb,
+        "gltf" => Container::Gltf,
+        e => {
+            return Err(Error::Usage(format!(
+                "{}: glTF output must end in .glb or .gltf, not '.{e}'",
+                path.display()
+            )))
+        }
+    };
+    let (bytes, report) = to_bytes(avatar, container)?;
+    write_atomic(path, |w| {
+        use std::io::Write;
+        w.write_all(&bytes).map_err(|e| Error::io(path, e))
+    })?;
+    Ok(report)
+}

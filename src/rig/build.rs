@@ -1,0 +1,469 @@
+//! Building the [`Avatar`] from a [`BodyModel`], and the rig state of any
+//! frame (joint node transforms and morph weights) that reproduces the
+//! forward pass exactly.
+
+use std::collections::HashMap;
+
+use nalgebra::{Matrix3, Rotation3, UnitQuaternion, Vector3};
+
+use super::{Avatar, AvatarMesh, Axes, FrameState, JointPose, Morph, MorphKind, Skeleton, Skin};
+use crate::error::{Error, Result};
+use crate::eval::kernels;
+use crate::model::{BodyModel, ShapeKind, Uvs};
+
+/// Which shape components become morph targets.
+#[derive(Debug, Clone, PartialEq, Eq, Default)]
+pub enum ShapeMorphs {
+    /// None (the shape is baked).
+    #[default]
+    None,
+    /// The first n.
+    First(usize),
+    /// All of them.
+    All,
+}
+
+/// Which joints' pose correctives become morph targets.
+#[derive(Debug, Clone, PartialEq, Eq, Default)]
+pub enum CorrectiveSel {
+    /// Every non-root joint.
+    #[default]
+    All,
+    /// None.
+    None,
+    /// These joints, by name.
+    Joints(Vec<String>),
+}
+
+/// How to build the avatar.
+#[derive(Debug, Clone, Default)]
+pub struct AvatarOptions {
+    /// Coefficients baked into the bind pose (length S; DMPL entries must be 0).
+    pub bind_coeffs: Vec<f64>,
+    /// Shape morph targets.
+    pub shape_morphs: ShapeMorphs,
+    /// Expression components as morph targets (for animated expression).
+    pub expression_morphs: bool,
+    /// Corrective morph targets.
+    pub correctives: CorrectiveSel,
+    /// Cap on influences per vertex (None: all the model has).
+    pub max_influences: Option<usize>,
+    /// Output axes.
+    pub axes: Axes,
+    /// Texture coordinates to use instead of the model's.
+    pub uvs: Option<Uvs>,
+}
+
+/// Build the avatar. `pose` is (local rotations, translation, coefficients)
+/// of one frame to pose it in.
+pub fn build_avatar(
+    model: &BodyModel,
+    opts: &AvatarOptions,
+    pose: Option<(&[Matrix3<f64>], [f64; 3], &[f64])>,
+) -> Result<Avatar> {
+    let v = model.n_verts();
+    let k = model.n_joints();
+    let s_total = model.n_shape_total();
+    if opts.bind_coeffs.len() != s_total {
+        return Err(Error::Usage(format!(
+            "bind coefficients: {} given for {s_total} shape-basis components",
+            opts.bind_coeffs.len()
+        )));
+    }
+    if let Some(r) = model.range(ShapeKind::Dmpl) {
+        if opts.bind_coeffs[r.start..r.start + r.len].iter().any(|&x| x != 0.0) {
+            return Err(Error::Usage("DMPL coefficients are morph weights, never baked into the bind pose".into()));
+        }
+    }
+    if k > u16::MAX as usize {
+        return Err(Error::Unsupported {
+            path: model.source().to_path_buf(),
+            detail: format!("{k} joints exceed the 65535 a glTF skin can index"),
+        });
+    }
+    let mut shaped = vec![0.0; 3 * v];
+    kernels::blend(&model.v_template, &model.shapedirs, &opts.bind_coeffs, &mut shaped);
+    let bind_joints = kernels::regress_joints(&model.joint_regressor, &shaped);
+
+    let uvs = opts.uvs.as_ref().or(model.uvs.as_ref());
+    let mesh = build_mesh(model, &shaped, uvs)?;
+    let skin = build_skin(model, &mesh.source, opts.max_influences)?;
+    let morphs = build_morphs(model, opts, &mesh.source)?;
+
+    let mut avatar = Avatar {
+        family: model.family,
+        betas: model
+            .range(ShapeKind::Shape)
+            .map_or(Vec::new(), |r| opts.bind_coeffs[r.start..r.start + r.len].to_vec()),
+        expression: model
+            .range(ShapeKind::Expression)
+            .map_or(Vec::new(), |r| opts.bind_coeffs[r.start..r.start + r.len].to_vec()),
+        axes: opts.axes,
+        mesh,
+        skeleton: Skeleton {
+            names: model.joint_names.clone(),
+            parents: model.parents.clone(),
+            bind_joints,
+        },
+        skin,
+        morphs,
+        rest: FrameState {
+            joints: Vec::new(),
+            morph_weights: Vec::new(),
+        },
+        pose: None,
+    };
+    let rig = RigFrames::new(model, &avatar, &opts.bind_coeffs);
+    let identity = vec![Matrix3::identity(); k];
+    avatar.rest = rig.state(&identity, [0.0; 3], &opts.bind_coeffs)?;
+    if let Some((rots, trans, coeffs)) = pose {
+        avatar.pose = Some(rig.state(rots, trans, coeffs)?);
+    }
+    Ok(avatar)
+}
+
+/// The rig state of one frame given its rotations, translation and
+/// coefficients (see [`RigFrames::state`]).
+pub fn frame_state(
+    model: &BodyModel,
+    avatar: &Avatar,
+    bind_coeffs: &[f64],
+    rots: &[Matrix3<f64>],
+    trans: [f64; 3],
+    coeffs: &[f64],
+) -> Result<FrameState> {
+    RigFrames::new(model, avatar, bind_coeffs).state(rots, trans, coeffs)
+}
+
+/// Precomputed data to turn frames into rig states.
+pub struct RigFrames<'a> {
+    model: &'a BodyModel,
+    kinds: Vec<MorphKind>,
+    bind_coeffs: Vec<f64>,
+    bind_joints: Vec<Vector3<f64>>,
+    /// Joint offsets per shape-basis component, (S, K).
+    joint_basis: Vec<Vec<Vector3<f64>>>,
+    /// Shape-basis components the morph targets carry (others must stay at the bind value).
+    carried: Vec<bool>,
+}
+
+impl<'a> RigFrames<'a> {
+    /// Prepare for `avatar`, built from `model` with `bind_coeffs`.
+    pub fn new(model: &'a BodyModel, avatar: &Avatar, bind_coeffs: &[f64]) -> RigFrames<'a> {
+        let v = model.n_verts();
+        let s = model.n_shape_total();
+        let joint_basis = (0..s)
+            .map(|c| kernels::regress_joints(&model.joint_regressor, &model.shapedirs[c * 3 * v..(c + 1) * 3 * v]))
+            .collect();
+        let mut carried = vec![false; s];
+        let kinds: Vec<MorphKind> = avatar.morphs.iter().map(|m| m.kind).collect();
+        for kind in &kinds {
+            if let Some(i) = coeff_index(model, kind) {
+                carried[i] = true;
+            }
+        }
+        RigFrames {
+            model,
+            kinds,
+            bind_coeffs: bind_coeffs.to_vec(),
+            bind_joints: avatar.skeleton.bind_joints.clone(),
+            joint_basis,
+            carried,
+        }
+    }
+
+    /// Joint node transforms and morph weights for one frame. Where the
+    /// frame's coefficients move the joints away from the bind joints, each
+    /// node carries the offset d_k = J_bind_k − J_k (FORMATS.md §2) so the
+    /// skinned vertices are exactly the forward pass.
+    pub fn state(&self, rots: &[Matrix3<f64>], trans: [f64; 3], coeffs: &[f64]) -> Result<FrameState> {
+        let k = self.model.n_joints();
+        for (i, (&c, &b)) in coeffs.iter().zip(&self.bind_coeffs).enumerate() {
+            if c != b && !self.carried[i] {
+                return Err(Error::Usage(format!(
+                    "shape-basis component {i} changes ({b} in the bind pose, {c} in the frame) but is not exported as a morph target"
+                )));
+            }
+        }
+        let mut joints = self.bind_joints.clone();
+        for (i, (&c, &b)) in coeffs.iter().zip(&self.bind_coeffs).enumerate() {
+            let d = c - b;
+            if d != 0.0 {
+                for (j, off) in joints.iter_mut().zip(&self.joint_basis[i]) {
+                    *j += off * d;
+                }
+            }
+        }
+        let d: Vec<Vector3<f64>> = self.bind_joints.iter().zip(&joints).map(|(b, j)| b - j).collect();
+        let t = Vector3::new(trans[0], trans[1], trans[2]);
+        let poses = (0..k)
+            .map(|j| {
+                let r = rots[j];
+                let translation = match self.model.parents[j] {
+                    None => joints[j] + t + r * d[j],
+                    Some(p) => joints[j] - joints[p] + r * d[j] - d[p],
+                };
+                JointPose {
+                    rotation: UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(r)),
+                    translation,
+                }
+            })
+            .collect();
+        let morph_weights = self
+            .kinds
+            .iter()
+            .map(|kind| match *kind {
+                MorphKind::Corrective { joint, row, col } => {
+                    rots[joint][(row, col)] - if row == col { 1.0 } else { 0.0 }
+                }
+                ref other => {
+                    let i = coeff_index(self.model, other).unwrap_or(0);
+                    coeffs[i] - self.bind_coeffs[i]
+                }
+            })
+            .collect();
+        Ok(FrameState {
+            joints: poses,
+            morph_weights,
+        })
+    }
+}
+
+/// Index into the coefficient vector that drives a non-corrective morph.
+fn coeff_index(model: &BodyModel, kind: &MorphKind) -> Option<usize> {
+    let at = |k: ShapeKind, c: usize| model.range(k).map(|r| r.start + c);
+    match *kind {
+        MorphKind::Shape { component } => at(ShapeKind::Shape, component),
+        MorphKind::Expression { component } => at(ShapeKind::Expression, component),
+        MorphKind::Dmpl { component } => at(ShapeKind::Dmpl, component),
+        MorphKind::Corrective { .. } => None,
+    }
+}
+
+/// Mesh with UV seams split: vertex v keeps slot v with the first UV it is
+/// seen with; other (v, uv) pairs get appended duplicates.
+fn build_mesh(model: &BodyModel, shaped: &[f64], uvs: Option<&Uvs>) -> Result<AvatarMesh> {
+    let v = model.n_verts();
+    let mut source: Vec<u32> = (0..v as u32).collect();
+    let mut indices = Vec::with_capacity(model.faces.len() * 3);
+    let mut uv_of: Vec<Option<u32>> = vec![None; v];
+    let mut dup: HashMap<(u32, u32), u32> = HashMap::new();
+    let mut vertex_uv: Vec<u32> = Vec::new();
+    if let Some(uv) = uvs {
+        if uv.ft.len() != model.faces.len() {
+            return Err(Error::Usage(format!(
+                "UVs have {} faces, the model {}",
+                uv.ft.len(),
+                model.faces.len()
+            )));
+        }
+        vertex_uv = vec![0; v];
+        for (f, t) in model.faces.iter().zip(&uv.ft) {
+            for c in 0..3 {
+                let (vi, ti) = (f[c], t[c]);
+                let slot = match uv_of[vi as usize] {
+                    None => {
+                        uv_of[vi as usize] = Some(ti);
+                        vertex_uv[vi as usize] = ti;
+                        vi
+                    }
+                    Some(t0) if t0 == ti => vi,
+                    Some(_) => *dup.entry((vi, ti)).or_insert_with(|| {
+                        source.push(vi);
+                        vertex_uv.push(ti);
+                        (source.len() - 1) as u32
+                    }),
+                };
+                indices.push(slot);
+            }
+        }
+    } else {
+        indices.extend(model.faces.iter().flatten());
+    }
+    let normals_model = smooth_normals(shaped, &model.faces);
+    let positions = source
+        .iter()
+        .map(|&s| {
+            let s = s as usize;
+            [shaped[3 * s] as f32, shaped[3 * s + 1] as f32, shaped[3 * s + 2] as f32]
+        })
+        .collect();
+    let normals = source.iter().map(|&s| normals_model[s as usize]).collect();
+    let uvs = uvs.map(|uv| {
+        vertex_uv
+            .iter()
+            .map(|&t| {
+                let p = uv.vt[t as usize];
+                // glTF puts the UV origin at the top left.
+                [p[0] as f32, (1.0 - p[1]) as f32]
+            })
+            .collect()
+    });
+    Ok(AvatarMesh {
+        positions,
+        normals,
+        uvs,
+        indices,
+        source,
+    })
+}
+
+/// Area-weighted vertex normals, unit length (normalised in f64).
+fn smooth_normals(pos: &[f64], faces: &[[u32; 3]]) -> Vec<[f32; 3]> {
+    let v = pos.len() / 3;
+    let p = |i: u32| Vector3::new(pos[3 * i as usize], pos[3 * i as usize + 1], pos[3 * i as usize + 2]);
+    let mut acc = vec![Vector3::<f64>::zeros(); v];
+    for f in faces {
+        let n = (p(f[1]) - p(f[0])).cross(&(p(f[2]) - p(f[0])));
+        for &i in f {
+            acc[i as usize] += n;
+        }
+    }
+    acc.iter()
+        .map(|n| {
+            let len = n.norm();
+            if len > 1e-20 {
+                let u = n / len;
+                [u.x as f32, u.y as f32, u.z as f32]
+            } else {
+                [0.0, 1.0, 0.0]
+            }
+        })
+        .collect()
+}
+
+/// Fixed-width influences, strongest first, truncated and renormalised so
+/// each row sums to 1 in the precision the validator checks.
+fn build_skin(model: &BodyModel, source: &[u32], cap: Option<usize>) -> Result<Skin> {
+    let v = model.n_verts();
+    let model_max = (0..v).map(|r| model.weights.row_len(r)).max().unwrap_or(1);
+    let n = match cap {
+        Some(0) => return Err(Error::Usage("--max-influences must be at least 1".into())),
+        Some(c) => c.min(model_max),
+        None => model_max,
+    };
+    let mut rows: Vec<(Vec<u16>, Vec<f32>)> = Vec::with_capacity(v);
+    let mut max_dropped = 0.0f64;
+    for r in 0..v {
+        let mut inf: Vec<(usize, f64)> = model.weights.row(r).filter(|&(_, w)| w > 0.0).collect();
+        inf.sort_by(|a, b| b.1.total_cmp(&a.1).then(a.0.cmp(&b.0)));
+        let total: f64 = inf.iter().map(|x| x.1).sum();
+        let kept: f64 = inf.iter().take(n).map(|x| x.1).sum();
+        max_dropped = max_dropped.max((total - kept) / total);
+        inf.truncate(n);
+        let mut joints = vec![0u16; n];
+        let mut weights = vec![0f32; n];
+        let mut rest = 0.0f64;
+        for (i, &(j, w)) in inf.iter().enumerate().skip(1) {
+            joints[i] = j as u16;
+            weights[i] = (w / kept) as f32;
+            rest += weights[i] as f64;
+        }
+        joints[0] = inf[0].0 as u16;
+        // The strongest weight absorbs the rounding, so the f32 sum is 1.
+        weights[0] = (1.0 - rest) as f32;
+        rows.push((joints, weights));
+    }
+    let mut joints = Vec::with_capacity(source.len() * n);
+    let mut weights = Vec::with_capacity(source.len() * n);
+    for &s in source {
+        let (j, w) = &rows[s as usize];
+        joints.extend_from_slice(j);
+        weights.extend_from_slice(w);
+    }
+    Ok(Skin {
+        influences: n,
+        joints,
+        weights,
+        max_dropped_weight: max_dropped,
+        model_max_influences: model_max,
+    })
+}
+
+fn build_morphs(model: &BodyModel, opts: &AvatarOptions, source: &[u32]) -> Result<Vec<Morph>> {
+    let v = model.n_verts();
+    let n3 = 3 * v;
+    let gather = |basis: &[f64], row: usize| -> Vec<[f32; 3]> {
+        let b = &basis[row * n3..(row + 1) * n3];
+        source
+            .iter()
+            .map(|&s| {
+                let s = s as usize;
+                [b[3 * s] as f32, b[3 * s + 1] as f32, b[3 * s + 2] as f32]
+            })
+            .collect()
+    };
+    let mut morphs = Vec::new();
+    if let Some(r) = model.range(ShapeKind::Shape) {
+        let n = match opts.shape_morphs {
+            ShapeMorphs::None => 0,
+            ShapeMorphs::All => r.len,
+            ShapeMorphs::First(n) if n <= r.len => n,
+            ShapeMorphs::First(n) => {
+                return Err(Error::Usage(format!(
+                    "--shape-morphs {n}: the model has {} shape components",
+                    r.len
+                )))
+            }
+        };
+        for c in 0..n {
+            morphs.push(Morph {
+                name: format!("shape_{c:03}"),
+                kind: MorphKind::Shape { component: c },
+                offsets: gather(&model.shapedirs, r.start + c),
+            });
+        }
+    } else if !matches!(opts.shape_morphs, ShapeMorphs::None) {
+        return Err(Error::Usage("--shape-morphs: the model has no shape components".into()));
+    }
+    if opts.expression_morphs {
+        if let Some(r) = model.range(ShapeKind::Expression) {
+            for c in 0..r.len {
+                morphs.push(Morph {
+                    name: format!("expression_{c:03}"),
+                    kind: MorphKind::Expression { component: c },
+                    offsets: gather(&model.shapedirs, r.start + c),
+                });
+            }
+        }
+    }
+    let k = model.n_joints();
+    let joints: Vec<usize> = match &opts.correctives {
+        CorrectiveSel::None => vec![],
+        CorrectiveSel::All => (1..k).collect(),
+        CorrectiveSel::Joints(names) => names
+            .iter()
+            .map(|n| match model.joint_names.iter().position(|m| m == n) {
+                Some(0) => Err(Error::Usage(format!("--correctives: '{n}' is the root joint, which has no correctives"))),
+                Some(j) => Ok(j),
+                None => Err(Error::Usage(format!(
+                    "--correctives: no joint named '{n}' (joints: {})",
+                    model.joint_names.join(", ")
+                ))),
+            })
+            .collect::<Result<_>>()?,
+    };
+    if model.n_pose_features() > 0 {
+        for j in joints {
+            for row in 0..3 {
+                for col in 0..3 {
+                    morphs.push(Morph {
+                        name: format!("{}_r{row}{col}", model.joint_names[j]),
+                        kind: MorphKind::Corrective { joint: j, row, col },
+                        offsets: gather(&model.posedirs, (j - 1) * 9 + 3 * row + col),
+                    });
+                }
+            }
+        }
+    }
+    if let Some(r) = model.range(ShapeKind::Dmpl) {
+        for c in 0..r.len {
+            morphs.push(Morph {
+                name: format!("dmpl_{c}"),
+                kind: MorphKind::Dmpl { component: c },
+                offsets: gather(&model.shapedirs, r.start + c),
+            });
+        }
+    }
+    Ok(morphs)
+}

@@ -1,0 +1,209 @@
+//! Stage 3, build: one intermediate [`Avatar`] (mesh, skeleton, skin,
+//! morph targets, poses) that every writer reads. Nothing here knows a
+//! file format.
+//!
+//! Spaces: the avatar is built in the model's own space (metres, Y-up).
+//! [`Axes`] describes the one conversion writers apply at a root node above
+//! the joint hierarchy, so joint rest rotations stay identity and the
+//! corrective features (R − I of each joint's local rotation) stay valid.
+
+mod build;
+
+use nalgebra::{UnitQuaternion, Vector3};
+use serde::Serialize;
+
+use crate::model::Family;
+
+pub use build::{build_avatar, frame_state, AvatarOptions, CorrectiveSel, ShapeMorphs};
+
+/// Up axis of the written file.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Up {
+    /// Y up (glTF's and the model's own).
+    #[default]
+    Y,
+    /// Z up: model (x, y, z) becomes (x, −z, y).
+    Z,
+}
+
+/// Length unit of the written file.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize)]
+pub enum Units {
+    /// Metres (the model's own).
+    #[default]
+    #[serde(rename = "m")]
+    Metres,
+    /// Centimetres (scale 100).
+    #[serde(rename = "cm")]
+    Centimetres,
+}
+
+/// The axis and unit conversion applied once, at the root.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize)]
+pub struct Axes {
+    /// Up axis.
+    pub up: Up,
+    /// Units.
+    pub units: Units,
+}
+
+impl Axes {
+    /// Rotation from model space to file space.
+    pub fn rotation(&self) -> UnitQuaternion<f64> {
+        match self.up {
+            Up::Y => UnitQuaternion::identity(),
+            // +90° about X takes +Y to +Z.
+            Up::Z => UnitQuaternion::from_axis_angle(&Vector3::x_axis(), std::f64::consts::FRAC_PI_2),
+        }
+    }
+
+    /// Uniform scale from model units (metres) to file units.
+    pub fn scale(&self) -> f64 {
+        match self.units {
+            Units::Metres => 1.0,
+            Units::Centimetres => 100.0,
+        }
+    }
+
+    /// True when no conversion is needed.
+    pub fn is_identity(&self) -> bool {
+        self.up == Up::Y && self.units == Units::Metres
+    }
+}
+
+/// What a morph target does.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum MorphKind {
+    /// Shape component `component` (weight = β offset from the baked shape).
+    Shape {
+        /// Index within the shape range.
+        component: usize,
+    },
+    /// Expression component (weight = ψ offset from the baked expression).
+    Expression {
+        /// Index within the expression range.
+        component: usize,
+    },
+    /// Pose corrective: weight = (R_joint − I)[row][col].
+    Corrective {
+        /// Joint index (≥ 1).
+        joint: usize,
+        /// Row of R − I.
+        row: usize,
+        /// Column of R − I.
+        col: usize,
+    },
+    /// DMPL component (weight = coefficient).
+    Dmpl {
+        /// Index within the DMPL range.
+        component: usize,
+    },
+}
+
+/// A morph target: per-vertex offsets in rest model space.
+#[derive(Debug, Clone)]
+pub struct Morph {
+    /// Target name.
+    pub name: String,
+    /// What drives it.
+    pub kind: MorphKind,
+    /// Offsets, one per avatar vertex.
+    pub offsets: Vec<[f32; 3]>,
+}
+
+/// The render mesh in the bind pose.
+#[derive(Debug, Clone)]
+pub struct AvatarMesh {
+    /// Bind-pose positions (shape baked in), model space.
+    pub positions: Vec<[f32; 3]>,
+    /// Smooth normals of the bind pose.
+    pub normals: Vec<[f32; 3]>,
+    /// Texture coordinates (glTF convention: v down), if any.
+    pub uvs: Option<Vec<[f32; 2]>>,
+    /// Triangles over avatar vertices.
+    pub indices: Vec<u32>,
+    /// Model vertex of each avatar vertex: the first V are the model's
+    /// vertices in order, UV-seam duplicates follow.
+    pub source: Vec<u32>,
+}
+
+impl AvatarMesh {
+    /// Number of model vertices (the rest are seam duplicates).
+    pub fn n_model_verts(&self) -> usize {
+        self.source
+            .iter()
+            .enumerate()
+            .take_while(|(i, &s)| *i == s as usize)
+            .count()
+    }
+}
+
+/// The joint hierarchy in the bind pose.
+#[derive(Debug, Clone)]
+pub struct Skeleton {
+    /// Joint names.
+    pub names: Vec<String>,
+    /// Parents (parents before children).
+    pub parents: Vec<Option<usize>>,
+    /// Bind joints J (model space); inverse bind of joint k is Translate(−J_k).
+    pub bind_joints: Vec<Vector3<f64>>,
+}
+
+/// Skinning weights, a fixed number of influences per vertex.
+#[derive(Debug, Clone)]
+pub struct Skin {
+    /// Influences per vertex n.
+    pub influences: usize,
+    /// Joint indices, (vertices, n); unused slots are joint 0 with weight 0.
+    pub joints: Vec<u16>,
+    /// Weights, (vertices, n), each row summing to 1.
+    pub weights: Vec<f32>,
+    /// Largest total weight removed from one vertex by truncation.
+    pub max_dropped_weight: f64,
+    /// Largest rest-pose influence count of the model.
+    pub model_max_influences: usize,
+}
+
+/// Local transform of a joint node.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct JointPose {
+    /// Local rotation (the joint's θ as a unit quaternion).
+    pub rotation: UnitQuaternion<f64>,
+    /// Local translation (J_k − J_parent, plus offsets that keep skinning exact).
+    pub translation: Vector3<f64>,
+}
+
+/// The state of the rig at one instant.
+#[derive(Debug, Clone)]
+pub struct FrameState {
+    /// Per joint local transform.
+    pub joints: Vec<JointPose>,
+    /// Per morph target weight.
+    pub morph_weights: Vec<f64>,
+}
+
+/// The intermediate avatar every writer reads.
+#[derive(Debug, Clone)]
+pub struct Avatar {
+    /// Model family.
+    pub family: Family,
+    /// Shape coefficients baked into the bind pose.
+    pub betas: Vec<f64>,
+    /// Expression baked into the bind pose.
+    pub expression: Vec<f64>,
+    /// Output axes.
+    pub axes: Axes,
+    /// Mesh.
+    pub mesh: AvatarMesh,
+    /// Skeleton.
+    pub skeleton: Skeleton,
+    /// Skin.
+    pub skin: Skin,
+    /// Morph targets.
+    pub morphs: Vec<Morph>,
+    /// The rest state (identity rotations, zero weights).
+    pub rest: FrameState,
+    /// A pose to show instead of the rest state.
+    pub pose: Option<FrameState>,
+}
