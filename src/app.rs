@@ -327,7 +327,9 @@ pub fn export(s: &ExportSettings) -> Result<ExportReport> {
         let data = match a.data {
             model::ArrayData::Float(v) => v,
             model::ArrayData::Int(v) => v.into_iter().map(|x| x as f64).collect(),
-            model::ArrayData::Text(_) => return Err(Error::bad(p, "pose", "a float array", "a text array")),
+            model::ArrayData::Text(_) => {
+                return Err(Error::bad(p, "pose", "a float array", "a text array"))
+            }
         };
         let pa = PoseArray::from_array(p, &a.shape, data)?;
         let f = s.frame.unwrap_or(0);
@@ -338,17 +340,35 @@ pub fn export(s: &ExportSettings) -> Result<ExportReport> {
                 pa.n_frames
             )));
         }
-        input.pose = Some(select_pose_frames(pa, FrameRange { start: Some(f), end: Some(f + 1), step: None })?);
+        input.pose = Some(select_pose_frames(
+            pa,
+            FrameRange {
+                start: Some(f),
+                end: Some(f + 1),
+                step: None,
+            },
+        )?);
     } else if let Some(m) = &i.motion {
         let clip = motion::read_clip(m)?;
         let f = s.frame.unwrap_or(0);
-        let sampled = motion::sample(&clip, FrameRange { start: Some(f), end: Some(f + 1), step: None }, i.fps)?;
+        let sampled = motion::sample(
+            &clip,
+            FrameRange {
+                start: Some(f),
+                end: Some(f + 1),
+                step: None,
+            },
+            i.fps,
+        )?;
         warnings.extend(sampled.warnings.iter().cloned());
         input.motion = Some(sampled);
     } else if s.frame.is_some() {
         return Err(Error::Usage("--frame needs --pose or --motion".into()));
     }
-    let posed = input.pose.is_some() || input.motion.is_some() || input.trans.is_some() || input.dmpl.is_some();
+    let posed = input.pose.is_some()
+        || input.motion.is_some()
+        || input.trans.is_some()
+        || input.dmpl.is_some();
     let prepared = prepare(&model, &input)?;
     warnings.extend(prepared.warnings);
     let b = &prepared.batch;
@@ -359,12 +379,18 @@ pub fn export(s: &ExportSettings) -> Result<ExportReport> {
     };
     let mut bind = coeffs.clone();
     if let Some(r) = model.range(model::ShapeKind::Dmpl) {
-        bind[r.start..r.start + r.len].iter_mut().for_each(|x| *x = 0.0);
+        bind[r.start..r.start + r.len]
+            .iter_mut()
+            .for_each(|x| *x = 0.0);
     }
     let mut opts = s.avatar.clone();
     opts.bind_coeffs = bind;
     let k = model.n_joints();
-    let pose = posed.then(|| (&b.rotations[..k], b.trans[0], coeffs.as_slice()));
+    let pose = posed.then(|| crate::rig::FrameInput {
+        rotations: &b.rotations[..k],
+        trans: b.trans[0],
+        coeffs: &coeffs,
+    });
     let avatar = crate::rig::build_avatar(&model, &opts, pose)?;
     let report = crate::export::gltf::write(&avatar, &s.output)?;
     Ok(ExportReport {

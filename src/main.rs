@@ -9,7 +9,7 @@ use clap::{Parser, Subcommand, ValueEnum};
 use bodyport::app;
 use bodyport::motion::FrameRange;
 use bodyport::pose::HandMean;
-use bodyport::rig::{Axes, AvatarOptions, CorrectiveSel, ShapeMorphs, Units, Up};
+use bodyport::rig::{AvatarOptions, Axes, CorrectiveSel, ShapeMorphs, Units, Up};
 
 #[derive(Parser)]
 #[command(
@@ -43,7 +43,9 @@ enum Command {
         json: bool,
     },
     /// Evaluate M(θ, β) and write the posed vertices.
-    #[command(after_help = "Examples:\n  bodyport pose -o body.obj\n  bodyport pose SMPL_NEUTRAL.pkl --betas 2,0,-1 --pose pose.npy -o posed.npy --joints joints.npy\n  bodyport pose model.npz --dmpl dmpls.npz --motion walk.npz --fps 30 --frames 0:60 -o walk.npy\n\nOUT is .npy (float32, (frames, V, 3), metres, the model's axes), .obj or .ply (one frame),\nor a folder (one OBJ per frame). With --motion the clip's betas, DMPL coefficients and\ntranslation are used unless given here. Resampling (--fps) slerps rotations and\ninterpolates translation and coefficients linearly; correctives come from the\nresampled rotations.")]
+    #[command(
+        after_help = "Examples:\n  bodyport pose -o body.obj\n  bodyport pose SMPL_NEUTRAL.pkl --betas 2,0,-1 --pose pose.npy -o posed.npy --joints joints.npy\n  bodyport pose model.npz --dmpl dmpls.npz --motion walk.npz --fps 30 --frames 0:60 -o walk.npy\n\nOUT is .npy (float32, (frames, V, 3), metres, the model's axes), .obj or .ply (one frame),\nor a folder (one OBJ per frame). With --motion the clip's betas, DMPL coefficients and\ntranslation are used unless given here. Resampling (--fps) slerps rotations and\ninterpolates translation and coefficients linearly; correctives come from the\nresampled rotations."
+    )]
     Pose {
         #[command(flatten)]
         input: InputArgs,
@@ -60,7 +62,9 @@ enum Command {
     /// Write a rigged glTF 2.0 avatar: one node per joint, inverse binds from
     /// the rest joints, skinning weights, and morph targets for the pose
     /// correctives (driven by R − I of each joint), DMPL and optionally shape.
-    #[command(after_help = "Examples:\n  bodyport export -o avatar.glb\n  bodyport export SMPLX_NEUTRAL.npz --betas 1,0.5 --expression 0.3 -o smplx.glb\n  bodyport export model.npz --dmpl dmpls.npz --motion clip.npz --frame 120 -o posed.glb\n  bodyport export SMPL_NEUTRAL.pkl --max-influences 4 --up z --units cm -o engine.glb\n\nThe shape (betas, expression) is baked into the rest mesh and the skeleton (joints at J(β)).\nShape morph targets (--shape-morphs) cannot move joints: glTF has no way to, so a body\nreshaped with them keeps its joints at the baked J(β) (elbows drift by the joint offset\nthe component would cause). Axis and unit conversion is applied once, at the root node.\nThe corrective map is in mesh.extras.bodyport (see docs/GUIDE.md).")]
+    #[command(
+        after_help = "Examples:\n  bodyport export -o avatar.glb\n  bodyport export SMPLX_NEUTRAL.npz --betas 1,0.5 --expression 0.3 -o smplx.glb\n  bodyport export model.npz --dmpl dmpls.npz --motion clip.npz --frame 120 -o posed.glb\n  bodyport export SMPL_NEUTRAL.pkl --max-influences 4 --up z --units cm -o engine.glb\n\nThe shape (betas, expression) is baked into the rest mesh and the skeleton (joints at J(β)).\nShape morph targets (--shape-morphs) cannot move joints: glTF has no way to, so a body\nreshaped with them keeps its joints at the baked J(β) (elbows drift by the joint offset\nthe component would cause). Axis and unit conversion is applied once, at the root node.\nThe corrective map is in mesh.extras.bodyport (see docs/GUIDE.md)."
+    )]
     Export {
         #[command(flatten)]
         input: InputArgs,
@@ -232,15 +236,18 @@ fn run(cli: Cli) -> Result<()> {
                 shape_morphs: match shape_morphs.as_str() {
                     "none" => ShapeMorphs::None,
                     "all" => ShapeMorphs::All,
-                    n => ShapeMorphs::First(
-                        n.parse()
-                            .map_err(|_| anyhow!("--shape-morphs takes N, all or none, got {n:?}"))?,
-                    ),
+                    n => {
+                        ShapeMorphs::First(n.parse().map_err(|_| {
+                            anyhow!("--shape-morphs takes N, all or none, got {n:?}")
+                        })?)
+                    }
                 },
                 correctives: match correctives.as_str() {
                     "all" => CorrectiveSel::All,
                     "none" => CorrectiveSel::None,
-                    list => CorrectiveSel::Joints(list.split(',').map(|s| s.trim().to_string()).collect()),
+                    list => CorrectiveSel::Joints(
+                        list.split(',').map(|s| s.trim().to_string()).collect(),
+                    ),
                 },
                 max_influences: match max_influences.as_str() {
                     "all" => None,

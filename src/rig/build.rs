@@ -54,12 +54,22 @@ pub struct AvatarOptions {
     pub uvs: Option<Uvs>,
 }
 
-/// Build the avatar. `pose` is (local rotations, translation, coefficients)
-/// of one frame to pose it in.
+/// One frame's inputs: local rotations (K), translation, coefficients (S).
+#[derive(Debug, Clone, Copy)]
+pub struct FrameInput<'a> {
+    /// Local joint rotations.
+    pub rotations: &'a [Matrix3<f64>],
+    /// Root translation.
+    pub trans: [f64; 3],
+    /// Shape-basis coefficients.
+    pub coeffs: &'a [f64],
+}
+
+/// Build the avatar, posed in `pose` when given.
 pub fn build_avatar(
     model: &BodyModel,
     opts: &AvatarOptions,
-    pose: Option<(&[Matrix3<f64>], [f64; 3], &[f64])>,
+    pose: Option<FrameInput>,
 ) -> Result<Avatar> {
     let v = model.n_verts();
     let k = model.n_joints();
@@ -71,8 +81,13 @@ pub fn build_avatar(
         )));
     }
     if let Some(r) = model.range(ShapeKind::Dmpl) {
-        if opts.bind_coeffs[r.start..r.start + r.len].iter().any(|&x| x != 0.0) {
-            return Err(Error::Usage("DMPL coefficients are morph weights, never baked into the bind pose".into()));
+        if opts.bind_coeffs[r.start..r.start + r.len]
+            .iter()
+            .any(|&x| x != 0.0)
+        {
+            return Err(Error::Usage(
+                "DMPL coefficients are morph weights, never baked into the bind pose".into(),
+            ));
         }
     }
     if k > u16::MAX as usize {
@@ -82,7 +97,12 @@ pub fn build_avatar(
         });
     }
     let mut shaped = vec![0.0; 3 * v];
-    kernels::blend(&model.v_template, &model.shapedirs, &opts.bind_coeffs, &mut shaped);
+    kernels::blend(
+        &model.v_template,
+        &model.shapedirs,
+        &opts.bind_coeffs,
+        &mut shaped,
+    );
     let bind_joints = kernels::regress_joints(&model.joint_regressor, &shaped);
 
     let uvs = opts.uvs.as_ref().or(model.uvs.as_ref());
@@ -92,12 +112,12 @@ pub fn build_avatar(
 
     let mut avatar = Avatar {
         family: model.family,
-        betas: model
-            .range(ShapeKind::Shape)
-            .map_or(Vec::new(), |r| opts.bind_coeffs[r.start..r.start + r.len].to_vec()),
-        expression: model
-            .range(ShapeKind::Expression)
-            .map_or(Vec::new(), |r| opts.bind_coeffs[r.start..r.start + r.len].to_vec()),
+        betas: model.range(ShapeKind::Shape).map_or(Vec::new(), |r| {
+            opts.bind_coeffs[r.start..r.start + r.len].to_vec()
+        }),
+        expression: model.range(ShapeKind::Expression).map_or(Vec::new(), |r| {
+            opts.bind_coeffs[r.start..r.start + r.len].to_vec()
+        }),
         axes: opts.axes,
         mesh,
         skeleton: Skeleton {
@@ -116,8 +136,8 @@ pub fn build_avatar(
     let rig = RigFrames::new(model, &avatar, &opts.bind_coeffs);
     let identity = vec![Matrix3::identity(); k];
     avatar.rest = rig.state(&identity, [0.0; 3], &opts.bind_coeffs)?;
-    if let Some((rots, trans, coeffs)) = pose {
-        avatar.pose = Some(rig.state(rots, trans, coeffs)?);
+    if let Some(f) = pose {
+        avatar.pose = Some(rig.state(f.rotations, f.trans, f.coeffs)?);
     }
     Ok(avatar)
 }
@@ -153,7 +173,12 @@ impl<'a> RigFrames<'a> {
         let v = model.n_verts();
         let s = model.n_shape_total();
         let joint_basis = (0..s)
-            .map(|c| kernels::regress_joints(&model.joint_regressor, &model.shapedirs[c * 3 * v..(c + 1) * 3 * v]))
+            .map(|c| {
+                kernels::regress_joints(
+                    &model.joint_regressor,
+                    &model.shapedirs[c * 3 * v..(c + 1) * 3 * v],
+                )
+            })
             .collect();
         let mut carried = vec![false; s];
         let kinds: Vec<MorphKind> = avatar.morphs.iter().map(|m| m.kind).collect();
@@ -176,7 +201,12 @@ impl<'a> RigFrames<'a> {
     /// frame's coefficients move the joints away from the bind joints, each
     /// node carries the offset d_k = J_bind_k − J_k (FORMATS.md §2) so the
     /// skinned vertices are exactly the forward pass.
-    pub fn state(&self, rots: &[Matrix3<f64>], trans: [f64; 3], coeffs: &[f64]) -> Result<FrameState> {
+    pub fn state(
+        &self,
+        rots: &[Matrix3<f64>],
+        trans: [f64; 3],
+        coeffs: &[f64],
+    ) -> Result<FrameState> {
         let k = self.model.n_joints();
         for (i, (&c, &b)) in coeffs.iter().zip(&self.bind_coeffs).enumerate() {
             if c != b && !self.carried[i] {
@@ -194,7 +224,12 @@ impl<'a> RigFrames<'a> {
                 }
             }
         }
-        let d: Vec<Vector3<f64>> = self.bind_joints.iter().zip(&joints).map(|(b, j)| b - j).collect();
+        let d: Vec<Vector3<f64>> = self
+            .bind_joints
+            .iter()
+            .zip(&joints)
+            .map(|(b, j)| b - j)
+            .collect();
         let t = Vector3::new(trans[0], trans[1], trans[2]);
         let poses = (0..k)
             .map(|j| {
@@ -204,7 +239,9 @@ impl<'a> RigFrames<'a> {
                     Some(p) => joints[j] - joints[p] + r * d[j] - d[p],
                 };
                 JointPose {
-                    rotation: UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(r)),
+                    rotation: UnitQuaternion::from_rotation_matrix(
+                        &Rotation3::from_matrix_unchecked(r),
+                    ),
                     translation,
                 }
             })
@@ -285,7 +322,11 @@ fn build_mesh(model: &BodyModel, shaped: &[f64], uvs: Option<&Uvs>) -> Result<Av
         .iter()
         .map(|&s| {
             let s = s as usize;
-            [shaped[3 * s] as f32, shaped[3 * s + 1] as f32, shaped[3 * s + 2] as f32]
+            [
+                shaped[3 * s] as f32,
+                shaped[3 * s + 1] as f32,
+                shaped[3 * s + 2] as f32,
+            ]
         })
         .collect();
     let normals = source.iter().map(|&s| normals_model[s as usize]).collect();
@@ -311,7 +352,13 @@ fn build_mesh(model: &BodyModel, shaped: &[f64], uvs: Option<&Uvs>) -> Result<Av
 /// Area-weighted vertex normals, unit length (normalised in f64).
 fn smooth_normals(pos: &[f64], faces: &[[u32; 3]]) -> Vec<[f32; 3]> {
     let v = pos.len() / 3;
-    let p = |i: u32| Vector3::new(pos[3 * i as usize], pos[3 * i as usize + 1], pos[3 * i as usize + 2]);
+    let p = |i: u32| {
+        Vector3::new(
+            pos[3 * i as usize],
+            pos[3 * i as usize + 1],
+            pos[3 * i as usize + 2],
+        )
+    };
     let mut acc = vec![Vector3::<f64>::zeros(); v];
     for f in faces {
         let n = (p(f[1]) - p(f[0])).cross(&(p(f[2]) - p(f[0])));
@@ -414,7 +461,9 @@ fn build_morphs(model: &BodyModel, opts: &AvatarOptions, source: &[u32]) -> Resu
             });
         }
     } else if !matches!(opts.shape_morphs, ShapeMorphs::None) {
-        return Err(Error::Usage("--shape-morphs: the model has no shape components".into()));
+        return Err(Error::Usage(
+            "--shape-morphs: the model has no shape components".into(),
+        ));
     }
     if opts.expression_morphs {
         if let Some(r) = model.range(ShapeKind::Expression) {
@@ -434,7 +483,9 @@ fn build_morphs(model: &BodyModel, opts: &AvatarOptions, source: &[u32]) -> Resu
         CorrectiveSel::Joints(names) => names
             .iter()
             .map(|n| match model.joint_names.iter().position(|m| m == n) {
-                Some(0) => Err(Error::Usage(format!("--correctives: '{n}' is the root joint, which has no correctives"))),
+                Some(0) => Err(Error::Usage(format!(
+                    "--correctives: '{n}' is the root joint, which has no correctives"
+                ))),
                 Some(j) => Ok(j),
                 None => Err(Error::Usage(format!(
                     "--correctives: no joint named '{n}' (joints: {})",

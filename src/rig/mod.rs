@@ -14,7 +14,9 @@ use serde::Serialize;
 
 use crate::model::Family;
 
-pub use build::{build_avatar, frame_state, AvatarOptions, CorrectiveSel, ShapeMorphs};
+pub use build::{
+    build_avatar, frame_state, AvatarOptions, CorrectiveSel, FrameInput, RigFrames, ShapeMorphs,
+};
 
 /// Up axis of the written file.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize)]
@@ -54,7 +56,9 @@ impl Axes {
         match self.up {
             Up::Y => UnitQuaternion::identity(),
             // +90° about X takes +Y to +Z.
-            Up::Z => UnitQuaternion::from_axis_angle(&Vector3::x_axis(), std::f64::consts::FRAC_PI_2),
+            Up::Z => {
+                UnitQuaternion::from_axis_angle(&Vector3::x_axis(), std::f64::consts::FRAC_PI_2)
+            }
         }
     }
 

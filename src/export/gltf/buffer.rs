@@ -78,7 +78,12 @@ impl Bin {
     }
 
     /// A new view holding `values`.
-    pub fn view_of<T>(&mut self, root: &mut Root, values: &[T], target: Option<Target>) -> Index<View>
+    pub fn view_of<T>(
+        &mut self,
+        root: &mut Root,
+        values: &[T],
+        target: Option<Target>,
+    ) -> Index<View>
     where
         [T]: LeBytes,
     {

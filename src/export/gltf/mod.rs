@@ -64,8 +64,19 @@ pub fn build(avatar: &Avatar) -> Result<(Root, Vec<u8>, GltfReport)> {
 
     // Vertex attributes.
     let mut attributes = std::collections::BTreeMap::new();
-    let pos_view = bin.view_of(&mut root, &flat3(&mesh.positions), Some(Target::ArrayBuffer));
-    let pos = accessor(&mut root, Some(pos_view), nv, Elem::F32, Type::Vec3, Some(bounds3(&mesh.positions)));
+    let pos_view = bin.view_of(
+        &mut root,
+        &flat3(&mesh.positions),
+        Some(Target::ArrayBuffer),
+    );
+    let pos = accessor(
+        &mut root,
+        Some(pos_view),
+        nv,
+        Elem::F32,
+        Type::Vec3,
+        Some(bounds3(&mesh.positions)),
+    );
     attributes.insert(Checked::Valid(Semantic::Positions), root.push(pos));
     let nrm_view = bin.view_of(&mut root, &flat3(&mesh.normals), Some(Target::ArrayBuffer));
     let nrm = accessor(&mut root, Some(nrm_view), nv, Elem::F32, Type::Vec3, None);
@@ -98,25 +109,51 @@ pub fn build(avatar: &Avatar) -> Result<(Root, Vec<u8>, GltfReport)> {
         }
         let (jview, elem) = if k <= 256 {
             let j8: Vec<u8> = joints16.iter().map(|&j| j as u8).collect();
-            (bin.view_of(&mut root, &j8, Some(Target::ArrayBuffer)), Elem::U8)
+            (
+                bin.view_of(&mut root, &j8, Some(Target::ArrayBuffer)),
+                Elem::U8,
+            )
         } else {
-            (bin.view_of(&mut root, &joints16, Some(Target::ArrayBuffer)), Elem::U16)
+            (
+                bin.view_of(&mut root, &joints16, Some(Target::ArrayBuffer)),
+                Elem::U16,
+            )
         };
         let jacc = accessor(&mut root, Some(jview), nv, elem, Type::Vec4, None);
-        attributes.insert(Checked::Valid(Semantic::Joints(set as u32)), root.push(jacc));
+        attributes.insert(
+            Checked::Valid(Semantic::Joints(set as u32)),
+            root.push(jacc),
+        );
         let wview = bin.view_of(&mut root, &weights, Some(Target::ArrayBuffer));
         let wacc = accessor(&mut root, Some(wview), nv, Elem::F32, Type::Vec4, None);
-        attributes.insert(Checked::Valid(Semantic::Weights(set as u32)), root.push(wacc));
+        attributes.insert(
+            Checked::Valid(Semantic::Weights(set as u32)),
+            root.push(wacc),
+        );
     }
 
     // Indices: u16 when every index fits below the primitive-restart value.
     let indices = if nv < 65535 {
         let i16: Vec<u16> = mesh.indices.iter().map(|&i| i as u16).collect();
         let view = bin.view_of(&mut root, &i16, Some(Target::ElementArrayBuffer));
-        accessor(&mut root, Some(view), i16.len(), Elem::U16, Type::Scalar, None)
+        accessor(
+            &mut root,
+            Some(view),
+            i16.len(),
+            Elem::U16,
+            Type::Scalar,
+            None,
+        )
     } else {
         let view = bin.view_of(&mut root, &mesh.indices, Some(Target::ElementArrayBuffer));
-        accessor(&mut root, Some(view), mesh.indices.len(), Elem::U32, Type::Scalar, None)
+        accessor(
+            &mut root,
+            Some(view),
+            mesh.indices.len(),
+            Elem::U32,
+            Type::Scalar,
+            None,
+        )
     };
     let indices = root.push(indices);
 
@@ -170,7 +207,14 @@ pub fn build(avatar: &Avatar) -> Result<(Root, Vec<u8>, GltfReport)> {
             a
         } else {
             let view = bin.view_of(&mut root, &flat3(&m.offsets), Some(Target::ArrayBuffer));
-            accessor(&mut root, Some(view), nv, Elem::F32, Type::Vec3, Some((lo, hi)))
+            accessor(
+                &mut root,
+                Some(view),
+                nv,
+                Elem::F32,
+                Type::Vec3,
+                Some((lo, hi)),
+            )
         };
         targets.push(MorphTarget {
             positions: Some(root.push(acc)),
@@ -220,8 +264,22 @@ pub fn build(avatar: &Avatar) -> Result<(Root, Vec<u8>, GltfReport)> {
         .iter()
         .flat_map(|j| {
             [
-                1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, -j.x as f32, -j.y as f32,
-                -j.z as f32, 1.0,
+                1.0,
+                0.0,
+                0.0,
+                0.0,
+                0.0,
+                1.0,
+                0.0,
+                0.0,
+                0.0,
+                0.0,
+                1.0,
+                0.0,
+                -j.x as f32,
+                -j.y as f32,
+                -j.z as f32,
+                1.0,
             ]
         })
         .collect();
@@ -255,7 +313,11 @@ pub fn build(avatar: &Avatar) -> Result<(Root, Vec<u8>, GltfReport)> {
             indices: Some(indices),
             material: None,
             mode: Checked::Valid(Mode::Triangles),
-            targets: if targets.is_empty() { None } else { Some(targets) },
+            targets: if targets.is_empty() {
+                None
+            } else {
+                Some(targets)
+            },
         }],
         weights: weights.clone(),
     });
@@ -329,8 +391,12 @@ fn mesh_extras(avatar: &Avatar, first_joint: u32) -> Result<Box<serde_json::valu
             MorphKind::Corrective { joint, row, col } => {
                 correctives.push(json!({"target": i, "joint": joint, "row": row, "col": col}))
             }
-            MorphKind::Shape { component } => shape.push(json!({"target": i, "component": component})),
-            MorphKind::Dmpl { component } => dmpl.push(json!({"target": i, "component": component})),
+            MorphKind::Shape { component } => {
+                shape.push(json!({"target": i, "component": component}))
+            }
+            MorphKind::Dmpl { component } => {
+                dmpl.push(json!({"target": i, "component": component}))
+            }
             MorphKind::Expression { component } => {
                 expression.push(json!({"target": i, "component": component}))
             }
@@ -370,7 +436,8 @@ fn mesh_extras(avatar: &Avatar, first_joint: u32) -> Result<Box<serde_json::valu
 /// Serialise to `.glb` or `.gltf` bytes.
 pub fn to_bytes(avatar: &Avatar, container: Container) -> Result<(Vec<u8>, GltfReport)> {
     let (mut root, bin, mut report) = build(avatar)?;
-    let ser = |e: gltf_json::Error| Error::Usage(format!("internal: glTF JSON did not serialise: {e}"));
+    let ser =
+        |e: gltf_json::Error| Error::Usage(format!("internal: glTF JSON did not serialise: {e}"));
     let bytes = match container {
         Container::Glb => {
             let json = root.to_vec().map_err(ser)?;
