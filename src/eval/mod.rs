@@ -55,6 +55,13 @@ const CHUNK: usize = 256;
 /// rotations per frame, S coefficients); callers build it with
 /// [`crate::pose`], which checks user input.
 pub fn evaluate(model: &BodyModel, batch: &Batch) -> Posed {
+    evaluate_with_joints(model, batch, None)
+}
+
+/// [`evaluate`], but with the rest joints of every frame replaced by
+/// `fixed` when given: the result of a rig whose skeleton does not follow
+/// the shape coefficients (used to measure that approximation's error).
+pub fn evaluate_with_joints(model: &BodyModel, batch: &Batch, fixed: Option<&[Vector3<f64>]>) -> Posed {
     let v = model.n_verts();
     let k = model.n_joints();
     let s = model.n_shape_total();
@@ -130,7 +137,7 @@ pub fn evaluate(model: &BodyModel, batch: &Batch) -> Posed {
                 let (global, skinning) = kernels::kinematic_chain(
                     &model.parents,
                     &rots[i * k..(i + 1) * k],
-                    &chunk_joints[row],
+                    fixed.unwrap_or(&chunk_joints[row]),
                 );
                 let t = batch.trans[c0 + i];
                 let corr_i = if corr.is_empty() {

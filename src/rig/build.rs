@@ -6,7 +6,9 @@ use std::collections::HashMap;
 
 use nalgebra::{Matrix3, Rotation3, UnitQuaternion, Vector3};
 
-use super::{Avatar, AvatarMesh, Axes, FrameState, JointPose, Morph, MorphKind, Skeleton, Skin};
+use super::{
+    Avatar, AvatarMesh, Axes, FrameState, JointPose, Morph, MorphKind, Skeleton, SkeletonMode, Skin,
+};
 use crate::error::{Error, Result};
 use crate::eval::kernels;
 use crate::model::{BodyModel, ShapeKind, Uvs};
@@ -132,6 +134,7 @@ pub fn build_avatar(
             morph_weights: Vec::new(),
         },
         pose: None,
+        clips: Vec::new(),
     };
     let rig = RigFrames::new(model, &avatar, &opts.bind_coeffs);
     let identity = vec![Matrix3::identity(); k];
@@ -201,11 +204,18 @@ impl<'a> RigFrames<'a> {
     /// frame's coefficients move the joints away from the bind joints, each
     /// node carries the offset d_k = J_bind_k − J_k (FORMATS.md §2) so the
     /// skinned vertices are exactly the forward pass.
-    pub fn state(
+    pub fn state(&self, rots: &[Matrix3<f64>], trans: [f64; 3], coeffs: &[f64]) -> Result<FrameState> {
+        self.state_with(rots, trans, coeffs, SkeletonMode::Exact)
+    }
+
+    /// [`RigFrames::state`] with a choice of skeleton: `Fixed` keeps every
+    /// joint at its bind position (only the root translates).
+    pub fn state_with(
         &self,
         rots: &[Matrix3<f64>],
         trans: [f64; 3],
         coeffs: &[f64],
+        mode: SkeletonMode,
     ) -> Result<FrameState> {
         let k = self.model.n_joints();
         for (i, (&c, &b)) in coeffs.iter().zip(&self.bind_coeffs).enumerate() {
@@ -218,7 +228,7 @@ impl<'a> RigFrames<'a> {
         let mut joints = self.bind_joints.clone();
         for (i, (&c, &b)) in coeffs.iter().zip(&self.bind_coeffs).enumerate() {
             let d = c - b;
-            if d != 0.0 {
+            if d != 0.0 && mode == SkeletonMode::Exact {
                 for (j, off) in joints.iter_mut().zip(&self.joint_basis[i]) {
                     *j += off * d;
                 }

@@ -210,4 +210,34 @@ pub struct Avatar {
     pub rest: FrameState,
     /// A pose to show instead of the rest state.
     pub pose: Option<FrameState>,
+    /// Baked animations.
+    pub clips: Vec<AnimClip>,
+}
+
+/// How joint translations are animated.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum SkeletonMode {
+    /// Every joint whose translation changes gets a track, so the skinned
+    /// result is exactly the forward pass even when DMPL or expression
+    /// coefficients move the joints.
+    #[default]
+    Exact,
+    /// Only the root translates; the rest skeleton stays fixed (what most
+    /// engines expect). The error this introduces is reported.
+    Fixed,
+}
+
+/// One baked animation: a rig state per output frame.
+#[derive(Debug, Clone)]
+pub struct AnimClip {
+    /// Name (the clip file's stem).
+    pub name: String,
+    /// Output frame rate.
+    pub fps: f64,
+    /// Time of each frame, seconds from the clip start.
+    pub times: Vec<f64>,
+    /// State per frame.
+    pub frames: Vec<FrameState>,
+    /// Joint translation tracks.
+    pub skeleton: SkeletonMode,
 }

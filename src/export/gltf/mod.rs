@@ -328,6 +328,10 @@ pub fn build(avatar: &Avatar) -> Result<(Root, Vec<u8>, GltfReport)> {
         weights,
         ..empty_node()
     });
+    for clip in &avatar.clips {
+        let anim = animation(&mut root, &mut bin, avatar, clip, first_joint, mesh_node);
+        root.push(anim);
+    }
     let scene = root.push(gltf_json::Scene {
         extensions: None,
         extras: Default::default(),
@@ -352,6 +356,99 @@ pub fn build(avatar: &Avatar) -> Result<(Root, Vec<u8>, GltfReport)> {
         influences: n,
     };
     Ok((root, bin.data, report))
+}
+
+/// One animation: a LINEAR key per output frame (FORMATS.md §4: Blender
+/// lerps quaternions, so keys at every frame keep it exact there), for
+/// every joint's rotation, the translations that change, and the morph
+/// weights.
+fn animation(
+    root: &mut Root,
+    bin: &mut Bin,
+    avatar: &Avatar,
+    clip: &crate::rig::AnimClip,
+    first_joint: u32,
+    mesh_node: Index<Node>,
+) -> gltf_json::Animation {
+    use gltf_json::animation::{Channel, Interpolation, Property, Sampler, Target as ATarget};
+    let nf = clip.frames.len();
+    let times: Vec<f32> = clip.times.iter().map(|&t| t as f32).collect();
+    let (t0, t1) = (times[0], times[nf - 1]);
+    let tview = bin.view_of(root, &times, None);
+    let tacc = accessor(root, Some(tview), nf, Elem::F32, Type::Scalar, Some((vec![t0], vec![t1])));
+    let input = root.push(tacc);
+    let mut samplers = Vec::new();
+    let mut channels = Vec::new();
+    let mut add = |root: &mut Root, bin: &mut Bin, values: Vec<f32>, ty: Type, count: usize, node: Index<Node>, path: Property| {
+        let view = bin.view_of(root, &values, None);
+        let acc = accessor(root, Some(view), count, Elem::F32, ty, None);
+        let output = root.push(acc);
+        channels.push(Channel {
+            sampler: Index::new(samplers.len() as u32),
+            target: ATarget {
+                extensions: None,
+                extras: Default::default(),
+                node,
+                path: Checked::Valid(path),
+            },
+            extensions: None,
+            extras: Default::default(),
+        });
+        samplers.push(Sampler {
+            extensions: None,
+            extras: Default::default(),
+            input,
+            interpolation: Checked::Valid(Interpolation::Linear),
+            output,
+        });
+    };
+    let k = avatar.skeleton.names.len();
+    for j in 0..k {
+        let node = Index::new(first_joint + j as u32);
+        // Keep consecutive keys in one hemisphere so interpolation takes the short arc.
+        let mut prev = [0.0f64, 0.0, 0.0, 1.0];
+        let mut rot = Vec::with_capacity(nf * 4);
+        for f in &clip.frames {
+            let q = f.joints[j].rotation;
+            let mut c = [q.i, q.j, q.k, q.w];
+            if c.iter().zip(&prev).map(|(a, b)| a * b).sum::<f64>() < 0.0 {
+                c = c.map(|x| -x);
+            }
+            prev = c;
+            rot.extend(c.iter().map(|&x| x as f32));
+        }
+        add(root, bin, rot, Type::Vec4, nf, node, Property::Rotation);
+        let tr: Vec<f32> = clip
+            .frames
+            .iter()
+            .flat_map(|f| {
+                let t = f.joints[j].translation;
+                [t.x as f32, t.y as f32, t.z as f32]
+            })
+            .collect();
+        let moves = tr.chunks_exact(3).any(|c| c != &tr[..3]);
+        let rest = avatar.rest.joints[j].translation;
+        let differs_from_rest = tr[..3] != [rest.x as f32, rest.y as f32, rest.z as f32];
+        if j == 0 || moves || differs_from_rest {
+            add(root, bin, tr, Type::Vec3, nf, node, Property::Translation);
+        }
+    }
+    if !avatar.morphs.is_empty() {
+        let w: Vec<f32> = clip
+            .frames
+            .iter()
+            .flat_map(|f| f.morph_weights.iter().map(|&x| x as f32))
+            .collect();
+        let count = w.len();
+        add(root, bin, w, Type::Scalar, count, mesh_node, Property::MorphTargetWeights);
+    }
+    gltf_json::Animation {
+        extensions: None,
+        extras: Default::default(),
+        channels,
+        name: Some(clip.name.clone()),
+        samplers,
+    }
 }
 
 fn empty_node() -> Node {
