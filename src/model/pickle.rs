@@ -22,7 +22,9 @@
 //! `builtins.set`, `numpy.core.multiarray.scalar` /
 //! `numpy._core.multiarray.scalar` (NumPy scalars, read as 0-d arrays) and
 //! `__builtin__.bytes` / `builtins.bytes` (Python 3 writes an empty `bytes`
-//! as `bytes()` under protocol 2, e.g. for an empty array).
+//! as `bytes()` under protocol 2, e.g. for an empty array) and
+//! `numpy.core.numeric._frombuffer` / `numpy._core.numeric._frombuffer`
+//! (how NumPy pickles arrays under protocol 5).
 //!
 //! NumPy arrays are interpreted by [`Pickle::ndarray`]: float (`f2`, `f4`,
 //! `f8`), signed and unsigned integers (1–8 bytes), booleans, `S` and `U`
@@ -41,6 +43,8 @@ use crate::error::{Error, Result};
 pub const ALLOWED_GLOBALS: &[&str] = &[
     "numpy.core.multiarray._reconstruct",
     "numpy._core.multiarray._reconstruct",
+    "numpy.core.numeric._frombuffer",
+    "numpy._core.numeric._frombuffer",
     "numpy.ndarray",
     "numpy.dtype",
     "numpy.core.multiarray.scalar",
@@ -70,6 +74,9 @@ pub const MAX_DEPTH: usize = 64;
 pub enum Global {
     /// `numpy.core.multiarray._reconstruct` (or NumPy 2's `numpy._core`).
     Reconstruct,
+    /// `numpy.core.numeric._frombuffer(buf, dtype, shape, order)`: NumPy's
+    /// array pickling under protocol 5.
+    FromBuffer,
     /// `numpy.ndarray`.
     NdArray,
     /// `numpy.dtype`.
@@ -97,6 +104,7 @@ impl Global {
             ("numpy.core.multiarray" | "numpy._core.multiarray", "_reconstruct") => {
                 Global::Reconstruct
             }
+            ("numpy.core.numeric" | "numpy._core.numeric", "_frombuffer") => Global::FromBuffer,
             ("numpy", "ndarray") => Global::NdArray,
             ("numpy", "dtype") => Global::Dtype,
             ("numpy.core.multiarray" | "numpy._core.multiarray", "scalar") => Global::Scalar,
@@ -114,6 +122,7 @@ impl Global {
     pub fn name(self) -> &'static str {
         match self {
             Global::Reconstruct => "numpy.core.multiarray._reconstruct",
+            Global::FromBuffer => "numpy.core.numeric._frombuffer",
             Global::NdArray => "numpy.ndarray",
             Global::Dtype => "numpy.dtype",
             Global::Scalar => "numpy.core.multiarray.scalar",
@@ -361,6 +370,7 @@ impl<'a> Pickle<'a> {
         match class {
             Global::Reconstruct => {}
             Global::Scalar => return self.scalar(*args, key).map(Some),
+            Global::FromBuffer => return self.frombuffer(*args, key),
             other => return Err(self.bad(key, expected, format!("a {} object", other.name()))),
         }
         let sub = self.items(*args).and_then(|a| a.first().copied());
@@ -406,6 +416,29 @@ impl<'a> Pickle<'a> {
             other => {
                 return Err(self.bad(key, "array data as bytes", other.kind()));
             }
+        };
+        let array = self.decode(&shape, dtype, raw, key)?;
+        Ok(Some(if fortran { fortran_to_c(array) } else { array }))
+    }
+
+    /// `_frombuffer(buf, dtype, shape, order)`: protocol 5's in-band array.
+    fn frombuffer(&self, args: NodeId, key: &str) -> Result<Option<Array>> {
+        let expected = "numpy _frombuffer arguments (buffer, dtype, shape, order)";
+        let [buf, dtype, shape, order] = self.items(args).unwrap_or(&[]) else {
+            return Err(self.bad(key, expected, self.get(args).kind()));
+        };
+        let dtype = self.dtype(*dtype, key)?;
+        if dtype.kind == b'O' {
+            return Ok(None);
+        }
+        let shape = self.shape(*shape, key)?;
+        let fortran = match self.text(*order).as_deref() {
+            Some("C") => false,
+            Some("F") => true,
+            _ => return Err(self.bad(key, "order 'C' or 'F'", self.get(*order).kind())),
+        };
+        let Value::Bytes(raw) = self.get(*buf) else {
+            return Err(self.bad(key, "array data as bytes", self.get(*buf).kind()));
         };
         let array = self.decode(&shape, dtype, raw, key)?;
         Ok(Some(if fortran { fortran_to_c(array) } else { array }))
@@ -517,12 +550,10 @@ impl<'a> Pickle<'a> {
 
     /// Decode raw element bytes of `shape` and `dtype` (C order as stored).
     fn decode(&self, shape: &[usize], dtype: Dtype, raw: &[u8], key: &str) -> Result<Array> {
-        let count = shape
-            .iter()
-            .try_fold(1usize, |acc, &d| acc.checked_mul(d))
-            .ok_or_else(|| self.bad(key, "an array of addressable size", "a huge shape"))?;
         // Checked before any allocation: the header must match the data.
-        let need = count.checked_mul(dtype.size);
+        let need = shape
+            .iter()
+            .try_fold(dtype.size, |acc, &d| acc.checked_mul(d));
         if need != Some(raw.len()) {
             return Err(self.bad(
                 key,

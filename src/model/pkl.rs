@@ -78,7 +78,7 @@ fn dense(p: &Pickle, id: NodeId, key: &str, depth: usize) -> Result<Option<Array
     }
     match p.get(id) {
         Value::Object {
-            class: Global::Reconstruct | Global::Scalar,
+            class: Global::Reconstruct | Global::Scalar | Global::FromBuffer,
             ..
         } => p.ndarray(id, key),
         Value::Object {
