@@ -1287,6 +1287,35 @@ fn deep_nesting_does_not_overflow_the_stack() {
 }
 
 #[test]
+fn one_array_shared_by_many_keys_cannot_amplify_memory() {
+    // 10 000 keys naming the same 32 KiB array through the memo: a 220 KiB
+    // file that would decode to 330 MB.
+    let f = Flavour::Py3P2;
+    let arr = Py::Shared("one".into(), b(f8(f, &[4096], &values(4096, 1.0))));
+    let pairs = (0..10_000)
+        .map(|i| (Py::Str(format!("k{i}")), arr.clone()))
+        .collect();
+    let bytes = pickle(f, &Py::Dict(pairs));
+    assert!(bytes.len() < 300_000, "{}", bytes.len());
+    let err = read(&bytes).unwrap_err();
+    assert!(matches!(err, Error::BadValue { .. }), "{err}");
+}
+
+#[test]
+fn repeated_codecs_encode_of_one_string_cannot_amplify_memory() {
+    // _codecs.encode(s, 'latin1') of one 100 kB memoized string, 3 000 times.
+    let mut bytes = b"\x80\x02c_codecs\nencode\nq\x00X\xa0\x86\x01\x00".to_vec();
+    bytes.extend(std::iter::repeat_n(b'a', 100_000));
+    bytes.extend(b"q\x01X\x06\x00\x00\x00latin1q\x02");
+    for _ in 0..3000 {
+        bytes.extend(b"h\x00h\x01h\x02\x86R0");
+    }
+    bytes.extend(b"}.");
+    let err = read(&bytes).unwrap_err();
+    assert!(matches!(err, Error::Corrupt { .. }), "{err}");
+}
+
+#[test]
 fn self_referencing_list_terminates() {
     // l = []; l.append(l); {'l': l}
     let bytes = b"\x80\x02}X\x01\x00\x00\x00l]q\x00h\x00as.";

@@ -33,6 +33,7 @@
 //! `Ok(None)` and readers skip them.
 
 use std::borrow::Cow;
+use std::cell::Cell;
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 
@@ -207,6 +208,8 @@ pub struct Pickle<'a> {
     path: PathBuf,
     nodes: Vec<Value<'a>>,
     root: NodeId,
+    /// Values readers may still produce (see [`Pickle::charge`]).
+    budget: Cell<usize>,
 }
 
 /// Element type of a NumPy array, from a `numpy.dtype` object.
@@ -243,6 +246,7 @@ impl<'a> Pickle<'a> {
             stack: Vec::new(),
             marks: Vec::new(),
             memo: HashMap::new(),
+            copies: bytes.len().saturating_mul(2).saturating_add(1 << 16),
         }
         .run()
     }
@@ -271,6 +275,28 @@ impl<'a> Pickle<'a> {
     /// True when the arena is empty (never, for a parsed pickle).
     pub fn is_empty(&self) -> bool {
         self.nodes.is_empty()
+    }
+
+    /// Account for `n` values about to be produced while reading `key`.
+    /// Memo references let a small pickle name one large value many times;
+    /// the total a reader produces is bounded by the file size.
+    pub fn charge(&self, n: usize, key: &str) -> Result<()> {
+        match self.budget.get().checked_sub(n) {
+            Some(left) => {
+                self.budget.set(left);
+                Ok(())
+            }
+            None => Err(self.bad(
+                key,
+                "values that fit the file size (about two per byte)",
+                "shared references that expand to more",
+            )),
+        }
+    }
+
+    /// How many more values readers may produce.
+    pub fn budget_left(&self) -> usize {
+        self.budget.get()
     }
 
     /// A [`Error::BadValue`] for `key` of this file.
@@ -527,6 +553,9 @@ impl<'a> Pickle<'a> {
             }
         };
         let kind = if kind == b'?' { b'b' } else { kind };
+        if size == 0 && kind != b'O' {
+            return Err(self.bad(key, "a dtype of non-zero size", format!("dtype '{descr}'")));
+        }
         let ok = match kind {
             b'f' => matches!(size, 2 | 4 | 8),
             b'i' | b'u' => matches!(size, 1 | 2 | 4 | 8),
@@ -566,6 +595,7 @@ impl<'a> Pickle<'a> {
                 format!("{} bytes", raw.len()),
             ));
         }
+        self.charge(raw.len() / dtype.size, key)?;
         let be = dtype.big_endian;
         let data = match (dtype.kind, dtype.size) {
             (b'f', 2) => ArrayData::Float(
@@ -598,7 +628,7 @@ impl<'a> Pickle<'a> {
             }
             (b'b', _) => ArrayData::Int(raw.iter().map(|&b| (b != 0) as i64).collect()),
             (b'S', n) => ArrayData::Text(
-                chunks(raw, n)
+                raw.chunks_exact(n)
                     .map(|c| {
                         let end = c.iter().rposition(|&b| b != 0).map_or(0, |p| p + 1);
                         match std::str::from_utf8(&c[..end]) {
@@ -609,7 +639,7 @@ impl<'a> Pickle<'a> {
                     .collect(),
             ),
             (b'U', n) => ArrayData::Text(
-                chunks(raw, n)
+                raw.chunks_exact(n)
                     .map(|c| {
                         c.chunks_exact(4)
                             .map(|u| word::<4>(u, be) as u32)
@@ -631,15 +661,6 @@ impl<'a> Pickle<'a> {
             shape: shape.to_vec(),
             data,
         })
-    }
-}
-
-/// `count` chunks of `n` bytes (a zero width gives empty chunks).
-fn chunks(raw: &[u8], n: usize) -> Box<dyn Iterator<Item = &[u8]> + '_> {
-    if n == 0 {
-        Box::new(std::iter::empty())
-    } else {
-        Box::new(raw.chunks_exact(n))
     }
 }
 
@@ -727,9 +748,25 @@ struct Parser<'p, 'a> {
     /// Stack lengths at each open `MARK`.
     marks: Vec<usize>,
     memo: HashMap<u64, NodeId>,
+    /// Bytes or items the parse may still copy: memo references make a
+    /// value cheap to repeat, so copies are bounded by the input size.
+    copies: usize,
 }
 
 impl<'a> Parser<'_, 'a> {
+    fn charge(&mut self, n: usize, at: usize) -> Result<()> {
+        match self.copies.checked_sub(n) {
+            Some(left) => {
+                self.copies = left;
+                Ok(())
+            }
+            None => Err(self.corrupt(
+                at,
+                "shared references expand to more data than twice the file size",
+            )),
+        }
+    }
+
     fn corrupt(&self, at: usize, detail: impl std::fmt::Display) -> Error {
         Error::Corrupt {
             path: self.path.to_path_buf(),
@@ -915,8 +952,8 @@ impl<'a> Parser<'_, 'a> {
     /// `REDUCE`: calls that make plain data are evaluated here (they are
     /// data constructors); all others become [`Value::Object`].
     fn reduce(&mut self, class: Global, args: NodeId, at: usize) -> Result<()> {
-        let items: Vec<NodeId> = match &self.nodes[args.0] {
-            Value::Tuple(v) => v.clone(),
+        let items: &[NodeId] = match &self.nodes[args.0] {
+            Value::Tuple(v) => v,
             other => {
                 return Err(self.corrupt(
                     at,
@@ -925,13 +962,13 @@ impl<'a> Parser<'_, 'a> {
             }
         };
         let value = match class {
-            Global::CodecsEncode => self.codecs_encode(&items, at)?,
-            Global::Bytes => match items.as_slice() {
+            Global::CodecsEncode => self.codecs_encode(items, at)?,
+            Global::Bytes => match items {
                 [] => Value::Bytes(Cow::Borrowed(&[])),
                 [b] if matches!(self.nodes[b.0], Value::Bytes(_)) => self.nodes[b.0].clone(),
                 _ => return Err(self.corrupt(at, "bytes() with arguments other than bytes")),
             },
-            Global::Set => match items.as_slice() {
+            Global::Set => match items {
                 [] => Value::Set(Vec::new()),
                 [x] => match &self.nodes[x.0] {
                     Value::List(v) | Value::Tuple(v) | Value::Set(v) => Value::Set(v.clone()),
@@ -945,6 +982,12 @@ impl<'a> Parser<'_, 'a> {
                 state: None,
             },
         };
+        let copied = match &value {
+            Value::Bytes(Cow::Owned(b)) => b.len(),
+            Value::Set(v) => v.len(),
+            _ => 0,
+        };
+        self.charge(copied, at)?;
         self.push(value, at)
     }
 
@@ -1047,10 +1090,14 @@ impl<'a> Parser<'_, 'a> {
                 // STOP
                 b'.' => {
                     let root = self.pop(at, "STOP")?;
+                    // Readers may decode about two values per input byte
+                    // (u1 arrays are one value a byte, shared once).
+                    let budget = self.data.len().saturating_mul(2).saturating_add(1 << 20);
                     return Ok(Pickle {
                         path: self.path.to_path_buf(),
                         nodes: self.nodes,
                         root,
+                        budget: Cell::new(budget),
                     });
                 }
                 // MARK

@@ -41,6 +41,7 @@ pub fn pkl_from_bytes(path: &Path, bytes: &[u8]) -> Result<ArrayMap> {
         let Some(key) = p.key_string(k) else {
             continue;
         };
+        p.charge(key.len(), &key)?;
         // A later duplicate key replaces the earlier one, as in Python.
         match entry(&p, v, &key)? {
             Some(e) => {
@@ -57,7 +58,14 @@ pub fn pkl_from_bytes(path: &Path, bytes: &[u8]) -> Result<ArrayMap> {
 /// The entry for one top-level value, or `None` to skip it.
 fn entry(p: &Pickle, id: NodeId, key: &str) -> Result<Option<Entry>> {
     Ok(match p.get(id) {
-        Value::Str(_) | Value::Bytes(_) => p.text(id).map(Entry::Str),
+        Value::Str(s) => {
+            p.charge(s.len(), key)?;
+            p.text(id).map(Entry::Str)
+        }
+        Value::Bytes(b) => {
+            p.charge(b.len(), key)?;
+            p.text(id).map(Entry::Str)
+        }
         Value::Object {
             class: Global::CscMatrix,
             ..
@@ -165,6 +173,7 @@ fn select(p: &Pickle, state: Option<NodeId>, key: &str, depth: usize) -> Result<
         ));
     }
     let n = a.len();
+    p.charge(idxs.len(), key)?;
     if let Some(&i) = idxs.iter().find(|&&i| i < 0 || i as usize >= n) {
         return Err(p.bad(
             key,
@@ -325,17 +334,20 @@ fn numbers(p: &Pickle, id: NodeId, key: &str) -> Result<Option<Array>> {
         floats: Vec::new(),
         any_float: false,
         // Shared memo references could make a small pickle describe a huge
-        // nest; real number lists have about one node per element.
-        budget: p.len().saturating_mul(64).saturating_add(4096),
+        // nest: the walk draws on the pickle's budget.
+        budget: p.budget_left(),
     };
-    match w.visit(id, 0) {
+    let start = w.budget;
+    let found = w.visit(id, 0);
+    p.charge(start - w.budget, key)?;
+    match found {
         Ok(true) => {}
         Ok(false) => return Ok(None),
         Err(()) => {
             return Err(p.bad(
                 key,
-                "a list of numbers of plausible size",
-                "a nest of lists larger than the file",
+                "a list of numbers that fits the file size",
+                "shared references that expand to more",
             ))
         }
     }
