@@ -385,8 +385,8 @@ impl<'a> Pickle<'a> {
             })
     }
 
-    /// Interpret node `id` as a NumPy array (`_reconstruct` + `BUILD`, or a
-    /// NumPy scalar as a 0-d array). `Ok(None)` for an object array, which
+    /// Interpret node `id` as a NumPy array (`_reconstruct` + `BUILD`,
+    /// protocol 5's `_frombuffer`, or a NumPy scalar as a 0-d array). `Ok(None)` for an object array, which
     /// callers skip. `key` names the value in errors.
     pub fn ndarray(&self, id: NodeId, key: &str) -> Result<Option<Array>> {
         let expected = "a numpy array (_reconstruct(ndarray, (0,), b'b') with its state)";
