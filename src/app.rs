@@ -4,11 +4,14 @@
 use std::path::{Path, PathBuf};
 
 use crate::error::{Error, Result};
+use crate::eval::Coeffs;
 use crate::eval::{evaluate, Posed};
 use crate::export::mesh::{write_obj, write_ply, MeshFrame};
+use crate::model::ShapeKind;
 use crate::model::{self, BodyModel, ModelInfo};
 use crate::motion::{self, FrameRange};
 use crate::pose::{prepare, HandMean, PoseArray, PoseInput};
+use crate::rig::{build_avatar, AnimClip, AvatarOptions, FrameInput, RigFrames, SkeletonMode};
 
 /// The bundled free model (MakeHuman, CC0), used when no model is given.
 pub fn default_model_path() -> PathBuf {
@@ -282,13 +285,18 @@ fn write_folder<'a>(
 /// Settings of `bodyport export`.
 #[derive(Debug, Clone, Default)]
 pub struct ExportSettings {
-    /// Model, DMPL, shape, pose and clip inputs, as for `pose` (its
-    /// `output`, `joints` and `fps` are unused; `frames` picks nothing).
+    /// Model, DMPL, shape, pose and clip inputs, as for `pose` (`frames`
+    /// and `fps` apply to clips; `output` and `joints` are unused).
     pub input: PoseSettings,
-    /// The frame of the pose file or clip to pose the avatar in.
+    /// Further clips, one animation each, after `input.motion`.
+    pub more_motions: Vec<PathBuf>,
+    /// Pose the avatar in this frame of the pose file or clip instead of
+    /// animating it.
     pub frame: Option<usize>,
+    /// Joint translation tracks of animations.
+    pub skeleton: SkeletonMode,
     /// Avatar options (bind coefficients are filled in from the input).
-    pub avatar: crate::rig::AvatarOptions,
+    pub avatar: AvatarOptions,
     /// Output `.glb` or `.gltf`.
     pub output: PathBuf,
 }
@@ -302,10 +310,43 @@ pub struct ExportReport {
     pub max_dropped_weight: f64,
     /// Influences the model has at most.
     pub model_max_influences: usize,
+    /// Animations written, with their frame counts.
+    pub animations: Vec<(String, usize)>,
+    /// With `SkeletonMode::Fixed`: the largest vertex distance (m) from
+    /// the exact result over all frames.
+    pub fixed_skeleton_error: Option<f64>,
     /// Seconds spent building and writing (excluding loading the model).
     pub seconds: f64,
     /// Warnings.
     pub warnings: Vec<String>,
+}
+
+fn single(f: usize) -> FrameRange {
+    FrameRange {
+        start: Some(f),
+        end: Some(f + 1),
+        step: None,
+    }
+}
+
+fn read_pose_file(p: &Path) -> Result<PoseArray> {
+    let a = model::npy::read_npy(p)?;
+    let data = match a.data {
+        model::ArrayData::Float(v) => v,
+        model::ArrayData::Int(v) => v.into_iter().map(|x| x as f64).collect(),
+        model::ArrayData::Text(_) => {
+            return Err(Error::bad(p, "pose", "a float array", "a text array"))
+        }
+    };
+    PoseArray::from_array(p, &a.shape, data)
+}
+
+/// Coefficients of frame `f` of a prepared batch.
+fn frame_coeffs(b: &crate::eval::Batch, f: usize, s: usize) -> Vec<f64> {
+    match &b.coeffs {
+        Coeffs::Constant(c) => c.clone(),
+        Coeffs::PerFrame(c) => c[f * s..(f + 1) * s].to_vec(),
+    }
 }
 
 /// `bodyport export`.
@@ -313,7 +354,7 @@ pub fn export(s: &ExportSettings) -> Result<ExportReport> {
     let model = load_model(s.input.model.as_deref(), s.input.dmpl.as_deref())?;
     let t0 = std::time::Instant::now();
     let i = &s.input;
-    let mut input = PoseInput {
+    let base = PoseInput {
         betas: i.betas.clone(),
         expression: i.expression.clone(),
         dmpl: i.dmpl_coeffs.clone(),
@@ -322,16 +363,27 @@ pub fn export(s: &ExportSettings) -> Result<ExportReport> {
         ..Default::default()
     };
     let mut warnings = Vec::new();
+    let sdim = model.n_shape_total();
+    let k = model.n_joints();
+    let mut opts = s.avatar.clone();
+
+    let clips: Vec<&PathBuf> = i.motion.iter().chain(&s.more_motions).collect();
+    let animate = s.frame.is_none() && !clips.is_empty();
+    if s.frame.is_some() && clips.len() > 1 {
+        return Err(Error::Usage(
+            "--frame poses the avatar in one clip; give one --motion".into(),
+        ));
+    }
+    if !animate && i.frames.is_some() {
+        return Err(Error::Usage(
+            "--frames selects animation frames: use --frame N to pose in one".into(),
+        ));
+    }
+
+    // The prepared batches: one frame for a posed avatar, whole clips for animations.
+    let mut batches = Vec::new();
     if let Some(p) = &i.pose {
-        let a = model::npy::read_npy(p)?;
-        let data = match a.data {
-            model::ArrayData::Float(v) => v,
-            model::ArrayData::Int(v) => v.into_iter().map(|x| x as f64).collect(),
-            model::ArrayData::Text(_) => {
-                return Err(Error::bad(p, "pose", "a float array", "a text array"))
-            }
-        };
-        let pa = PoseArray::from_array(p, &a.shape, data)?;
+        let pa = read_pose_file(p)?;
         let f = s.frame.unwrap_or(0);
         if f >= pa.n_frames {
             return Err(Error::Usage(format!(
@@ -340,63 +392,154 @@ pub fn export(s: &ExportSettings) -> Result<ExportReport> {
                 pa.n_frames
             )));
         }
-        input.pose = Some(select_pose_frames(
-            pa,
-            FrameRange {
-                start: Some(f),
-                end: Some(f + 1),
-                step: None,
-            },
-        )?);
-    } else if let Some(m) = &i.motion {
-        let clip = motion::read_clip(m)?;
-        let f = s.frame.unwrap_or(0);
-        let sampled = motion::sample(
-            &clip,
-            FrameRange {
-                start: Some(f),
-                end: Some(f + 1),
-                step: None,
-            },
-            i.fps,
-        )?;
-        warnings.extend(sampled.warnings.iter().cloned());
-        input.motion = Some(sampled);
+        let input = PoseInput {
+            pose: Some(select_pose_frames(pa, single(f))?),
+            ..base.clone()
+        };
+        batches.push((
+            "pose".to_string(),
+            0.0,
+            Vec::new(),
+            prepare(&model, &input)?,
+        ));
+    } else if !clips.is_empty() {
+        let range = if animate {
+            i.frames.unwrap_or_default()
+        } else {
+            single(s.frame.unwrap_or(0))
+        };
+        for c in &clips {
+            let clip = motion::read_clip(c)?;
+            let sampled = motion::sample(&clip, range, i.fps)?;
+            warnings.extend(sampled.warnings.iter().cloned());
+            let name = c
+                .file_stem()
+                .map_or("clip".into(), |n| n.to_string_lossy().into_owned());
+            // Animations start at t = 0 whatever frames were selected.
+            let t_first = sampled.times.first().copied().unwrap_or(0.0);
+            let (fps, times) = (
+                sampled.fps,
+                sampled.times.iter().map(|t| t - t_first).collect(),
+            );
+            let input = PoseInput {
+                motion: Some(sampled),
+                ..base.clone()
+            };
+            batches.push((name, fps, times, prepare(&model, &input)?));
+        }
     } else if s.frame.is_some() {
         return Err(Error::Usage("--frame needs --pose or --motion".into()));
+    } else {
+        batches.push(("rest".to_string(), 0.0, Vec::new(), prepare(&model, &base)?));
     }
-    let posed = input.pose.is_some()
-        || input.motion.is_some()
-        || input.trans.is_some()
-        || input.dmpl.is_some();
-    let prepared = prepare(&model, &input)?;
-    warnings.extend(prepared.warnings);
-    let b = &prepared.batch;
-    let sdim = model.n_shape_total();
-    let coeffs: Vec<f64> = match &b.coeffs {
-        crate::eval::Coeffs::Constant(c) => c.clone(),
-        crate::eval::Coeffs::PerFrame(c) => c[..sdim].to_vec(),
-    };
-    let mut bind = coeffs.clone();
-    if let Some(r) = model.range(model::ShapeKind::Dmpl) {
+    for b in &mut batches {
+        warnings.append(&mut b.3.warnings);
+    }
+
+    // Bind coefficients: the first frame's shape and expression; DMPL, and
+    // expression that an animation varies, become morph weights instead.
+    let first = &batches[0].3.batch;
+    let mut bind = frame_coeffs(first, 0, sdim);
+    if let Some(r) = model.range(ShapeKind::Dmpl) {
         bind[r.start..r.start + r.len]
             .iter_mut()
             .for_each(|x| *x = 0.0);
     }
-    let mut opts = s.avatar.clone();
-    opts.bind_coeffs = bind;
-    let k = model.n_joints();
-    let pose = posed.then(|| crate::rig::FrameInput {
-        rotations: &b.rotations[..k],
-        trans: b.trans[0],
-        coeffs: &coeffs,
+    let varies = |kind: ShapeKind| {
+        model.range(kind).is_some_and(|r| {
+            batches.iter().any(|(_, _, _, p)| {
+                (0..p.batch.n_frames).any(|f| {
+                    let c = frame_coeffs(&p.batch, f, sdim);
+                    c[r.start..r.start + r.len] != bind[r.start..r.start + r.len]
+                })
+            })
+        })
+    };
+    if varies(ShapeKind::Expression) {
+        let r = model
+            .range(ShapeKind::Expression)
+            .expect("checked by varies");
+        bind[r.start..r.start + r.len]
+            .iter_mut()
+            .for_each(|x| *x = 0.0);
+        opts.expression_morphs = true;
+    }
+    if let Some(r) = model.range(ShapeKind::Shape) {
+        let differs = batches.iter().skip(1).any(|(_, _, _, p)| {
+            frame_coeffs(&p.batch, 0, sdim)[r.start..r.start + r.len]
+                != bind[r.start..r.start + r.len]
+        });
+        if differs {
+            warnings.push(
+                "the clips have different betas: the first clip's shape is baked into the avatar"
+                    .into(),
+            );
+        }
+    }
+    opts.bind_coeffs = bind.clone();
+
+    let posed = !animate
+        && (i.pose.is_some() || !clips.is_empty() || i.trans.is_some() || i.dmpl_coeffs.is_some());
+    let b0 = &batches[0].3.batch;
+    let c0 = frame_coeffs(b0, 0, sdim);
+    let pose = posed.then(|| FrameInput {
+        rotations: &b0.rotations[..k],
+        trans: b0.trans[0],
+        coeffs: &c0,
     });
-    let avatar = crate::rig::build_avatar(&model, &opts, pose)?;
+    let mut avatar = build_avatar(&model, &opts, pose)?;
+
+    let mut fixed_err: Option<f64> = None;
+    let mut animations = Vec::new();
+    if animate {
+        let rig = RigFrames::new(&model, &avatar, &bind);
+        let mut clips_out = Vec::new();
+        for (name, fps, times, p) in &batches {
+            let b = &p.batch;
+            // Shape differences between clips are baked away: use the bind shape.
+            let frames = (0..b.n_frames)
+                .map(|f| {
+                    let mut c = frame_coeffs(b, f, sdim);
+                    if let Some(r) = model.range(ShapeKind::Shape) {
+                        c[r.start..r.start + r.len]
+                            .copy_from_slice(&bind[r.start..r.start + r.len]);
+                    }
+                    rig.state_with(&b.rotations[f * k..(f + 1) * k], b.trans[f], &c, s.skeleton)
+                })
+                .collect::<Result<Vec<_>>>()?;
+            if s.skeleton == SkeletonMode::Fixed {
+                let exact = evaluate(&model, b);
+                let fixed = crate::eval::evaluate_with_joints(
+                    &model,
+                    b,
+                    Some(&avatar.skeleton.bind_joints),
+                );
+                let e = exact
+                    .vertices
+                    .iter()
+                    .zip(&fixed.vertices)
+                    .map(|(a, b)| (a - b).abs())
+                    .fold(0.0, f64::max);
+                fixed_err = Some(fixed_err.unwrap_or(0.0).max(e));
+            }
+            animations.push((name.clone(), frames.len()));
+            clips_out.push(AnimClip {
+                name: name.clone(),
+                fps: *fps,
+                times: times.clone(),
+                frames,
+                skeleton: s.skeleton,
+            });
+        }
+        avatar.clips = clips_out;
+    }
     let report = crate::export::gltf::write(&avatar, &s.output)?;
     Ok(ExportReport {
         gltf: report,
         max_dropped_weight: avatar.skin.max_dropped_weight,
         model_max_influences: avatar.skin.model_max_influences,
+        animations,
+        fixed_skeleton_error: fixed_err,
         seconds: t0.elapsed().as_secs_f64(),
         warnings,
     })

@@ -9,7 +9,7 @@ use clap::{Parser, Subcommand, ValueEnum};
 use bodyport::app;
 use bodyport::motion::FrameRange;
 use bodyport::pose::HandMean;
-use bodyport::rig::{AvatarOptions, Axes, CorrectiveSel, ShapeMorphs, Units, Up};
+use bodyport::rig::{AvatarOptions, Axes, CorrectiveSel, ShapeMorphs, SkeletonMode, Units, Up};
 
 #[derive(Parser)]
 #[command(
@@ -68,9 +68,17 @@ enum Command {
     Export {
         #[command(flatten)]
         input: InputArgs,
-        /// Frame of --pose or --motion to pose the avatar in (after --fps resampling).
+        /// Pose the avatar in this frame of --pose or --motion (after --fps
+        /// resampling) instead of animating it.
         #[arg(long)]
         frame: Option<usize>,
+        /// Animation frames A:B[:STEP] (after resampling).
+        #[arg(long)]
+        frames: Option<String>,
+        /// Joint translation tracks: exact (joints follow DMPL/expression, skinning is
+        /// the forward pass) or fixed (rest skeleton; the error is reported).
+        #[arg(long, value_enum, default_value = "exact")]
+        skeleton: SkeletonArg,
         /// Shape components as morph targets: N, all or none.
         #[arg(long, default_value = "none")]
         shape_morphs: String,
@@ -115,9 +123,9 @@ struct InputArgs {
     /// Axis-angle poses (.npy shaped (3K,), (F, 3K) or (F, K, 3)).
     #[arg(long, conflicts_with = "motion")]
     pose: Option<PathBuf>,
-    /// Motion clip (AMASS .npz or Meshcapade .smpl).
+    /// Motion clip (AMASS .npz or Meshcapade .smpl); `export` takes several.
     #[arg(long)]
-    motion: Option<PathBuf>,
+    motion: Vec<PathBuf>,
     /// Output frame rate: resample the clip.
     #[arg(long)]
     fps: Option<f64>,
@@ -127,7 +135,7 @@ struct InputArgs {
 }
 
 impl InputArgs {
-    fn settings(self) -> Result<app::PoseSettings> {
+    fn settings(self) -> Result<(app::PoseSettings, Vec<PathBuf>)> {
         let trans = match self.trans.as_deref() {
             None => None,
             Some([x, y, z]) => Some([*x, *y, *z]),
@@ -138,25 +146,39 @@ impl InputArgs {
                 return Err(anyhow!("--fps must be a positive number, got {f}"));
             }
         }
-        Ok(app::PoseSettings {
-            model: self.model,
-            dmpl: self.dmpl,
-            betas: self.betas,
-            expression: self.expression,
-            dmpl_coeffs: self.dmpl_coeffs,
-            trans,
-            pose: self.pose,
-            motion: self.motion,
-            frames: None,
-            fps: self.fps,
-            hand_mean: match self.hand_mean {
-                HandMeanArg::None => HandMean::None,
-                HandMeanArg::Model => HandMean::Model,
+        let mut motions = self.motion.into_iter();
+        let motion = motions.next();
+        let more: Vec<PathBuf> = motions.collect();
+        Ok((
+            app::PoseSettings {
+                model: self.model,
+                dmpl: self.dmpl,
+                betas: self.betas,
+                expression: self.expression,
+                dmpl_coeffs: self.dmpl_coeffs,
+                trans,
+                pose: self.pose,
+                motion,
+                frames: None,
+                fps: self.fps,
+                hand_mean: match self.hand_mean {
+                    HandMeanArg::None => HandMean::None,
+                    HandMeanArg::Model => HandMean::Model,
+                },
+                output: PathBuf::new(),
+                joints: None,
             },
-            output: PathBuf::new(),
-            joints: None,
-        })
+            more,
+        ))
     }
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+enum SkeletonArg {
+    /// Exact: joints follow the per-frame coefficients.
+    Exact,
+    /// Fixed rest skeleton.
+    Fixed,
 }
 
 #[derive(Clone, Copy, ValueEnum)]
@@ -199,7 +221,10 @@ fn run(cli: Cli) -> Result<()> {
             output,
             joints,
         } => {
-            let mut settings = input.settings()?;
+            let (mut settings, more) = input.settings()?;
+            if !more.is_empty() {
+                return Err(anyhow!("pose takes one --motion clip"));
+            }
             settings.frames = frames
                 .as_deref()
                 .map(FrameRange::parse)
@@ -225,6 +250,8 @@ fn run(cli: Cli) -> Result<()> {
         Command::Export {
             input,
             frame,
+            frames,
+            skeleton,
             shape_morphs,
             correctives,
             max_influences,
@@ -268,8 +295,19 @@ fn run(cli: Cli) -> Result<()> {
                 },
                 ..Default::default()
             };
+            let (mut input, more_motions) = input.settings()?;
+            input.frames = frames
+                .as_deref()
+                .map(FrameRange::parse)
+                .transpose()
+                .context("--frames")?;
             let settings = app::ExportSettings {
-                input: input.settings()?,
+                input,
+                more_motions,
+                skeleton: match skeleton {
+                    SkeletonArg::Exact => SkeletonMode::Exact,
+                    SkeletonArg::Fixed => SkeletonMode::Fixed,
+                },
                 frame,
                 avatar,
                 output: output.clone(),
@@ -285,6 +323,12 @@ fn run(cli: Cli) -> Result<()> {
                     r.model_max_influences,
                     100.0 * r.max_dropped_weight
                 );
+            }
+            for (name, n) in &r.animations {
+                eprintln!("animation '{name}': {n} frames");
+            }
+            if let Some(e) = r.fixed_skeleton_error {
+                eprintln!("note: --skeleton fixed: skinned vertices are up to {:.3} mm from the exact result", e * 1e3);
             }
             eprintln!(
                 "wrote {} ({} bytes, {} morph targets of which {} sparse, {} influences) in {:.1} ms",

@@ -61,7 +61,11 @@ pub fn evaluate(model: &BodyModel, batch: &Batch) -> Posed {
 /// [`evaluate`], but with the rest joints of every frame replaced by
 /// `fixed` when given: the result of a rig whose skeleton does not follow
 /// the shape coefficients (used to measure that approximation's error).
-pub fn evaluate_with_joints(model: &BodyModel, batch: &Batch, fixed: Option<&[Vector3<f64>]>) -> Posed {
+pub fn evaluate_with_joints(
+    model: &BodyModel,
+    batch: &Batch,
+    fixed: Option<&[Vector3<f64>]>,
+) -> Posed {
     let v = model.n_verts();
     let k = model.n_joints();
     let s = model.n_shape_total();

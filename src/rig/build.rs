@@ -204,7 +204,12 @@ impl<'a> RigFrames<'a> {
     /// frame's coefficients move the joints away from the bind joints, each
     /// node carries the offset d_k = J_bind_k − J_k (FORMATS.md §2) so the
     /// skinned vertices are exactly the forward pass.
-    pub fn state(&self, rots: &[Matrix3<f64>], trans: [f64; 3], coeffs: &[f64]) -> Result<FrameState> {
+    pub fn state(
+        &self,
+        rots: &[Matrix3<f64>],
+        trans: [f64; 3],
+        coeffs: &[f64],
+    ) -> Result<FrameState> {
         self.state_with(rots, trans, coeffs, SkeletonMode::Exact)
     }
 

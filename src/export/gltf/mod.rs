@@ -375,11 +375,24 @@ fn animation(
     let times: Vec<f32> = clip.times.iter().map(|&t| t as f32).collect();
     let (t0, t1) = (times[0], times[nf - 1]);
     let tview = bin.view_of(root, &times, None);
-    let tacc = accessor(root, Some(tview), nf, Elem::F32, Type::Scalar, Some((vec![t0], vec![t1])));
+    let tacc = accessor(
+        root,
+        Some(tview),
+        nf,
+        Elem::F32,
+        Type::Scalar,
+        Some((vec![t0], vec![t1])),
+    );
     let input = root.push(tacc);
     let mut samplers = Vec::new();
     let mut channels = Vec::new();
-    let mut add = |root: &mut Root, bin: &mut Bin, values: Vec<f32>, ty: Type, count: usize, node: Index<Node>, path: Property| {
+    let mut add = |root: &mut Root,
+                   bin: &mut Bin,
+                   values: Vec<f32>,
+                   ty: Type,
+                   count: usize,
+                   node: Index<Node>,
+                   path: Property| {
         let view = bin.view_of(root, &values, None);
         let acc = accessor(root, Some(view), count, Elem::F32, ty, None);
         let output = root.push(acc);
@@ -440,7 +453,15 @@ fn animation(
             .flat_map(|f| f.morph_weights.iter().map(|&x| x as f32))
             .collect();
         let count = w.len();
-        add(root, bin, w, Type::Scalar, count, mesh_node, Property::MorphTargetWeights);
+        add(
+            root,
+            bin,
+            w,
+            Type::Scalar,
+            count,
+            mesh_node,
+            Property::MorphTargetWeights,
+        );
     }
     gltf_json::Animation {
         extensions: None,
