@@ -589,7 +589,7 @@ def _csc(dense):
     return Csc(c.shape, c.data.astype(np.float64), c.indices.astype(np.int32), c.indptr.astype(np.int32))
 
 
-def _pkl_dict(m: Model, style: str, shapedirs_obj="ch"):
+def _pkl_dict(m: Model, style: str):
     J = m.J_regressor @ m.v_template
     t = (lambda s: Py2Str(s.encode())) if style == "py2" else (lambda s: s)
     d = {
