@@ -110,20 +110,34 @@ fn check_finite(path: &Path, key: &str, v: &[f64]) -> Result<()> {
 }
 
 /// For each model joint, the source joint that drives it (`None`: rest).
-/// Equal counts map one to one; otherwise only the documented subsets:
-/// an SMPL-H or SMPL-X pose on SMPL (body joints 0–21, SMPL's two hand
-/// joints at rest), SMPL-X on SMPL-H (body and fingers; jaw and eyes
-/// dropped) and SMPL-H on SMPL-X (jaw and eyes at rest).
+/// Equal counts map one to one. Clips (`subsets`) may also use the
+/// documented subsets: an SMPL-H or SMPL-X clip on SMPL (body joints 0–21,
+/// SMPL's two hand joints at rest), SMPL-X on SMPL-H (body and fingers;
+/// jaw and eyes dropped) and SMPL-H on SMPL-X (jaw and eyes at rest).
+/// Pose files are made for one model and must match it exactly.
 pub fn joint_map(
     source_joints: usize,
     model: &BodyModel,
     source: &Path,
     key: &str,
+    subsets: bool,
 ) -> Result<Vec<Option<usize>>> {
     let k = model.n_joints();
     let body = |n: usize| (0..n).map(Some);
     let map: Vec<Option<usize>> = match (source_joints, model.family) {
         (j, _) if j == k => (0..k).map(Some).collect(),
+        _ if !subsets => {
+            return Err(Error::bad(
+                source,
+                key,
+                format!(
+                    "{} values per frame ({k} joints × 3) for this {} model",
+                    3 * k,
+                    model.family.name()
+                ),
+                format!("{} values ({source_joints} joints)", 3 * source_joints),
+            ))
+        }
         (52 | 55, Family::Smpl) => body(22).chain([None, None]).collect(),
         (55, Family::SmplH) => body(22).chain((25..55).map(Some)).collect(),
         (52, Family::SmplX) => body(22)
@@ -225,7 +239,7 @@ pub fn prepare(model: &BodyModel, input: &PoseInput) -> Result<Prepared> {
 
     // Rotations.
     let (n_frames, rotations) = if let Some(p) = &input.pose {
-        let map = joint_map(p.n_joints, model, &p.source, "pose")?;
+        let map = joint_map(p.n_joints, model, &p.source, "pose", false)?;
         let mut rots = Vec::with_capacity(p.n_frames * k);
         for f in 0..p.n_frames {
             for (jk, src) in map.iter().enumerate() {
@@ -240,8 +254,7 @@ pub fn prepare(model: &BodyModel, input: &PoseInput) -> Result<Prepared> {
         }
         (p.n_frames, rots)
     } else if let Some(m) = &input.motion {
-        let source = Path::new("motion clip");
-        let map = joint_map(m.n_joints, model, source, "poses")?;
+        let map = joint_map(m.n_joints, model, &m.source, "poses", true)?;
         let f = m.times.len();
         let mut rots = Vec::with_capacity(f * k);
         for fr in 0..f {

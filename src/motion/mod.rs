@@ -177,6 +177,8 @@ pub struct FrameRange {
 /// A clip sampled at the output instants.
 #[derive(Debug, Clone)]
 pub struct Sampled {
+    /// The clip file, for messages.
+    pub source: PathBuf,
     /// Rate of the returned frames: the output rate divided by the range
     /// step (the source rate when not resampled).
     pub fps: f64,

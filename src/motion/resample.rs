@@ -216,6 +216,7 @@ pub(super) fn sample(clip: &Clip, range: FrameRange, fps: Option<f64>) -> Result
         )));
     }
     let mut out = Sampled {
+        source: clip.source.clone(),
         fps: out_rate / step as f64,
         times: Vec::with_capacity(count),
         n_joints: j,
