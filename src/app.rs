@@ -533,7 +533,18 @@ pub fn export(s: &ExportSettings) -> Result<ExportReport> {
         }
         avatar.clips = clips_out;
     }
-    let report = crate::export::gltf::write(&avatar, &s.output)?;
+    let report = match model::extension(&s.output).as_str() {
+        "usda" | "usdz" | "usdc" => {
+            let r = crate::export::usd::write(&avatar, &s.output)?;
+            crate::export::gltf::GltfReport {
+                bytes: r.bytes,
+                morph_targets: r.blend_shapes,
+                sparse_targets: 0,
+                influences: avatar.skin.influences,
+            }
+        }
+        _ => crate::export::gltf::write(&avatar, &s.output)?,
+    };
     Ok(ExportReport {
         gltf: report,
         max_dropped_weight: avatar.skin.max_dropped_weight,

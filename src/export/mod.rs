@@ -3,3 +3,5 @@
 
 pub mod gltf;
 pub mod mesh;
+pub mod usd;
+pub mod vat;
