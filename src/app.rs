@@ -352,6 +352,11 @@ fn frame_coeffs(b: &crate::eval::Batch, f: usize, s: usize) -> Vec<f64> {
 /// `bodyport export`.
 pub fn export(s: &ExportSettings) -> Result<ExportReport> {
     let model = load_model(s.input.model.as_deref(), s.input.dmpl.as_deref())?;
+    export_with(&model, s)
+}
+
+/// `bodyport export` with a model already loaded.
+pub fn export_with(model: &BodyModel, s: &ExportSettings) -> Result<ExportReport> {
     let t0 = std::time::Instant::now();
     let i = &s.input;
     let base = PoseInput {
@@ -396,12 +401,7 @@ pub fn export(s: &ExportSettings) -> Result<ExportReport> {
             pose: Some(select_pose_frames(pa, single(f))?),
             ..base.clone()
         };
-        batches.push((
-            "pose".to_string(),
-            0.0,
-            Vec::new(),
-            prepare(&model, &input)?,
-        ));
+        batches.push(("pose".to_string(), 0.0, Vec::new(), prepare(model, &input)?));
     } else if !clips.is_empty() {
         let range = if animate {
             i.frames.unwrap_or_default()
@@ -425,12 +425,12 @@ pub fn export(s: &ExportSettings) -> Result<ExportReport> {
                 motion: Some(sampled),
                 ..base.clone()
             };
-            batches.push((name, fps, times, prepare(&model, &input)?));
+            batches.push((name, fps, times, prepare(model, &input)?));
         }
     } else if s.frame.is_some() {
         return Err(Error::Usage("--frame needs --pose or --motion".into()));
     } else {
-        batches.push(("rest".to_string(), 0.0, Vec::new(), prepare(&model, &base)?));
+        batches.push(("rest".to_string(), 0.0, Vec::new(), prepare(model, &base)?));
     }
     for b in &mut batches {
         warnings.append(&mut b.3.warnings);
@@ -487,12 +487,12 @@ pub fn export(s: &ExportSettings) -> Result<ExportReport> {
         trans: b0.trans[0],
         coeffs: &c0,
     });
-    let mut avatar = build_avatar(&model, &opts, pose)?;
+    let mut avatar = build_avatar(model, &opts, pose)?;
 
     let mut fixed_err: Option<f64> = None;
     let mut animations = Vec::new();
     if animate {
-        let rig = RigFrames::new(&model, &avatar, &bind);
+        let rig = RigFrames::new(model, &avatar, &bind);
         let mut clips_out = Vec::new();
         for (name, fps, times, p) in &batches {
             let b = &p.batch;
@@ -508,7 +508,7 @@ pub fn export(s: &ExportSettings) -> Result<ExportReport> {
                 })
                 .collect::<Result<Vec<_>>>()?;
             if s.skeleton == SkeletonMode::Fixed {
-                let exact = evaluate(&model, b);
+                let exact = evaluate(model, b);
                 let fixed = crate::eval::evaluate_with_joints(
                     &model,
                     b,
@@ -554,4 +554,91 @@ pub fn export(s: &ExportSettings) -> Result<ExportReport> {
         seconds: t0.elapsed().as_secs_f64(),
         warnings,
     })
+}
+
+/// One clip of a batch that failed.
+#[derive(Debug, Clone)]
+pub struct BatchFailure {
+    /// The clip.
+    pub clip: PathBuf,
+    /// Why.
+    pub error: String,
+}
+
+/// What a batch did.
+#[derive(Debug, Clone, Default)]
+pub struct BatchReport {
+    /// Clips converted, with their outputs.
+    pub converted: Vec<(PathBuf, PathBuf)>,
+    /// Clips that failed (skipped; the rest went on).
+    pub failed: Vec<BatchFailure>,
+}
+
+/// Every clip (`.npz`, `.smpl`) under `dir`, sorted; AMASS's per-subject
+/// `shape.npz` (betas only) is not a clip and is left out.
+pub fn find_clips(dir: &Path) -> Result<Vec<PathBuf>> {
+    let mut out = Vec::new();
+    let mut stack = vec![dir.to_path_buf()];
+    while let Some(d) = stack.pop() {
+        for e in std::fs::read_dir(&d).map_err(|e| Error::io(&d, e))? {
+            let p = e.map_err(|e| Error::io(&d, e))?.path();
+            if p.is_dir() {
+                stack.push(p);
+            } else if matches!(model::extension(&p).as_str(), "npz" | "smpl")
+                && p.file_name().is_some_and(|n| n != "shape.npz")
+            {
+                out.push(p);
+            }
+        }
+    }
+    out.sort();
+    Ok(out)
+}
+
+/// Convert every clip under `clips_dir` into `out_dir` (same relative
+/// paths, extension `ext`), in parallel. A bad clip is reported and
+/// skipped; what was written stays. `progress` is called after each clip.
+pub fn export_batch(
+    s: &ExportSettings,
+    clips_dir: &Path,
+    out_dir: &Path,
+    ext: &str,
+    progress: &(dyn Fn(&Path, bool) + Sync),
+) -> Result<BatchReport> {
+    use rayon::prelude::*;
+    let model = load_model(s.input.model.as_deref(), s.input.dmpl.as_deref())?;
+    let clips = find_clips(clips_dir)?;
+    if clips.is_empty() {
+        return Err(Error::Usage(format!(
+            "{}: no .npz or .smpl clips found",
+            clips_dir.display()
+        )));
+    }
+    let results: Vec<(PathBuf, std::result::Result<PathBuf, String>)> = clips
+        .par_iter()
+        .map(|clip| {
+            let rel = clip.strip_prefix(clips_dir).unwrap_or(clip);
+            let out = out_dir.join(rel).with_extension(ext);
+            let mut one = s.clone();
+            one.input.motion = Some(clip.clone());
+            one.more_motions.clear();
+            one.output = out.clone();
+            let r = out
+                .parent()
+                .map_or(Ok(()), |p| {
+                    std::fs::create_dir_all(p).map_err(|e| Error::io(p, e))
+                })
+                .and_then(|_| export_with(&model, &one));
+            progress(clip, r.is_ok());
+            (clip.clone(), r.map(|_| out).map_err(|e| e.to_string()))
+        })
+        .collect();
+    let mut report = BatchReport::default();
+    for (clip, r) in results {
+        match r {
+            Ok(out) => report.converted.push((clip, out)),
+            Err(error) => report.failed.push(BatchFailure { clip, error }),
+        }
+    }
+    Ok(report)
 }

@@ -94,10 +94,54 @@ enum Command {
         /// Length unit of the file.
         #[arg(long, value_enum, default_value = "m")]
         units: UnitsArg,
-        /// Output .glb or .gltf.
+        /// Output .glb, .gltf, .usda or .usdz; with --motion DIR, a folder.
         #[arg(short, long)]
         output: PathBuf,
+        /// File type of each output of a batch (--motion DIR).
+        #[arg(long, default_value = "glb")]
+        format: String,
     },
+}
+
+/// Convert every clip of a folder tree; exit status says whether any failed.
+fn run_batch(
+    settings: &app::ExportSettings,
+    dir: &std::path::Path,
+    out: &std::path::Path,
+    format: &str,
+) -> Result<()> {
+    if !matches!(format, "glb" | "gltf" | "usda" | "usdz") {
+        return Err(anyhow!("--format: glb, gltf, usda or usdz, got {format:?}"));
+    }
+    let total = app::find_clips(dir)?.len() as u64;
+    let bar = indicatif::ProgressBar::new(total);
+    bar.set_style(
+        indicatif::ProgressStyle::with_template(
+            "{bar:40} {pos}/{len} clips {elapsed_precise} {msg}",
+        )
+        .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+    );
+    let report = app::export_batch(settings, dir, out, format, &|clip, ok| {
+        if !ok {
+            bar.println(format!("failed: {}", clip.display()));
+        }
+        bar.inc(1);
+    })?;
+    bar.finish_and_clear();
+    for f in &report.failed {
+        eprintln!("error: {}", f.error);
+    }
+    eprintln!(
+        "{} clip(s) converted into {}, {} failed",
+        report.converted.len(),
+        out.display(),
+        report.failed.len()
+    );
+    if report.failed.is_empty() {
+        Ok(())
+    } else {
+        Err(anyhow!("{} of {} clips failed", report.failed.len(), total))
+    }
 }
 
 /// Inputs shared by `pose` and `export`.
@@ -252,6 +296,7 @@ fn run(cli: Cli) -> Result<()> {
             frame,
             frames,
             skeleton,
+            format,
             shape_morphs,
             correctives,
             max_influences,
@@ -301,6 +346,7 @@ fn run(cli: Cli) -> Result<()> {
                 .map(FrameRange::parse)
                 .transpose()
                 .context("--frames")?;
+            let batch_dir = input.motion.clone().filter(|m| m.is_dir());
             let settings = app::ExportSettings {
                 input,
                 more_motions,
@@ -312,6 +358,9 @@ fn run(cli: Cli) -> Result<()> {
                 avatar,
                 output: output.clone(),
             };
+            if let Some(dir) = batch_dir {
+                return run_batch(&settings, &dir, &output, &format);
+            }
             let r = app::export(&settings)?;
             for w in &r.warnings {
                 eprintln!("warning: {w}");

@@ -55,21 +55,67 @@ fn write_model(parts: &bodyport::model::ModelParts, path: &Path) {
 /// Skin the first mesh of a glTF file by the spec's rules; returns model
 /// vertex positions in file space (seam duplicates dropped).
 fn skin_file(bytes: &[u8]) -> (Vec<f64>, gltf::Document) {
+    skin_file_at(bytes, None)
+}
+
+/// Local TRS of every node and the mesh weights at key `key` of the first
+/// animation (the file's own values when `key` is None).
+type Trs = ([f32; 3], [f32; 4], [f32; 3]);
+
+fn skin_file_at(bytes: &[u8], key: Option<usize>) -> (Vec<f64>, gltf::Document) {
+    use gltf::animation::util::ReadOutputs;
     let g = gltf::Gltf::from_slice(bytes).expect("parses");
     let blob = g.blob.clone();
     let doc = g.document;
     let buffers = |_: gltf::Buffer| blob.as_deref();
+    let mut trs: Vec<Trs> = doc.nodes().map(|n| n.transform().decomposed()).collect();
+    let mut anim_weights: Option<Vec<f32>> = None;
+    if let Some(key) = key {
+        let anim = doc.animations().next().expect("an animation");
+        for ch in anim.channels() {
+            let n = ch.target().node().index();
+            let r = ch.reader(buffers);
+            let keys = r.read_inputs().unwrap().count();
+            match r.read_outputs().unwrap() {
+                ReadOutputs::Translations(mut t) => trs[n].0 = t.nth(key).unwrap(),
+                ReadOutputs::Rotations(q) => trs[n].1 = q.into_f32().nth(key).unwrap(),
+                ReadOutputs::Scales(mut s) => trs[n].2 = s.nth(key).unwrap(),
+                ReadOutputs::MorphTargetWeights(w) => {
+                    let all: Vec<f32> = w.into_f32().collect();
+                    let per = all.len() / keys;
+                    anim_weights = Some(all[key * per..(key + 1) * per].to_vec());
+                }
+            }
+        }
+    }
+    let local = |i: usize| {
+        let (t, r, s) = trs[i];
+        let q = nalgebra::UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(
+            r[3] as f64,
+            r[0] as f64,
+            r[1] as f64,
+            r[2] as f64,
+        ));
+        let mut m = q.to_homogeneous();
+        for c in 0..3 {
+            for row in 0..3 {
+                m[(row, c)] *= s[c] as f64;
+            }
+            m[(c, 3)] = t[c] as f64;
+        }
+        m
+    };
     // Global transforms of every node.
     let mut global = vec![M4::identity(); doc.nodes().count()];
-    fn walk(n: gltf::Node, parent: M4, out: &mut Vec<M4>) {
-        let m = parent * m4(n.transform().matrix());
+    fn walk(n: gltf::Node, parent: M4, local: &dyn Fn(usize) -> M4, out: &mut Vec<M4>) {
+        let m = parent * local(n.index());
         out[n.index()] = m;
         for c in n.children() {
-            walk(c, m, out);
+            walk(c, m, local, out);
         }
     }
     for n in doc.default_scene().unwrap().nodes() {
-        walk(n, M4::identity(), &mut global);
+        walk(n, M4::identity(), &local, &mut global);
     }
     let node = doc.nodes().find(|n| n.mesh().is_some()).unwrap();
     let mesh = node.mesh().unwrap();
@@ -92,10 +138,8 @@ fn skin_file(bytes: &[u8]) -> (Vec<f64>, gltf::Document) {
         .unwrap()
         .map(|p| p.map(|x| x as f64))
         .collect();
-    let weights: Vec<f32> = node
-        .weights()
-        .or(mesh.weights())
-        .map(|w| w.to_vec())
+    let weights: Vec<f32> = anim_weights
+        .or_else(|| node.weights().or(mesh.weights()).map(|w| w.to_vec()))
         .unwrap_or_default();
     for (t, (mp, _, _)) in r.read_morph_targets().enumerate() {
         let w = weights.get(t).copied().unwrap_or(0.0) as f64;
@@ -336,4 +380,185 @@ fn dmpl_coefficients_that_move_the_joints_still_skin_exactly() {
         vertex_tolerance(),
         "DMPL-posed export",
     );
+}
+
+fn write_clip(path: &Path, t: usize, fps: f64, seed: u64, dmpls: bool) {
+    let mut rng = Rng(seed);
+    let mut w = bodyport::model::npy::NpzWriter::new();
+    // Smooth motion: sinusoids per joint axis.
+    let phase: Vec<f64> = (0..156).map(|_| rng.range(0.0, 6.28)).collect();
+    let amp: Vec<f64> = (0..156).map(|_| rng.range(0.0, 0.6)).collect();
+    let mut poses = Vec::with_capacity(t * 156);
+    for f in 0..t {
+        for c in 0..156 {
+            poses.push((f as f64 / fps * 2.0 + phase[c]).sin() * amp[c]);
+        }
+    }
+    let trans: Vec<f64> = (0..t)
+        .flat_map(|f| [f as f64 * 0.01, 0.9, (f as f64 * 0.05).sin() * 0.1])
+        .collect();
+    w.add_f64("poses", &[t, 156], &poses);
+    w.add_f64("trans", &[t, 3], &trans);
+    w.add_f64("betas", &[16], &[0.5; 16]);
+    w.add_f64("mocap_framerate", &[], &[fps]);
+    if dmpls {
+        let d: Vec<f64> = (0..t * 8)
+            .map(|i| ((i as f64) * 0.37).sin() * 1.5)
+            .collect();
+        w.add_f64("dmpls", &[t, 8], &d);
+    }
+    w.write(path).unwrap();
+}
+
+#[test]
+fn animated_export_reproduces_the_resampled_clip_at_every_key() {
+    let dir = tempfile::tempdir().unwrap();
+    let parts = synth_parts(24, 250, 10, 12);
+    let model = dir.path().join("m.npz");
+    write_model(&parts, &model);
+    let mut rng = Rng(2);
+    let eig: Vec<f64> = (0..250 * 3 * 8).map(|_| rng.range(-0.03, 0.03)).collect();
+    let dmpl = dir.path().join("dmpls.npz");
+    let mut w = bodyport::model::npy::NpzWriter::new();
+    w.add_f64("eigvec", &[250, 3, 8], &eig);
+    w.write(&dmpl).unwrap();
+    let clip = dir.path().join("walk.npz");
+    write_clip(&clip, 121, 120.00004577, 5, true);
+    let (m, d, c) = (
+        model.to_str().unwrap(),
+        dmpl.to_str().unwrap(),
+        clip.to_str().unwrap(),
+    );
+    for fps in ["30", "50"] {
+        let out = dir.path().join("ref.npy");
+        run(&[
+            "pose",
+            m,
+            "--dmpl",
+            d,
+            "--motion",
+            c,
+            "--fps",
+            fps,
+            "-o",
+            out.to_str().unwrap(),
+        ]);
+        let reference = match bodyport::model::npy::read_npy(&out).unwrap().data {
+            bodyport::model::ArrayData::Float(v) => v,
+            _ => unreachable!(),
+        };
+        let glb = dir.path().join(format!("anim{fps}.glb"));
+        run(&[
+            "export",
+            m,
+            "--dmpl",
+            d,
+            "--motion",
+            c,
+            "--fps",
+            fps,
+            "-o",
+            glb.to_str().unwrap(),
+        ]);
+        let bytes = std::fs::read(&glb).unwrap();
+        let n3 = 3 * 250;
+        let frames = reference.len() / n3;
+        assert_eq!(frames, if fps == "30" { 31 } else { 51 });
+        for key in [0, 1, frames / 2, frames - 1] {
+            let (skinned, doc) = skin_file_at(&bytes, Some(key));
+            assert_close(
+                &to_model_space(&skinned, &doc),
+                &reference[key * n3..(key + 1) * n3],
+                vertex_tolerance(),
+                &format!("fps {fps} key {key}"),
+            );
+        }
+    }
+}
+
+#[test]
+fn fixed_skeleton_reports_its_error_and_exact_is_the_default() {
+    let dir = tempfile::tempdir().unwrap();
+    let parts = synth_parts(24, 200, 10, 13);
+    let model = dir.path().join("m.npz");
+    write_model(&parts, &model);
+    let mut rng = Rng(3);
+    let eig: Vec<f64> = (0..200 * 3 * 8).map(|_| rng.range(-0.03, 0.03)).collect();
+    let dmpl = dir.path().join("dmpls.npz");
+    let mut w = bodyport::model::npy::NpzWriter::new();
+    w.add_f64("eigvec", &[200, 3, 8], &eig);
+    w.write(&dmpl).unwrap();
+    let clip = dir.path().join("c.npz");
+    write_clip(&clip, 20, 30.0, 8, true);
+    let glb = dir.path().join("fixed.glb");
+    let o = Command::new(bin())
+        .args([
+            "export",
+            model.to_str().unwrap(),
+            "--dmpl",
+            dmpl.to_str().unwrap(),
+            "--motion",
+        ])
+        .arg(&clip)
+        .args(["--skeleton", "fixed", "-o"])
+        .arg(&glb)
+        .output()
+        .unwrap();
+    assert!(o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    let mm: f64 = err
+        .split("up to ")
+        .nth(1)
+        .and_then(|r| r.split(" mm").next())
+        .and_then(|x| x.parse().ok())
+        .unwrap_or_else(|| panic!("error figure reported: {err}"));
+    assert!(
+        mm > 0.01,
+        "DMPL moves the joints, so a fixed skeleton is off: {mm} mm"
+    );
+}
+
+#[test]
+fn batch_converts_good_clips_and_reports_the_corrupt_one() {
+    let dir = tempfile::tempdir().unwrap();
+    let parts = synth_parts(24, 150, 10, 14);
+    let model = dir.path().join("m.npz");
+    write_model(&parts, &model);
+    let clips = dir.path().join("clips");
+    std::fs::create_dir_all(clips.join("subject1")).unwrap();
+    write_clip(&clips.join("subject1/a.npz"), 10, 30.0, 1, false);
+    write_clip(&clips.join("b.npz"), 12, 30.0, 2, false);
+    std::fs::write(
+        clips.join("subject1/broken.npz"),
+        b"PK\x03\x04 not really a zip",
+    )
+    .unwrap();
+    std::fs::write(
+        clips.join("subject1/shape.npz"),
+        b"ignored: AMASS betas file",
+    )
+    .unwrap();
+    let out = dir.path().join("out");
+    let o = Command::new(bin())
+        .args(["export", model.to_str().unwrap(), "--motion"])
+        .arg(&clips)
+        .arg("-o")
+        .arg(&out)
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        !o.status.success(),
+        "a failed clip makes the exit status non-zero"
+    );
+    assert!(err.contains("broken.npz"), "{err}");
+    assert!(err.contains("2 clip(s) converted"), "{err}");
+    assert!(out.join("subject1/a.glb").is_file());
+    assert!(out.join("b.glb").is_file());
+    assert!(!out.join("subject1/broken.glb").exists());
+    let leftovers: Vec<_> = std::fs::read_dir(out.join("subject1"))
+        .unwrap()
+        .map(|e| e.unwrap().file_name())
+        .collect();
+    assert_eq!(leftovers.len(), 1, "no partial files: {leftovers:?}");
 }
