@@ -5,6 +5,8 @@
 
 pub mod arrays;
 mod body;
+pub mod bodyfile;
+pub mod makehuman;
 pub mod names;
 pub mod npy;
 pub mod pickle;

@@ -1,0 +1,123 @@
+//! Principal components of sampled bodies, computed in target space.
+//!
+//! Every sampled body is `T + Σ_t w_st · target_t`, so its offsets from the
+//! template are `X = W · Tg` with W the (N × T) weight offsets and Tg the
+//! (T × D) dense targets. The N × N Gram matrix `X Xᵀ = W (Tg Tgᵀ) Wᵀ`
+//! then needs only the small T × T product of the targets, and component
+//! `i` is `Tgᵀ (Wᵀ u_i) / √N`: the unit direction scaled by its standard
+//! deviation (root mean square of the samples' coordinate about T).
+
+use nalgebra::{DMatrix, SymmetricEigen};
+
+/// `a (m × k) · bᵀ` where `b` is (n × k), both row-major; result (m × n).
+pub(crate) fn mul_abt(a: &[f64], b: &[f64], m: usize, k: usize, n: usize) -> Vec<f64> {
+    let mut c = vec![0.0; m * n];
+    if m == 0 || n == 0 || k == 0 {
+        return c;
+    }
+    // SAFETY: the strides describe the slices exactly: a is m×k row-major,
+    // b read as k×n with row stride 1 and column stride k, c is m×n.
+    unsafe {
+        matrixmultiply::dgemm(
+            m,
+            k,
+            n,
+            1.0,
+            a.as_ptr(),
+            k as isize,
+            1,
+            b.as_ptr(),
+            1,
+            k as isize,
+            0.0,
+            c.as_mut_ptr(),
+            n as isize,
+            1,
+        );
+    }
+    c
+}
+
+/// Result of [`components`].
+#[derive(Debug, Clone)]
+pub(crate) struct Pca {
+    /// Per component, its target-space coefficients (T values): component
+    /// `i` in vertex space is `Σ_t coef[i][t] · target_t`.
+    pub coef: Vec<Vec<f64>>,
+    /// Eigenvalues of the Gram matrix divided by N (mean squared norm of
+    /// the samples along each component), descending.
+    pub variance: Vec<f64>,
+    /// Mean squared norm of the samples' offsets (sum of all variances).
+    pub total: f64,
+}
+
+/// The `s` leading components of the samples `w` (N × T weight offsets
+/// from the template) given the targets' Gram matrix `g` (T × T).
+pub(crate) fn components(w: &[f64], g: &[f64], n: usize, t: usize, s: usize) -> Pca {
+    let wg = mul_abt(w, g, n, t, t); // W · G (G is symmetric)
+    let gram = mul_abt(&wg, w, n, t, n); // W G Wᵀ
+    let mut m = DMatrix::from_row_slice(n, n, &gram);
+    // Symmetrise exactly so the eigen-solver sees the same matrix whatever
+    // rounding the products left.
+    for i in 0..n {
+        for j in 0..i {
+            let v = 0.5 * (m[(i, j)] + m[(j, i)]);
+            m[(i, j)] = v;
+            m[(j, i)] = v;
+        }
+    }
+    let total = (0..n).map(|i| m[(i, i)]).sum::<f64>() / n as f64;
+    let eig = SymmetricEigen::new(m);
+    let mut order: Vec<usize> = (0..n).collect();
+    order.sort_by(|&a, &b| {
+        eig.eigenvalues[b]
+            .partial_cmp(&eig.eigenvalues[a])
+            .unwrap_or(std::cmp::Ordering::Equal)
+            .then(a.cmp(&b))
+    });
+    let scale = 1.0 / (n as f64).sqrt();
+    let mut coef = Vec::with_capacity(s);
+    let mut variance = Vec::with_capacity(s);
+    for &k in order.iter().take(s) {
+        let u = eig.eigenvectors.column(k);
+        let mut c = vec![0.0; t];
+        for (si, &us) in u.iter().enumerate() {
+            let row = &w[si * t..(si + 1) * t];
+            for (ct, &wt) in c.iter_mut().zip(row) {
+                *ct += us * wt * scale;
+            }
+        }
+        coef.push(c);
+        variance.push(eig.eigenvalues[k].max(0.0) / n as f64);
+    }
+    Pca {
+        coef,
+        variance,
+        total,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn mul_abt_matches_naive_product() {
+        let a = [1.0, 2.0, 3.0, 4.0, 5.0, 6.0]; // 2×3
+        let b = [1.0, 0.0, 1.0, 0.0, 1.0, 0.0]; // 2×3
+        assert_eq!(mul_abt(&a, &b, 2, 3, 2), vec![4.0, 2.0, 10.0, 5.0]);
+    }
+
+    #[test]
+    fn components_recover_the_dominant_direction() {
+        // Targets = identity in 2-D: samples are their weights.
+        let g = [1.0, 0.0, 0.0, 1.0];
+        let w = [3.0, 0.1, -3.0, -0.1, 2.0, 0.0, -2.0, 0.0];
+        let p = components(&w, &g, 4, 2, 1);
+        let c = &p.coef[0];
+        let norm = (c[0] * c[0] + c[1] * c[1]).sqrt();
+        assert!((c[0].abs() / norm) > 0.99);
+        assert!((norm * norm - p.variance[0]).abs() < 1e-12);
+        assert!(p.variance[0] <= p.total + 1e-12);
+    }
+}

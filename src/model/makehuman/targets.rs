@@ -1,0 +1,105 @@
+//! MakeHuman shape targets (`*.target.gz`): gzip-compressed text, one
+//! `index dx dy dz` line per moved vertex, in the base mesh's frame and
+//! units (decimetres, Y-up), indexing the full OBJ mesh.
+
+use std::io::Read;
+use std::path::Path;
+
+use super::obj::METRES_PER_UNIT;
+use crate::error::{Error, Result};
+
+/// A sparse vertex offset field over the full mesh, in metres.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub(crate) struct Target {
+    /// Full-mesh vertex indices, as listed in the file.
+    pub index: Vec<usize>,
+    /// Offset of each listed vertex.
+    pub offset: Vec<[f64; 3]>,
+}
+
+/// Read one target; `n_verts` is the full mesh's vertex count.
+pub(crate) fn read_target(path: &Path, n_verts: usize) -> Result<Target> {
+    let file = std::fs::File::open(path).map_err(|e| Error::io(path, e))?;
+    let mut text = String::new();
+    flate2::read::GzDecoder::new(file)
+        .read_to_string(&mut text)
+        .map_err(|e| Error::Corrupt {
+            path: path.to_path_buf(),
+            format: "gzip target",
+            detail: e.to_string(),
+        })?;
+    parse_target(path, &text, n_verts)
+}
+
+/// Parse the text of a target; `path` names it in errors.
+pub(crate) fn parse_target(path: &Path, text: &str, n_verts: usize) -> Result<Target> {
+    let mut t = Target::default();
+    for (lineno, line) in text.lines().enumerate() {
+        let line = line.trim();
+        if line.is_empty() || line.starts_with('#') {
+            continue;
+        }
+        let bad = || Error::Corrupt {
+            path: path.to_path_buf(),
+            format: "MakeHuman target",
+            detail: format!(
+                "line {}: expected 'index dx dy dz' with index < {n_verts}, found '{line}'",
+                lineno + 1
+            ),
+        };
+        let mut it = line.split_whitespace();
+        let idx: usize = it.next().and_then(|s| s.parse().ok()).ok_or_else(bad)?;
+        let mut d = [0.0; 3];
+        for c in &mut d {
+            let x: f64 = it.next().and_then(|s| s.parse().ok()).ok_or_else(bad)?;
+            if !x.is_finite() {
+                return Err(bad());
+            }
+            *c = x * METRES_PER_UNIT;
+        }
+        if idx >= n_verts || it.next().is_some() {
+            return Err(bad());
+        }
+        t.index.push(idx);
+        t.offset.push(d);
+    }
+    Ok(t)
+}
+
+impl Target {
+    /// Mean offset of the vertices `set` (full-mesh indices, sorted).
+    pub fn mean_offset(&self, set: &[usize]) -> [f64; 3] {
+        let mut s = [0.0; 3];
+        if set.is_empty() {
+            return s;
+        }
+        for (i, d) in self.index.iter().zip(&self.offset) {
+            if set.binary_search(i).is_ok() {
+                for c in 0..3 {
+                    s[c] += d[c];
+                }
+            }
+        }
+        s.map(|x| x / set.len() as f64)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn target_lines_are_scaled_to_metres() {
+        let t = parse_target(Path::new("t"), "# c\n3 1 -2 .5\n\n0 0 0 10\n", 4).unwrap();
+        assert_eq!(t.index, vec![3, 0]);
+        assert_eq!(t.offset[0], [0.1, -0.2, 0.05]);
+        assert_eq!(t.offset[1], [0.0, 0.0, 1.0]);
+    }
+
+    #[test]
+    fn target_rejects_out_of_range_index_and_short_lines() {
+        assert!(parse_target(Path::new("t"), "4 1 1 1\n", 4).is_err());
+        assert!(parse_target(Path::new("t"), "1 1 1\n", 4).is_err());
+        assert!(parse_target(Path::new("t"), "1 1 1 x\n", 4).is_err());
+    }
+}
