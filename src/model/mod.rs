@@ -6,6 +6,7 @@
 pub mod arrays;
 mod body;
 pub mod bodyfile;
+mod info;
 pub mod makehuman;
 pub mod names;
 pub mod npy;
@@ -18,6 +19,7 @@ pub use arrays::{Array, ArrayData, ArrayMap, CscMatrix, Entry};
 pub use body::{
     BodyModel, Family, HandPca, HandSide, ModelParts, ShapeKind, ShapeRange, SparseRows, Uvs,
 };
+pub use info::ModelInfo;
 
 use crate::error::{Error, Result};
 
