@@ -252,11 +252,14 @@ impl SplitMix64 {
 pub(crate) fn sample_macros(rng: &mut SplitMix64) -> Macros {
     let clamp = |x: f64| x.clamp(0.0, 1.0);
     let gender = rng.uniform();
-    // 0.375..0.75 is 19 to 57 years on MakeHuman's age scale.
-    let age = 0.375 + 0.375 * rng.uniform();
-    let muscle = clamp(0.5 + 0.15 * rng.normal());
-    let weight = clamp(0.5 + 0.15 * rng.normal());
-    let height = clamp(0.5 + 0.15 * rng.normal());
+    // 0.5..0.75 is 25 to 57 years on MakeHuman's age scale (below 0.5 the
+    // child targets mix in: a 19-year-old is 40 % child shape).
+    let age = 0.5 + 0.25 * rng.uniform();
+    let muscle = rng.uniform();
+    let weight = rng.uniform();
+    // The height target is strong (0.8 gives 2.08 m): sd 0.06 is about
+    // 8 cm of stature, the spread of adults of one sex.
+    let height = clamp(0.5 + 0.06 * rng.normal());
     let proportions = clamp(0.5 + 0.15 * rng.normal());
     // Flat Dirichlet over the three ancestry shares.
     let e = [0, 1, 2].map(|_| -(1.0 - rng.uniform()).ln());

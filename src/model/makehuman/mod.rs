@@ -31,7 +31,6 @@ use std::collections::BTreeSet;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use nalgebra::{DMatrix, DVector};
 use serde::Serialize;
 
 pub use macros::Macros;
@@ -201,8 +200,7 @@ pub fn body(dir: &Path, m: &Macros) -> Result<Vec<f64>> {
     let stack = a.rules.stack(m);
     let (names, targets) = a.targets(std::slice::from_ref(&stack))?;
     let full = a.full_body(&targets, &weight_row(&names, &stack));
-    Ok(a
-        .mesh
+    Ok(a.mesh
         .body_vertices
         .iter()
         .flat_map(|&i| full[i].unwrap_or([0.0; 3]))
@@ -228,7 +226,9 @@ pub fn import_with_report(dir: &Path, opts: &ImportOptions) -> Result<(BodyModel
     let mesh = &a.mesh;
     let obj_path = a.dir.join("3dobjs/base.obj");
     let rig_path = a.dir.join(format!("rigs/standard/rig.{}.json", opts.rig));
-    let weights_path = a.dir.join(format!("rigs/standard/weights.{}.json", opts.rig));
+    let weights_path = a
+        .dir
+        .join(format!("rigs/standard/weights.{}.json", opts.rig));
     let n_full = mesh.positions.len();
     let vb = mesh.body_vertices.len();
     let bones = rig::read_rig(&rig_path, &mesh.groups, n_full)?;
@@ -287,16 +287,10 @@ pub fn import_with_report(dir: &Path, opts: &ImportOptions) -> Result<(BodyModel
     let s = opts.n_components;
     let g = pca::mul_abt(&tg, &tg, nt, d, nt);
     let mut p = pca::components(&w_off, &g, n, nt, s);
-    let mut shapedirs = vec![0.0; s * d];
+    let coef_flat: Vec<f64> = p.coef.iter().flatten().copied().collect();
+    let mut shapedirs = pca::mul_ab(&coef_flat, &tg, s, nt, d);
     for (i, coef) in p.coef.iter_mut().enumerate() {
         let row = &mut shapedirs[i * d..(i + 1) * d];
-        for (ti, &c) in coef.iter().enumerate() {
-            if c != 0.0 {
-                for (r, &x) in row.iter_mut().zip(&tg[ti * d..(ti + 1) * d]) {
-                    *r += c * x;
-                }
-            }
-        }
         // Sign: the largest coordinate (first on ties) is positive.
         let mut best = 0;
         for (j, x) in row.iter().enumerate() {
@@ -354,7 +348,9 @@ pub fn import_with_report(dir: &Path, opts: &ImportOptions) -> Result<(BodyModel
             if per_vertex[j].is_empty() {
                 continue;
             }
-            let d2: f64 = (0..3).map(|c| (v_template[3 * j + c] - pi[c]).powi(2)).sum();
+            let d2: f64 = (0..3)
+                .map(|c| (v_template[3 * j + c] - pi[c]).powi(2))
+                .sum();
             if best.is_none_or(|(bd, _)| d2 < bd) {
                 best = Some((d2, j));
             }
@@ -399,11 +395,7 @@ pub fn import_with_report(dir: &Path, opts: &ImportOptions) -> Result<(BodyModel
         body_vertices: vb,
         n_targets: nt,
         n_samples: n,
-        component_rms: p
-            .variance
-            .iter()
-            .map(|v| (v / vb as f64).sqrt())
-            .collect(),
+        component_rms: p.variance.iter().map(|v| (v / vb as f64).sqrt()).collect(),
         explained: if p.total > 0.0 {
             p.variance.iter().sum::<f64>() / p.total
         } else {
@@ -478,7 +470,9 @@ fn fit_joint(
         .collect();
     let mut by_dist: Vec<(f64, usize)> = (0..vb)
         .map(|i| {
-            let d2: f64 = (0..3).map(|c| (v_template[3 * i + c] - c0[c]).powi(2)).sum();
+            let d2: f64 = (0..3)
+                .map(|c| (v_template[3 * i + c] - c0[c]).powi(2))
+                .sum();
             (d2.sqrt(), i)
         })
         .collect();
@@ -487,16 +481,18 @@ fn fit_joint(
     let np = pool.len();
     let dmin = pool[0].0.max(1e-4);
     let rows = 3 * (s + 1) + 1;
-    let mut a = DMatrix::<f64>::zeros(rows, np);
-    let mut y = DVector::<f64>::zeros(rows);
+    // A (rows × pool): coordinates on T, on each component, and a row of
+    // ones for Σ w = 1; y: the joint on the same.
+    let mut a = vec![0.0; rows * np];
+    let mut y = vec![0.0; rows];
     for (col, &(_, v)) in pool.iter().enumerate() {
         for c in 0..3 {
-            a[(c, col)] = v_template[3 * v + c];
+            a[c * np + col] = v_template[3 * v + c];
             for i in 0..s {
-                a[(3 * (i + 1) + c, col)] = shapedirs[i * d + 3 * v + c];
+                a[(3 * (i + 1) + c) * np + col] = shapedirs[i * d + 3 * v + c];
             }
         }
-        a[(rows - 1, col)] = 1.0;
+        a[(rows - 1) * np + col] = 1.0;
     }
     for c in 0..3 {
         y[c] = c0[c];
@@ -507,32 +503,40 @@ fn fit_joint(
     y[rows - 1] = 1.0;
     // Column scaling turns the weighted minimum norm into a plain one; row
     // scaling evens out metres (T) and millimetres (components).
-    let mut scaled = a.clone();
-    for (col, &(dist, _)) in pool.iter().enumerate() {
-        let f = dmin / dist.max(dmin);
-        scaled.column_mut(col).scale_mut(f);
-    }
+    let col_f: Vec<f64> = pool
+        .iter()
+        .map(|&(dist, _)| dmin / dist.max(dmin))
+        .collect();
+    let mut ad = a.clone();
     let mut ys = y.clone();
     for r in 0..rows {
-        let norm = scaled.row(r).norm();
+        let row = &mut ad[r * np..(r + 1) * np];
+        row.iter_mut().zip(&col_f).for_each(|(x, f)| *x *= f);
+        let norm = row.iter().map(|x| x * x).sum::<f64>().sqrt();
         if norm > 0.0 {
-            scaled.row_mut(r).scale_mut(1.0 / norm);
+            row.iter_mut().for_each(|x| *x /= norm);
             ys[r] /= norm;
         }
     }
-    let svd = scaled.svd(true, true);
-    let eps = 1e-12 * svd.singular_values.max();
-    let z = svd
-        .solve(&ys, eps)
-        .unwrap_or_else(|_| DVector::zeros(np));
-    let w: Vec<f64> = pool
-        .iter()
-        .enumerate()
-        .map(|(col, &(dist, _))| z[col] * dmin / dist.max(dmin))
-        .collect();
-    let wv = DVector::from_column_slice(&w);
-    let resid = &a * &wv - &y;
-    let in_span = resid.rows(0, rows - 1).amax();
+    // Minimum norm: z = Adᵀ (Ad Adᵀ)⁻¹ ys, with a tiny ridge for rank
+    // safety and two steps of iterative refinement for exactness.
+    let mut gram = pca::mul_abt(&ad, &ad, rows, np, rows);
+    let ridge = 1e-13 * (0..rows).map(|i| gram[i * rows + i]).sum::<f64>() / rows as f64;
+    (0..rows).for_each(|i| gram[i * rows + i] += ridge);
+    let mut z = vec![0.0; np];
+    for _ in 0..3 {
+        let az = pca::mul_ab(&ad, &z, rows, np, 1);
+        let r: Vec<f64> = ys.iter().zip(&az).map(|(a, b)| a - b).collect();
+        let Some(x) = pca::cholesky_solve(&gram, &r, rows) else {
+            break;
+        };
+        let dz = pca::mul_ab(&x, &ad, 1, rows, np);
+        z.iter_mut().zip(&dz).for_each(|(a, b)| *a += b);
+    }
+    let w: Vec<f64> = z.iter().zip(&col_f).map(|(z, f)| z * f).collect();
+    let aw = pca::mul_ab(&a, &w, rows, np, 1);
+    let resid: Vec<f64> = aw.iter().zip(&y).map(|(a, b)| a - b).collect();
+    let in_span = resid[..rows - 1].iter().fold(0.0f64, |m, x| m.max(x.abs()));
 
     // Error on the raw samples: Σ_t w_st · (Σ_k w_k target_t(v_k) − mean_t).
     let nt = targets.len();

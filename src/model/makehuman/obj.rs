@@ -37,16 +37,6 @@ impl BaseMesh {
     pub fn body_index(&self, full: usize) -> Option<usize> {
         self.body_vertices.binary_search(&full).ok()
     }
-
-    /// Positions of the body vertices, (Vb, 3) row-major.
-    pub fn body_positions(&self) -> Vec<f64> {
-        let mut out = Vec::with_capacity(self.body_vertices.len() * 3);
-        for &i in &self.body_vertices {
-            // body_vertices only lists vertices some body face uses.
-            out.extend(self.positions[i].unwrap_or([0.0; 3]));
-        }
-        out
-    }
 }
 
 /// Read `path` (MakeHuman's base.obj).

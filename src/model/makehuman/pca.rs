@@ -38,6 +38,70 @@ pub(crate) fn mul_abt(a: &[f64], b: &[f64], m: usize, k: usize, n: usize) -> Vec
     c
 }
 
+/// `a (m × k) · b (k × n)`, both row-major; result (m × n).
+pub(crate) fn mul_ab(a: &[f64], b: &[f64], m: usize, k: usize, n: usize) -> Vec<f64> {
+    let mut c = vec![0.0; m * n];
+    if m == 0 || n == 0 || k == 0 {
+        return c;
+    }
+    // SAFETY: a is m×k, b is k×n and c is m×n, all row-major and exactly sized.
+    unsafe {
+        matrixmultiply::dgemm(
+            m,
+            k,
+            n,
+            1.0,
+            a.as_ptr(),
+            k as isize,
+            1,
+            b.as_ptr(),
+            n as isize,
+            1,
+            0.0,
+            c.as_mut_ptr(),
+            n as isize,
+            1,
+        );
+    }
+    c
+}
+
+/// Solve the symmetric positive definite system `m x = b` (n × n,
+/// row-major) by Cholesky; `None` if `m` is not positive definite.
+pub(crate) fn cholesky_solve(m: &[f64], b: &[f64], n: usize) -> Option<Vec<f64>> {
+    let mut l = vec![0.0; n * n];
+    for i in 0..n {
+        for j in 0..=i {
+            let mut sum = m[i * n + j];
+            for k in 0..j {
+                sum -= l[i * n + k] * l[j * n + k];
+            }
+            if i == j {
+                if sum <= 0.0 || !sum.is_finite() {
+                    return None;
+                }
+                l[i * n + i] = sum.sqrt();
+            } else {
+                l[i * n + j] = sum / l[j * n + j];
+            }
+        }
+    }
+    let mut y = b.to_vec();
+    for i in 0..n {
+        for k in 0..i {
+            y[i] -= l[i * n + k] * y[k];
+        }
+        y[i] /= l[i * n + i];
+    }
+    for i in (0..n).rev() {
+        for k in i + 1..n {
+            y[i] -= l[k * n + i] * y[k];
+        }
+        y[i] /= l[i * n + i];
+    }
+    Some(y)
+}
+
 /// Result of [`components`].
 #[derive(Debug, Clone)]
 pub(crate) struct Pca {
@@ -106,6 +170,22 @@ mod tests {
         let a = [1.0, 2.0, 3.0, 4.0, 5.0, 6.0]; // 2×3
         let b = [1.0, 0.0, 1.0, 0.0, 1.0, 0.0]; // 2×3
         assert_eq!(mul_abt(&a, &b, 2, 3, 2), vec![4.0, 2.0, 10.0, 5.0]);
+    }
+
+    #[test]
+    fn cholesky_solves_a_small_spd_system() {
+        let m = [4.0, 2.0, 2.0, 3.0];
+        let x = cholesky_solve(&m, &[2.0, 1.0], 2).unwrap();
+        assert!((4.0 * x[0] + 2.0 * x[1] - 2.0).abs() < 1e-12);
+        assert!((2.0 * x[0] + 3.0 * x[1] - 1.0).abs() < 1e-12);
+        assert!(cholesky_solve(&[1.0, 2.0, 2.0, 1.0], &[1.0, 1.0], 2).is_none());
+    }
+
+    #[test]
+    fn mul_ab_matches_naive_product() {
+        let a = [1.0, 2.0, 3.0, 4.0]; // 2×2
+        let b = [1.0, 0.0, 2.0, 0.0, 1.0, 3.0]; // 2×3
+        assert_eq!(mul_ab(&a, &b, 2, 2, 3), vec![1.0, 2.0, 8.0, 3.0, 4.0, 18.0]);
     }
 
     #[test]

@@ -37,22 +37,22 @@ pub(crate) fn read_rig(
     n_verts: usize,
 ) -> Result<Vec<Bone>> {
     let json = json_file(path)?;
-    let obj = json.as_object().ok_or_else(|| {
-        Error::bad(path, "(root)", "an object of bones", "another JSON value")
-    })?;
+    let obj = json
+        .as_object()
+        .ok_or_else(|| Error::bad(path, "(root)", "an object of bones", "another JSON value"))?;
     let mut names = Vec::new();
     let mut parents = Vec::new();
     let mut heads = Vec::new();
     for (name, bone) in obj {
         let key = |k: &str| format!("{name}.{k}");
-        let parent = bone
-            .get("parent")
-            .and_then(|p| p.as_str())
-            .ok_or_else(|| Error::MissingKey {
-                path: path.to_path_buf(),
-                key: key("parent"),
-                expected: "the parent bone name (\"\" for the root)".into(),
-            })?;
+        let parent =
+            bone.get("parent")
+                .and_then(|p| p.as_str())
+                .ok_or_else(|| Error::MissingKey {
+                    path: path.to_path_buf(),
+                    key: key("parent"),
+                    expected: "the parent bone name (\"\" for the root)".into(),
+                })?;
         let head = bone.get("head").ok_or_else(|| Error::MissingKey {
             path: path.to_path_buf(),
             key: key("head"),
@@ -99,7 +99,9 @@ pub(crate) fn read_rig(
         heads.push(verts);
     }
     // Depth-first order from the root, children in key order.
-    let roots: Vec<usize> = (0..names.len()).filter(|&i| parents[i].is_empty()).collect();
+    let roots: Vec<usize> = (0..names.len())
+        .filter(|&i| parents[i].is_empty())
+        .collect();
     if roots.len() != 1 {
         return Err(Error::bad(
             path,
@@ -108,8 +110,8 @@ pub(crate) fn read_rig(
             format!("{} roots", roots.len()),
         ));
     }
-    if let Some(i) = (0..names.len())
-        .find(|&i| !parents[i].is_empty() && !names.contains(&parents[i]))
+    if let Some(i) =
+        (0..names.len()).find(|&i| !parents[i].is_empty() && !names.contains(&parents[i]))
     {
         return Err(Error::bad(
             path,
@@ -132,7 +134,11 @@ pub(crate) fn read_rig(
             path,
             "parent",
             "a tree reachable from the root",
-            format!("{} of {} bones reachable (a cycle?)", order.len(), names.len()),
+            format!(
+                "{} of {} bones reachable (a cycle?)",
+                order.len(),
+                names.len()
+            ),
         ));
     }
     let mut pos = vec![0usize; names.len()];
@@ -143,10 +149,7 @@ pub(crate) fn read_rig(
         .iter()
         .map(|&i| Bone {
             name: names[i].clone(),
-            parent: names
-                .iter()
-                .position(|n| *n == parents[i])
-                .map(|p| pos[p]),
+            parent: names.iter().position(|n| *n == parents[i]).map(|p| pos[p]),
             head: heads[i].clone(),
         })
         .collect())
@@ -172,12 +175,13 @@ pub(crate) fn read_weights(
     let mut per_vertex: Vec<BTreeMap<usize, f64>> = vec![BTreeMap::new(); n_body];
     for (bone, list) in w {
         let key = format!("weights.{bone}");
-        let j = bones.iter().position(|b| b.name == *bone).ok_or_else(|| {
-            Error::bad(path, &key, "a bone of the rig", format!("'{bone}'"))
+        let j = bones
+            .iter()
+            .position(|b| b.name == *bone)
+            .ok_or_else(|| Error::bad(path, &key, "a bone of the rig", format!("'{bone}'")))?;
+        let list = list.as_array().ok_or_else(|| {
+            Error::bad(path, &key, "an array of [vertex, weight]", "another value")
         })?;
-        let list = list
-            .as_array()
-            .ok_or_else(|| Error::bad(path, &key, "an array of [vertex, weight]", "another value"))?;
         for pair in list {
             let p = pair.as_array().filter(|p| p.len() == 2);
             let (v, x) = match p.map(|p| (p[0].as_u64(), p[1].as_f64())) {

@@ -11,7 +11,7 @@ use crate::error::{Error, Result};
 /// A sparse vertex offset field over the full mesh, in metres.
 #[derive(Debug, Clone, Default, PartialEq)]
 pub(crate) struct Target {
-    /// Full-mesh vertex indices, as listed in the file.
+    /// Full-mesh vertex indices, increasing (repeated lines are summed).
     pub index: Vec<usize>,
     /// Offset of each listed vertex.
     pub offset: Vec<[f64; 3]>,
@@ -63,21 +63,34 @@ pub(crate) fn parse_target(path: &Path, text: &str, n_verts: usize) -> Result<Ta
         t.index.push(idx);
         t.offset.push(d);
     }
+    if t.index.windows(2).any(|w| w[0] >= w[1]) {
+        let mut pairs: Vec<(usize, [f64; 3])> = t.index.into_iter().zip(t.offset).collect();
+        pairs.sort_by_key(|p| p.0);
+        let mut merged = Target::default();
+        for (i, d) in pairs {
+            if merged.index.last() == Some(&i) {
+                let last = merged.offset.len() - 1;
+                (0..3).for_each(|c| merged.offset[last][c] += d[c]);
+            } else {
+                merged.index.push(i);
+                merged.offset.push(d);
+            }
+        }
+        t = merged;
+    }
     Ok(t)
 }
 
 impl Target {
-    /// Mean offset of the vertices `set` (full-mesh indices, sorted).
+    /// Mean offset of the vertices `set` (full-mesh indices).
     pub fn mean_offset(&self, set: &[usize]) -> [f64; 3] {
         let mut s = [0.0; 3];
         if set.is_empty() {
             return s;
         }
-        for (i, d) in self.index.iter().zip(&self.offset) {
-            if set.binary_search(i).is_ok() {
-                for c in 0..3 {
-                    s[c] += d[c];
-                }
+        for v in set {
+            if let Ok(k) = self.index.binary_search(v) {
+                (0..3).for_each(|c| s[c] += self.offset[k][c]);
             }
         }
         s.map(|x| x / set.len() as f64)
@@ -94,6 +107,14 @@ mod tests {
         assert_eq!(t.index, vec![3, 0]);
         assert_eq!(t.offset[0], [0.1, -0.2, 0.05]);
         assert_eq!(t.offset[1], [0.0, 0.0, 1.0]);
+    }
+
+    #[test]
+    fn target_entries_are_sorted_and_repeats_summed() {
+        let t = parse_target(Path::new("t"), "3 1 0 0\n1 0 1 0\n3 1 0 0\n", 4).unwrap();
+        assert_eq!(t.index, vec![1, 3]);
+        assert!((t.offset[1][0] - 0.2).abs() < 1e-15);
+        assert!((t.mean_offset(&[1, 3])[1] - 0.05).abs() < 1e-15);
     }
 
     #[test]
