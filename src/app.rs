@@ -4,11 +4,14 @@
 use std::path::{Path, PathBuf};
 
 use crate::error::{Error, Result};
+use crate::eval::Coeffs;
 use crate::eval::{evaluate, Posed};
 use crate::export::mesh::{write_obj, write_ply, MeshFrame};
+use crate::model::ShapeKind;
 use crate::model::{self, BodyModel, ModelInfo};
 use crate::motion::{self, FrameRange};
 use crate::pose::{prepare, HandMean, PoseArray, PoseInput};
+use crate::rig::{build_avatar, AnimClip, AvatarOptions, FrameInput, RigFrames, SkeletonMode};
 
 /// The bundled free model (MakeHuman, CC0), used when no model is given.
 pub fn default_model_path() -> PathBuf {
@@ -27,7 +30,7 @@ pub fn load_model(path: Option<&Path>, dmpl: Option<&Path>) -> Result<BodyModel>
     if !path.exists() {
         return Err(Error::io(
             &path,
-            std::io::Error::new(std::io::ErrorKind::NotFound, "model file not found"),
+            std::io::Error::new(std::io::ErrorKind::NotFound, "no such model file"),
         ));
     }
     let m = model::load(&path)?;
@@ -277,4 +280,267 @@ fn write_folder<'a>(
     Ok((0..n)
         .map(|i| dir.join(format!("frame_{i:05}.obj")))
         .collect())
+}
+
+/// Settings of `bodyport export`.
+#[derive(Debug, Clone, Default)]
+pub struct ExportSettings {
+    /// Model, DMPL, shape, pose and clip inputs, as for `pose` (`frames`
+    /// and `fps` apply to clips; `output` and `joints` are unused).
+    pub input: PoseSettings,
+    /// Further clips, one animation each, after `input.motion`.
+    pub more_motions: Vec<PathBuf>,
+    /// Pose the avatar in this frame of the pose file or clip instead of
+    /// animating it.
+    pub frame: Option<usize>,
+    /// Joint translation tracks of animations.
+    pub skeleton: SkeletonMode,
+    /// Avatar options (bind coefficients are filled in from the input).
+    pub avatar: AvatarOptions,
+    /// Output `.glb` or `.gltf`.
+    pub output: PathBuf,
+}
+
+/// What `bodyport export` did.
+#[derive(Debug, Clone)]
+pub struct ExportReport {
+    /// The glTF writer's report.
+    pub gltf: crate::export::gltf::GltfReport,
+    /// Largest weight fraction removed from one vertex by `--max-influences`.
+    pub max_dropped_weight: f64,
+    /// Influences the model has at most.
+    pub model_max_influences: usize,
+    /// Animations written, with their frame counts.
+    pub animations: Vec<(String, usize)>,
+    /// With `SkeletonMode::Fixed`: the largest vertex distance (m) from
+    /// the exact result over all frames.
+    pub fixed_skeleton_error: Option<f64>,
+    /// Seconds spent building and writing (excluding loading the model).
+    pub seconds: f64,
+    /// Warnings.
+    pub warnings: Vec<String>,
+}
+
+fn single(f: usize) -> FrameRange {
+    FrameRange {
+        start: Some(f),
+        end: Some(f + 1),
+        step: None,
+    }
+}
+
+fn read_pose_file(p: &Path) -> Result<PoseArray> {
+    let a = model::npy::read_npy(p)?;
+    let data = match a.data {
+        model::ArrayData::Float(v) => v,
+        model::ArrayData::Int(v) => v.into_iter().map(|x| x as f64).collect(),
+        model::ArrayData::Text(_) => {
+            return Err(Error::bad(p, "pose", "a float array", "a text array"))
+        }
+    };
+    PoseArray::from_array(p, &a.shape, data)
+}
+
+/// Coefficients of frame `f` of a prepared batch.
+fn frame_coeffs(b: &crate::eval::Batch, f: usize, s: usize) -> Vec<f64> {
+    match &b.coeffs {
+        Coeffs::Constant(c) => c.clone(),
+        Coeffs::PerFrame(c) => c[f * s..(f + 1) * s].to_vec(),
+    }
+}
+
+/// `bodyport export`.
+pub fn export(s: &ExportSettings) -> Result<ExportReport> {
+    let model = load_model(s.input.model.as_deref(), s.input.dmpl.as_deref())?;
+    let t0 = std::time::Instant::now();
+    let i = &s.input;
+    let base = PoseInput {
+        betas: i.betas.clone(),
+        expression: i.expression.clone(),
+        dmpl: i.dmpl_coeffs.clone(),
+        trans: i.trans,
+        hand_mean: i.hand_mean,
+        ..Default::default()
+    };
+    let mut warnings = Vec::new();
+    let sdim = model.n_shape_total();
+    let k = model.n_joints();
+    let mut opts = s.avatar.clone();
+
+    let clips: Vec<&PathBuf> = i.motion.iter().chain(&s.more_motions).collect();
+    let animate = s.frame.is_none() && !clips.is_empty();
+    if s.frame.is_some() && clips.len() > 1 {
+        return Err(Error::Usage(
+            "--frame poses the avatar in one clip; give one --motion".into(),
+        ));
+    }
+    if !animate && i.frames.is_some() {
+        return Err(Error::Usage(
+            "--frames selects animation frames: use --frame N to pose in one".into(),
+        ));
+    }
+
+    // The prepared batches: one frame for a posed avatar, whole clips for animations.
+    let mut batches = Vec::new();
+    if let Some(p) = &i.pose {
+        let pa = read_pose_file(p)?;
+        let f = s.frame.unwrap_or(0);
+        if f >= pa.n_frames {
+            return Err(Error::Usage(format!(
+                "--frame {f}: {} has {} frame(s)",
+                p.display(),
+                pa.n_frames
+            )));
+        }
+        let input = PoseInput {
+            pose: Some(select_pose_frames(pa, single(f))?),
+            ..base.clone()
+        };
+        batches.push((
+            "pose".to_string(),
+            0.0,
+            Vec::new(),
+            prepare(&model, &input)?,
+        ));
+    } else if !clips.is_empty() {
+        let range = if animate {
+            i.frames.unwrap_or_default()
+        } else {
+            single(s.frame.unwrap_or(0))
+        };
+        for c in &clips {
+            let clip = motion::read_clip(c)?;
+            let sampled = motion::sample(&clip, range, i.fps)?;
+            warnings.extend(sampled.warnings.iter().cloned());
+            let name = c
+                .file_stem()
+                .map_or("clip".into(), |n| n.to_string_lossy().into_owned());
+            // Animations start at t = 0 whatever frames were selected.
+            let t_first = sampled.times.first().copied().unwrap_or(0.0);
+            let (fps, times) = (
+                sampled.fps,
+                sampled.times.iter().map(|t| t - t_first).collect(),
+            );
+            let input = PoseInput {
+                motion: Some(sampled),
+                ..base.clone()
+            };
+            batches.push((name, fps, times, prepare(&model, &input)?));
+        }
+    } else if s.frame.is_some() {
+        return Err(Error::Usage("--frame needs --pose or --motion".into()));
+    } else {
+        batches.push(("rest".to_string(), 0.0, Vec::new(), prepare(&model, &base)?));
+    }
+    for b in &mut batches {
+        warnings.append(&mut b.3.warnings);
+    }
+
+    // Bind coefficients: the first frame's shape and expression; DMPL, and
+    // expression that an animation varies, become morph weights instead.
+    let first = &batches[0].3.batch;
+    let mut bind = frame_coeffs(first, 0, sdim);
+    if let Some(r) = model.range(ShapeKind::Dmpl) {
+        bind[r.start..r.start + r.len]
+            .iter_mut()
+            .for_each(|x| *x = 0.0);
+    }
+    let varies = |kind: ShapeKind| {
+        model.range(kind).is_some_and(|r| {
+            batches.iter().any(|(_, _, _, p)| {
+                (0..p.batch.n_frames).any(|f| {
+                    let c = frame_coeffs(&p.batch, f, sdim);
+                    c[r.start..r.start + r.len] != bind[r.start..r.start + r.len]
+                })
+            })
+        })
+    };
+    if varies(ShapeKind::Expression) {
+        let r = model
+            .range(ShapeKind::Expression)
+            .expect("checked by varies");
+        bind[r.start..r.start + r.len]
+            .iter_mut()
+            .for_each(|x| *x = 0.0);
+        opts.expression_morphs = true;
+    }
+    if let Some(r) = model.range(ShapeKind::Shape) {
+        let differs = batches.iter().skip(1).any(|(_, _, _, p)| {
+            frame_coeffs(&p.batch, 0, sdim)[r.start..r.start + r.len]
+                != bind[r.start..r.start + r.len]
+        });
+        if differs {
+            warnings.push(
+                "the clips have different betas: the first clip's shape is baked into the avatar"
+                    .into(),
+            );
+        }
+    }
+    opts.bind_coeffs = bind.clone();
+
+    let posed = !animate
+        && (i.pose.is_some() || !clips.is_empty() || i.trans.is_some() || i.dmpl_coeffs.is_some());
+    let b0 = &batches[0].3.batch;
+    let c0 = frame_coeffs(b0, 0, sdim);
+    let pose = posed.then(|| FrameInput {
+        rotations: &b0.rotations[..k],
+        trans: b0.trans[0],
+        coeffs: &c0,
+    });
+    let mut avatar = build_avatar(&model, &opts, pose)?;
+
+    let mut fixed_err: Option<f64> = None;
+    let mut animations = Vec::new();
+    if animate {
+        let rig = RigFrames::new(&model, &avatar, &bind);
+        let mut clips_out = Vec::new();
+        for (name, fps, times, p) in &batches {
+            let b = &p.batch;
+            // Shape differences between clips are baked away: use the bind shape.
+            let frames = (0..b.n_frames)
+                .map(|f| {
+                    let mut c = frame_coeffs(b, f, sdim);
+                    if let Some(r) = model.range(ShapeKind::Shape) {
+                        c[r.start..r.start + r.len]
+                            .copy_from_slice(&bind[r.start..r.start + r.len]);
+                    }
+                    rig.state_with(&b.rotations[f * k..(f + 1) * k], b.trans[f], &c, s.skeleton)
+                })
+                .collect::<Result<Vec<_>>>()?;
+            if s.skeleton == SkeletonMode::Fixed {
+                let exact = evaluate(&model, b);
+                let fixed = crate::eval::evaluate_with_joints(
+                    &model,
+                    b,
+                    Some(&avatar.skeleton.bind_joints),
+                );
+                let e = exact
+                    .vertices
+                    .iter()
+                    .zip(&fixed.vertices)
+                    .map(|(a, b)| (a - b).abs())
+                    .fold(0.0, f64::max);
+                fixed_err = Some(fixed_err.unwrap_or(0.0).max(e));
+            }
+            animations.push((name.clone(), frames.len()));
+            clips_out.push(AnimClip {
+                name: name.clone(),
+                fps: *fps,
+                times: times.clone(),
+                frames,
+                skeleton: s.skeleton,
+            });
+        }
+        avatar.clips = clips_out;
+    }
+    let report = crate::export::gltf::write(&avatar, &s.output)?;
+    Ok(ExportReport {
+        gltf: report,
+        max_dropped_weight: avatar.skin.max_dropped_weight,
+        model_max_influences: avatar.skin.model_max_influences,
+        animations,
+        fixed_skeleton_error: fixed_err,
+        seconds: t0.elapsed().as_secs_f64(),
+        warnings,
+    })
 }
