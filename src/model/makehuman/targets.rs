@@ -104,9 +104,10 @@ mod tests {
     #[test]
     fn target_lines_are_scaled_to_metres() {
         let t = parse_target(Path::new("t"), "# c\n3 1 -2 .5\n\n0 0 0 10\n", 4).unwrap();
-        assert_eq!(t.index, vec![3, 0]);
-        assert_eq!(t.offset[0], [0.1, -0.2, 0.05]);
-        assert_eq!(t.offset[1], [0.0, 0.0, 1.0]);
+        // Entries come out sorted by vertex.
+        assert_eq!(t.index, vec![0, 3]);
+        assert_eq!(t.offset[1], [0.1, -0.2, 0.05]);
+        assert_eq!(t.offset[0], [0.0, 0.0, 1.0]);
     }
 
     #[test]
