@@ -510,7 +510,7 @@ pub fn export_with(model: &BodyModel, s: &ExportSettings) -> Result<ExportReport
             if s.skeleton == SkeletonMode::Fixed {
                 let exact = evaluate(model, b);
                 let fixed = crate::eval::evaluate_with_joints(
-                    &model,
+                    model,
                     b,
                     Some(&avatar.skeleton.bind_joints),
                 );
