@@ -509,11 +509,8 @@ pub fn export_with(model: &BodyModel, s: &ExportSettings) -> Result<ExportReport
                 .collect::<Result<Vec<_>>>()?;
             if s.skeleton == SkeletonMode::Fixed {
                 let exact = evaluate(model, b);
-                let fixed = crate::eval::evaluate_with_joints(
-                    model,
-                    b,
-                    Some(&avatar.skeleton.bind_joints),
-                );
+                let fixed =
+                    crate::eval::evaluate_with_joints(model, b, Some(&avatar.skeleton.bind_joints));
                 let e = exact
                     .vertices
                     .iter()
@@ -641,4 +638,40 @@ pub fn export_batch(
         }
     }
     Ok(report)
+}
+
+/// Settings of `bodyport convert`.
+#[derive(Debug, Clone, Default)]
+pub struct ConvertSettings {
+    /// A model file, or a MakeHuman / MPFB2 asset folder.
+    pub source: PathBuf,
+    /// DMPL components to append.
+    pub dmpl: Option<PathBuf>,
+    /// MakeHuman import options (folders only).
+    pub makehuman: crate::model::makehuman::ImportOptions,
+    /// How to write the bodyport model file.
+    pub write: crate::model::bodyfile::WriteOptions,
+    /// Output `.npz`.
+    pub output: PathBuf,
+}
+
+/// `bodyport convert`: returns the written model's summary.
+pub fn convert(s: &ConvertSettings) -> Result<ModelInfo> {
+    if model::extension(&s.output) != "npz" {
+        return Err(Error::Usage(format!(
+            "{}: bodyport model files are .npz",
+            s.output.display()
+        )));
+    }
+    let m = if s.source.is_dir() {
+        let m = crate::model::makehuman::import(&s.source, &s.makehuman)?;
+        match &s.dmpl {
+            Some(d) => model::add_dmpl(m, d)?,
+            None => m,
+        }
+    } else {
+        load_model(Some(&s.source), s.dmpl.as_deref())?
+    };
+    crate::model::bodyfile::write_model(&m, &s.output, &s.write)?;
+    Ok(ModelInfo::of(&m))
 }

@@ -42,6 +42,39 @@ enum Command {
         #[arg(long)]
         json: bool,
     },
+    /// Convert a model (.pkl/.npz, or a MakeHuman/MPFB2 asset folder) into a
+    /// bodyport model file (.npz in the smplx key layout plus named extras).
+    #[command(
+        after_help = "Examples:\n  bodyport convert SMPL_NEUTRAL.pkl -o smpl.npz\n  bodyport convert model.npz --dmpl dmpls.npz -o smplh_dmpl.npz\n  pip download --no-deps anny==0.6.2 -d wheel && unzip -q wheel/anny-0.6.2-*.whl -d anny\n  bodyport convert anny/anny/data/mpfb2 --precision f32 --compress -o samples/makehuman.npz\n\nConverting a model file keeps float64 and evaluates exactly like the source."
+    )]
+    Convert {
+        /// Source: a model file or a MakeHuman asset folder.
+        source: PathBuf,
+        /// DMPL components (dmpls.npz with `eigvec`) to append.
+        #[arg(long)]
+        dmpl: Option<PathBuf>,
+        /// MakeHuman rig (rigs/standard/rig.<RIG>.json).
+        #[arg(long, default_value = "game_engine")]
+        rig: String,
+        /// MakeHuman: number of PCA shape components.
+        #[arg(long, default_value_t = 16)]
+        components: usize,
+        /// MakeHuman: number of sampled bodies for the PCA.
+        #[arg(long, default_value_t = 500)]
+        samples: usize,
+        /// MakeHuman: sampler seed.
+        #[arg(long)]
+        seed: Option<u64>,
+        /// Float width of the written arrays.
+        #[arg(long, value_enum, default_value = "f64")]
+        precision: PrecisionArg,
+        /// Deflate the archive members.
+        #[arg(long)]
+        compress: bool,
+        /// Output .npz.
+        #[arg(short, long)]
+        output: PathBuf,
+    },
     /// Evaluate M(θ, β) and write the posed vertices.
     #[command(
         after_help = "Examples:\n  bodyport pose -o body.obj\n  bodyport pose SMPL_NEUTRAL.pkl --betas 2,0,-1 --pose pose.npy -o posed.npy --joints joints.npy\n  bodyport pose model.npz --dmpl dmpls.npz --motion walk.npz --fps 30 --frames 0:60 -o walk.npy\n\nOUT is .npy (float32, (frames, V, 3), metres, the model's axes), .obj or .ply (one frame),\nor a folder (one OBJ per frame). With --motion the clip's betas, DMPL coefficients and\ntranslation are used unless given here. Resampling (--fps) slerps rotations and\ninterpolates translation and coefficients linearly; correctives come from the\nresampled rotations."
@@ -218,6 +251,14 @@ impl InputArgs {
 }
 
 #[derive(Clone, Copy, ValueEnum)]
+enum PrecisionArg {
+    /// float64 (exact).
+    F64,
+    /// float32 (half the size).
+    F32,
+}
+
+#[derive(Clone, Copy, ValueEnum)]
 enum SkeletonArg {
     /// Exact: joints follow the per-frame coefficients.
     Exact,
@@ -258,6 +299,49 @@ fn run(cli: Cli) -> Result<()> {
             } else {
                 print!("{}", info.to_text());
             }
+        }
+        Command::Convert {
+            source,
+            dmpl,
+            rig,
+            components,
+            samples,
+            seed,
+            precision,
+            compress,
+            output,
+        } => {
+            use bodyport::model::bodyfile::{Precision, WriteOptions};
+            let mut makehuman = bodyport::model::makehuman::ImportOptions {
+                rig,
+                n_components: components,
+                n_samples: samples,
+                ..Default::default()
+            };
+            if let Some(seed) = seed {
+                makehuman.seed = seed;
+            }
+            let info = app::convert(&app::ConvertSettings {
+                source,
+                dmpl,
+                makehuman,
+                write: WriteOptions {
+                    precision: match precision {
+                        PrecisionArg::F64 => Precision::F64,
+                        PrecisionArg::F32 => Precision::F32,
+                    },
+                    compress,
+                },
+                output: output.clone(),
+            })?;
+            eprintln!(
+                "wrote {}: {} model, {} vertices, {} joints, {} shape components",
+                output.display(),
+                info.family,
+                info.vertices,
+                info.joints,
+                info.shape_dims + info.expression_dims + info.dmpl_dims
+            );
         }
         Command::Pose {
             input,

@@ -386,7 +386,9 @@ fn write_clip(path: &Path, t: usize, fps: f64, seed: u64, dmpls: bool) {
     let mut rng = Rng(seed);
     let mut w = bodyport::model::npy::NpzWriter::new();
     // Smooth motion: sinusoids per joint axis.
-    let phase: Vec<f64> = (0..156).map(|_| rng.range(0.0, 6.28)).collect();
+    let phase: Vec<f64> = (0..156)
+        .map(|_| rng.range(0.0, std::f64::consts::TAU))
+        .collect();
     let amp: Vec<f64> = (0..156).map(|_| rng.range(0.0, 0.6)).collect();
     let mut poses = Vec::with_capacity(t * 156);
     for f in 0..t {

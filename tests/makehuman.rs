@@ -223,6 +223,7 @@ fn shape_components_are_orthogonal_and_ordered() {
 fn reimport_gives_identical_model_bytes() {
     let opts = WriteOptions {
         precision: Precision::F64,
+        compress: false,
     };
     let a = model_bytes(model(), &opts).unwrap();
     let again = makehuman::import(assets(), &test_options()).unwrap();

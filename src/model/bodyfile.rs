@@ -32,6 +32,8 @@ pub enum Precision {
 pub struct WriteOptions {
     /// Float width.
     pub precision: Precision,
+    /// Deflate the members (mostly-zero regressor and weights shrink ~3×).
+    pub compress: bool,
 }
 
 /// The root parent as SMPL stores it (uint32 −1).
@@ -84,7 +86,7 @@ fn build(model: &BodyModel, opts: &WriteOptions) -> NpzWriter {
     let v = model.n_verts();
     let k = model.n_joints();
     let s = model.n_shape_total();
-    let mut npz = NpzWriter::new();
+    let mut npz = NpzWriter::new().compressed(opts.compress);
     let mut fl = Floats {
         npz: &mut npz,
         precision: opts.precision,
@@ -204,6 +206,7 @@ mod tests {
         let m = tiny();
         let f32o = WriteOptions {
             precision: Precision::F32,
+            compress: false,
         };
         let a = model_bytes(&m, &f32o).unwrap();
         assert_eq!(a, model_bytes(&m, &f32o).unwrap());

@@ -866,12 +866,20 @@ fn with_path(path: &Path, e: Error) -> Error {
 pub struct NpzWriter {
     members: Vec<(String, Vec<u8>)>,
     problem: Option<String>,
+    deflate: bool,
 }
 
 impl NpzWriter {
     /// An empty archive.
     pub fn new() -> Self {
         Self::default()
+    }
+
+    /// Deflate the members (like `numpy.savez_compressed`); the bytes stay
+    /// deterministic for a given build of the compressor.
+    pub fn compressed(mut self, deflate: bool) -> Self {
+        self.deflate = deflate;
+        self
     }
 
     fn add(&mut self, key: &str, shape: &[usize], data: NpyData<'_>) {
@@ -941,7 +949,11 @@ impl NpzWriter {
         let mut zip = ZipWriter::new(sink);
         for (key, bytes) in &self.members {
             let options = SimpleFileOptions::default()
-                .compression_method(CompressionMethod::Stored)
+                .compression_method(if self.deflate {
+                    CompressionMethod::Deflated
+                } else {
+                    CompressionMethod::Stored
+                })
                 .last_modified_time(DateTime::default())
                 .unix_permissions(0o644)
                 .large_file(bytes.len() as u64 >= u64::from(u32::MAX));
