@@ -1,0 +1,124 @@
+// Skinned vertex positions of glTF files as three.js computes them on the CPU (GLTFLoader in Node).
+//
+// Usage: node three_eval.mjs CASES.json [REPORT.json]
+// CASES.json: [{"glb": path, "out_npy": path, "out_driven_npy": optional path}, ...]
+//   out_npy         morph weights as in the file (node.weights, else mesh.weights)
+//   out_driven_npy  corrective weights recomputed from the joint quaternions by
+//                   docs/three-corrective-driver.js (other weights as in the file)
+// Points are (N, 3) float64 in glTF scene axes, one row per glTF vertex in glTF order, root
+// conversion left in (the comparer undoes bodyport_root). Any failure exits 1.
+import fs from 'node:fs';
+import path from 'node:path';
+import { importFile } from './node_modules.mjs';
+
+// the same file GLTFLoader's `import 'three'` resolves to, so there is one copy of THREE
+const THREE = await importFile('three', 'build/three.module.js');
+const { GLTFLoader } = await importFile('three', 'examples/jsm/loaders/GLTFLoader.js');
+const driver = await import(new URL('../../docs/three-corrective-driver.js', import.meta.url).href);
+
+// GLTFLoader's FileLoader references ProgressEvent, which Node lacks
+if (typeof globalThis.ProgressEvent === 'undefined') {
+  globalThis.ProgressEvent = class ProgressEvent extends Event {
+    constructor(type, init = {}) {
+      super(type);
+      Object.assign(this, { lengthComputable: false, loaded: 0, total: 0 }, init);
+    }
+  };
+}
+
+/** Bytes GLTFLoader can parse without touching the file system: .gltf side files become data URIs. */
+function readForParse(file) {
+  const bytes = fs.readFileSync(file);
+  if (bytes.subarray(0, 4).toString('latin1') === 'glTF') {
+    return bytes.buffer.slice(bytes.byteOffset, bytes.byteOffset + bytes.byteLength);
+  }
+  const doc = JSON.parse(bytes.toString('utf8'));
+  for (const list of [doc.buffers || [], doc.images || []]) {
+    for (const item of list) {
+      if (item.uri && !item.uri.startsWith('data:')) {
+        const side = fs.readFileSync(path.join(path.dirname(file), decodeURIComponent(item.uri)));
+        item.uri = `data:application/octet-stream;base64,${side.toString('base64')}`;
+      }
+    }
+  }
+  return JSON.stringify(doc);
+}
+
+function parse(file) {
+  return new Promise((ok, err) => new GLTFLoader().parse(readForParse(file), '', ok, (e) => err(new Error(`${file}: ${e}`))));
+}
+
+/** Writes a float64 (rows, 3) array as .npy. */
+function saveNpy(file, data, rows) {
+  let header = `{'descr': '<f8', 'fortran_order': False, 'shape': (${rows}, 3), }`;
+  const pad = 64 - ((10 + header.length + 1) % 64);
+  header += ' '.repeat(pad % 64) + '\n';
+  const head = Buffer.alloc(10);
+  head.write('\x93NUMPY', 0, 'latin1');
+  head[6] = 1;
+  head[7] = 0;
+  head.writeUInt16LE(header.length, 8);
+  fs.writeFileSync(file, Buffer.concat([head, Buffer.from(header, 'latin1'), Buffer.from(data.buffer, data.byteOffset, data.byteLength)]));
+}
+
+function skinnedPoints(mesh) {
+  const n = mesh.geometry.attributes.position.count;
+  const out = new Float64Array(n * 3);
+  const v = new THREE.Vector3();
+  for (let i = 0; i < n; i++) {
+    mesh.getVertexPosition(i, v);
+    v.applyMatrix4(mesh.matrixWorld);
+    out[3 * i] = v.x;
+    out[3 * i + 1] = v.y;
+    out[3 * i + 2] = v.z;
+  }
+  return out;
+}
+
+async function evalCase(c) {
+  const gltf = await parse(c.glb);
+  const meshes = [];
+  gltf.scene.traverse((o) => {
+    if (o.isSkinnedMesh) meshes.push(o);
+  });
+  if (meshes.length !== 1) throw new Error(`${c.glb}: expected one SkinnedMesh, found ${meshes.length}`);
+  const mesh = meshes[0];
+  const meta = mesh.userData.bodyport;
+  if (!meta) throw new Error(`${c.glb}: the SkinnedMesh has no userData.bodyport (mesh.extras.bodyport)`);
+  gltf.scene.updateMatrixWorld(true);
+  const n = mesh.geometry.attributes.position.count;
+  const fileWeights = Array.from(mesh.morphTargetInfluences || []);
+  saveNpy(c.out_npy, skinnedPoints(mesh), n);
+  const info = { glb: c.glb, vertices: n, targets: fileWeights.length };
+  if (c.out_driven_npy) {
+    const drive = driver.correctiveDriver(gltf);
+    drive();
+    const driven = mesh.morphTargetInfluences;
+    let maxDiff = 0;
+    for (let i = 0; i < driven.length; i++) maxDiff = Math.max(maxDiff, Math.abs(driven[i] - fileWeights[i]));
+    info.driven_targets = meta.correctives.targets.length;
+    info.max_driven_minus_file_weight = maxDiff;
+    saveNpy(c.out_driven_npy, skinnedPoints(mesh), n);
+  }
+  return info;
+}
+
+async function main() {
+  const [casesFile, reportFile] = process.argv.slice(2);
+  if (!casesFile) {
+    console.error('usage: node three_eval.mjs CASES.json [REPORT.json]');
+    process.exit(2);
+  }
+  const cases = JSON.parse(fs.readFileSync(casesFile, 'utf8'));
+  const report = [];
+  for (const c of cases) {
+    report.push(await evalCase(c));
+    console.log(`three_eval: ${c.glb} -> ${c.out_npy}`);
+  }
+  if (reportFile) fs.writeFileSync(reportFile, JSON.stringify(report, null, 1) + '\n');
+}
+
+main().catch((e) => {
+  console.error(e && e.stack ? e.stack : e);
+  process.exit(1);
+});
