@@ -14,8 +14,8 @@ Rows of vertices that no triangle uses are NaN (Blender's importer drops those v
 
 Before mapping, the harness checks its vertex-order assumption: the imported mesh's own
 (undeformed) coordinates must equal POSITION at the sorted unique indices of the index buffer.
-REPORT.json (optional) records per case what the importer did with shape-key values and ranges.
-Any failure exits 1.
+REPORT.json (optional) records per case what the importer did with shape-key values and ranges,
+or the case's error. A failed case does not stop the others; any failure exits 1.
 """
 
 from __future__ import annotations
@@ -128,20 +128,27 @@ def main(argv) -> int:
     if len(argv) not in (2, 3):
         print("usage: blender_eval.py CASES.json [REPORT.json]", file=sys.stderr)
         return 2
+    failed = 0
     try:
         import bpy
 
         cases = json.loads(Path(argv[1]).read_text())
         report = []
         for case in cases:
-            report.append(_eval_case(bpy, case))
-            print(f"blender_eval: {case['glb']} -> {case['out_npy']}", flush=True)
+            # one bad case must not hide the others: record it, go on, exit 1 at the end
+            try:
+                report.append(_eval_case(bpy, case))
+                print(f"blender_eval: {case['glb']} -> {case['out_npy']}", flush=True)
+            except Exception:  # noqa: BLE001
+                failed += 1
+                report.append({"glb": str(case.get("glb")), "error": traceback.format_exc()})
+                print(f"blender_eval: {case.get('glb')} FAILED\n{traceback.format_exc()}", file=sys.stderr, flush=True)
         if len(argv) == 3:
             Path(argv[2]).write_text(json.dumps(report, indent=1) + "\n")
     except Exception:  # noqa: BLE001 - any failure must become exit 1 with the traceback
         traceback.print_exc()
         return 1
-    return 0
+    return 1 if failed else 0
 
 
 if __name__ == "__main__":

@@ -112,11 +112,12 @@ class _Bin:
 
 
 def write(path, *, up="y", units="m", n_joints=3, n_influences=3, rotvecs=None, trans=(0, 0, 0),
-          shape_weight=0.0, weights_on="node", stale_correctives=False, seed=0):  # fmt: skip
+          shape_weight=0.0, weights_on="node", stale_correctives=False, bad_weight_sum=False, seed=0):  # fmt: skip
     """Write a GLB; returns (expected posed model-frame points (N_gltf, 3), gltf-to-model map).
 
     stale_correctives writes 0 as the correctives' default weights while the expected points
     use R - I: only a client that drives them from the joint rotations gets it right.
+    bad_weight_sum scales the skin weights by 0.9 (the validator must reject the file).
     """
     J, parents, verts, faces, W, uv = _model(n_joints, n_influences, seed)
     V, K = len(verts), len(J)
@@ -154,6 +155,8 @@ def write(path, *, up="y", units="m", n_joints=3, n_influences=3, rotvecs=None, 
 
     n_sets = (n_influences + 3) // 4
     ids, wq = _quantised_weights(W[src], n_sets)
+    if bad_weight_sum:
+        wq = (wq * np.float32(0.9)).astype(np.float32)
     b = _Bin()
     attrs = {
         "POSITION": b.add(pos.astype(np.float32), "VEC3", 34962, minmax=True),

@@ -6,7 +6,8 @@
 //   out_driven_npy  corrective weights recomputed from the joint quaternions by
 //                   docs/three-corrective-driver.js (other weights as in the file)
 // Points are (N, 3) float64 in glTF scene axes, one row per glTF vertex in glTF order, root
-// conversion left in (the comparer undoes bodyport_root). Any failure exits 1.
+// conversion left in (the comparer undoes bodyport_root). REPORT.json records each case or its
+// error; a failed case does not stop the others, and any failure exits 1.
 import fs from 'node:fs';
 import path from 'node:path';
 import { importFile } from './node_modules.mjs';
@@ -111,11 +112,20 @@ async function main() {
   }
   const cases = JSON.parse(fs.readFileSync(casesFile, 'utf8'));
   const report = [];
+  let failed = 0;
   for (const c of cases) {
-    report.push(await evalCase(c));
-    console.log(`three_eval: ${c.glb} -> ${c.out_npy}`);
+    // one bad case must not hide the others: record it, go on, exit 1 at the end
+    try {
+      report.push(await evalCase(c));
+      console.log(`three_eval: ${c.glb} -> ${c.out_npy}`);
+    } catch (e) {
+      failed++;
+      report.push({ glb: c.glb, error: String(e && e.stack ? e.stack : e) });
+      console.error(`three_eval: ${c.glb} FAILED: ${e && e.stack ? e.stack : e}`);
+    }
   }
   if (reportFile) fs.writeFileSync(reportFile, JSON.stringify(report, null, 1) + '\n');
+  if (failed) process.exit(1);
 }
 
 main().catch((e) => {
