@@ -14,7 +14,9 @@ use serde::Serialize;
 
 use crate::model::Family;
 
-pub use build::{build_avatar, frame_state, AvatarOptions, CorrectiveSel, ShapeMorphs};
+pub use build::{
+    build_avatar, frame_state, AvatarOptions, CorrectiveSel, FrameInput, RigFrames, ShapeMorphs,
+};
 
 /// Up axis of the written file.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize)]
@@ -54,7 +56,9 @@ impl Axes {
         match self.up {
             Up::Y => UnitQuaternion::identity(),
             // +90° about X takes +Y to +Z.
-            Up::Z => UnitQuaternion::from_axis_angle(&Vector3::x_axis(), std::f64::consts::FRAC_PI_2),
+            Up::Z => {
+                UnitQuaternion::from_axis_angle(&Vector3::x_axis(), std::f64::consts::FRAC_PI_2)
+            }
         }
     }
 
@@ -206,4 +210,34 @@ pub struct Avatar {
     pub rest: FrameState,
     /// A pose to show instead of the rest state.
     pub pose: Option<FrameState>,
+    /// Baked animations.
+    pub clips: Vec<AnimClip>,
+}
+
+/// How joint translations are animated.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum SkeletonMode {
+    /// Every joint whose translation changes gets a track, so the skinned
+    /// result is exactly the forward pass even when DMPL or expression
+    /// coefficients move the joints.
+    #[default]
+    Exact,
+    /// Only the root translates; the rest skeleton stays fixed (what most
+    /// engines expect). The error this introduces is reported.
+    Fixed,
+}
+
+/// One baked animation: a rig state per output frame.
+#[derive(Debug, Clone)]
+pub struct AnimClip {
+    /// Name (the clip file's stem).
+    pub name: String,
+    /// Output frame rate.
+    pub fps: f64,
+    /// Time of each frame, seconds from the clip start.
+    pub times: Vec<f64>,
+    /// State per frame.
+    pub frames: Vec<FrameState>,
+    /// Joint translation tracks.
+    pub skeleton: SkeletonMode,
 }

@@ -64,8 +64,19 @@ pub fn build(avatar: &Avatar) -> Result<(Root, Vec<u8>, GltfReport)> {
 
     // Vertex attributes.
     let mut attributes = std::collections::BTreeMap::new();
-    let pos_view = bin.view_of(&mut root, &flat3(&mesh.positions), Some(Target::ArrayBuffer));
-    let pos = accessor(&mut root, Some(pos_view), nv, Elem::F32, Type::Vec3, Some(bounds3(&mesh.positions)));
+    let pos_view = bin.view_of(
+        &mut root,
+        &flat3(&mesh.positions),
+        Some(Target::ArrayBuffer),
+    );
+    let pos = accessor(
+        &mut root,
+        Some(pos_view),
+        nv,
+        Elem::F32,
+        Type::Vec3,
+        Some(bounds3(&mesh.positions)),
+    );
     attributes.insert(Checked::Valid(Semantic::Positions), root.push(pos));
     let nrm_view = bin.view_of(&mut root, &flat3(&mesh.normals), Some(Target::ArrayBuffer));
     let nrm = accessor(&mut root, Some(nrm_view), nv, Elem::F32, Type::Vec3, None);
@@ -98,25 +109,51 @@ pub fn build(avatar: &Avatar) -> Result<(Root, Vec<u8>, GltfReport)> {
         }
         let (jview, elem) = if k <= 256 {
             let j8: Vec<u8> = joints16.iter().map(|&j| j as u8).collect();
-            (bin.view_of(&mut root, &j8, Some(Target::ArrayBuffer)), Elem::U8)
+            (
+                bin.view_of(&mut root, &j8, Some(Target::ArrayBuffer)),
+                Elem::U8,
+            )
         } else {
-            (bin.view_of(&mut root, &joints16, Some(Target::ArrayBuffer)), Elem::U16)
+            (
+                bin.view_of(&mut root, &joints16, Some(Target::ArrayBuffer)),
+                Elem::U16,
+            )
         };
         let jacc = accessor(&mut root, Some(jview), nv, elem, Type::Vec4, None);
-        attributes.insert(Checked::Valid(Semantic::Joints(set as u32)), root.push(jacc));
+        attributes.insert(
+            Checked::Valid(Semantic::Joints(set as u32)),
+            root.push(jacc),
+        );
         let wview = bin.view_of(&mut root, &weights, Some(Target::ArrayBuffer));
         let wacc = accessor(&mut root, Some(wview), nv, Elem::F32, Type::Vec4, None);
-        attributes.insert(Checked::Valid(Semantic::Weights(set as u32)), root.push(wacc));
+        attributes.insert(
+            Checked::Valid(Semantic::Weights(set as u32)),
+            root.push(wacc),
+        );
     }
 
     // Indices: u16 when every index fits below the primitive-restart value.
     let indices = if nv < 65535 {
         let i16: Vec<u16> = mesh.indices.iter().map(|&i| i as u16).collect();
         let view = bin.view_of(&mut root, &i16, Some(Target::ElementArrayBuffer));
-        accessor(&mut root, Some(view), i16.len(), Elem::U16, Type::Scalar, None)
+        accessor(
+            &mut root,
+            Some(view),
+            i16.len(),
+            Elem::U16,
+            Type::Scalar,
+            None,
+        )
     } else {
         let view = bin.view_of(&mut root, &mesh.indices, Some(Target::ElementArrayBuffer));
-        accessor(&mut root, Some(view), mesh.indices.len(), Elem::U32, Type::Scalar, None)
+        accessor(
+            &mut root,
+            Some(view),
+            mesh.indices.len(),
+            Elem::U32,
+            Type::Scalar,
+            None,
+        )
     };
     let indices = root.push(indices);
 
@@ -170,7 +207,14 @@ pub fn build(avatar: &Avatar) -> Result<(Root, Vec<u8>, GltfReport)> {
             a
         } else {
             let view = bin.view_of(&mut root, &flat3(&m.offsets), Some(Target::ArrayBuffer));
-            accessor(&mut root, Some(view), nv, Elem::F32, Type::Vec3, Some((lo, hi)))
+            accessor(
+                &mut root,
+                Some(view),
+                nv,
+                Elem::F32,
+                Type::Vec3,
+                Some((lo, hi)),
+            )
         };
         targets.push(MorphTarget {
             positions: Some(root.push(acc)),
@@ -220,8 +264,22 @@ pub fn build(avatar: &Avatar) -> Result<(Root, Vec<u8>, GltfReport)> {
         .iter()
         .flat_map(|j| {
             [
-                1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, -j.x as f32, -j.y as f32,
-                -j.z as f32, 1.0,
+                1.0,
+                0.0,
+                0.0,
+                0.0,
+                0.0,
+                1.0,
+                0.0,
+                0.0,
+                0.0,
+                0.0,
+                1.0,
+                0.0,
+                -j.x as f32,
+                -j.y as f32,
+                -j.z as f32,
+                1.0,
             ]
         })
         .collect();
@@ -255,7 +313,11 @@ pub fn build(avatar: &Avatar) -> Result<(Root, Vec<u8>, GltfReport)> {
             indices: Some(indices),
             material: None,
             mode: Checked::Valid(Mode::Triangles),
-            targets: if targets.is_empty() { None } else { Some(targets) },
+            targets: if targets.is_empty() {
+                None
+            } else {
+                Some(targets)
+            },
         }],
         weights: weights.clone(),
     });
@@ -266,6 +328,10 @@ pub fn build(avatar: &Avatar) -> Result<(Root, Vec<u8>, GltfReport)> {
         weights,
         ..empty_node()
     });
+    for clip in &avatar.clips {
+        let anim = animation(&mut root, &mut bin, avatar, clip, first_joint, mesh_node);
+        root.push(anim);
+    }
     let scene = root.push(gltf_json::Scene {
         extensions: None,
         extras: Default::default(),
@@ -290,6 +356,120 @@ pub fn build(avatar: &Avatar) -> Result<(Root, Vec<u8>, GltfReport)> {
         influences: n,
     };
     Ok((root, bin.data, report))
+}
+
+/// One animation: a LINEAR key per output frame (FORMATS.md §4: Blender
+/// lerps quaternions, so keys at every frame keep it exact there), for
+/// every joint's rotation, the translations that change, and the morph
+/// weights.
+fn animation(
+    root: &mut Root,
+    bin: &mut Bin,
+    avatar: &Avatar,
+    clip: &crate::rig::AnimClip,
+    first_joint: u32,
+    mesh_node: Index<Node>,
+) -> gltf_json::Animation {
+    use gltf_json::animation::{Channel, Interpolation, Property, Sampler, Target as ATarget};
+    let nf = clip.frames.len();
+    let times: Vec<f32> = clip.times.iter().map(|&t| t as f32).collect();
+    let (t0, t1) = (times[0], times[nf - 1]);
+    let tview = bin.view_of(root, &times, None);
+    let tacc = accessor(
+        root,
+        Some(tview),
+        nf,
+        Elem::F32,
+        Type::Scalar,
+        Some((vec![t0], vec![t1])),
+    );
+    let input = root.push(tacc);
+    let mut samplers = Vec::new();
+    let mut channels = Vec::new();
+    let mut add = |root: &mut Root,
+                   bin: &mut Bin,
+                   values: Vec<f32>,
+                   ty: Type,
+                   count: usize,
+                   node: Index<Node>,
+                   path: Property| {
+        let view = bin.view_of(root, &values, None);
+        let acc = accessor(root, Some(view), count, Elem::F32, ty, None);
+        let output = root.push(acc);
+        channels.push(Channel {
+            sampler: Index::new(samplers.len() as u32),
+            target: ATarget {
+                extensions: None,
+                extras: Default::default(),
+                node,
+                path: Checked::Valid(path),
+            },
+            extensions: None,
+            extras: Default::default(),
+        });
+        samplers.push(Sampler {
+            extensions: None,
+            extras: Default::default(),
+            input,
+            interpolation: Checked::Valid(Interpolation::Linear),
+            output,
+        });
+    };
+    let k = avatar.skeleton.names.len();
+    for j in 0..k {
+        let node = Index::new(first_joint + j as u32);
+        // Keep consecutive keys in one hemisphere so interpolation takes the short arc.
+        let mut prev = [0.0f64, 0.0, 0.0, 1.0];
+        let mut rot = Vec::with_capacity(nf * 4);
+        for f in &clip.frames {
+            let q = f.joints[j].rotation;
+            let mut c = [q.i, q.j, q.k, q.w];
+            if c.iter().zip(&prev).map(|(a, b)| a * b).sum::<f64>() < 0.0 {
+                c = c.map(|x| -x);
+            }
+            prev = c;
+            rot.extend(c.iter().map(|&x| x as f32));
+        }
+        add(root, bin, rot, Type::Vec4, nf, node, Property::Rotation);
+        let tr: Vec<f32> = clip
+            .frames
+            .iter()
+            .flat_map(|f| {
+                let t = f.joints[j].translation;
+                [t.x as f32, t.y as f32, t.z as f32]
+            })
+            .collect();
+        let moves = tr.chunks_exact(3).any(|c| c != &tr[..3]);
+        let rest = avatar.rest.joints[j].translation;
+        let differs_from_rest = tr[..3] != [rest.x as f32, rest.y as f32, rest.z as f32];
+        if j == 0 || moves || differs_from_rest {
+            add(root, bin, tr, Type::Vec3, nf, node, Property::Translation);
+        }
+    }
+    if !avatar.morphs.is_empty() {
+        let w: Vec<f32> = clip
+            .frames
+            .iter()
+            .flat_map(|f| f.morph_weights.iter().map(|&x| x as f32))
+            .collect();
+        let count = w.len();
+        add(
+            root,
+            bin,
+            w,
+            Type::Scalar,
+            count,
+            mesh_node,
+            Property::MorphTargetWeights,
+        );
+    }
+    gltf_json::Animation {
+        extensions: None,
+        extras: Default::default(),
+        channels,
+        name: Some(clip.name.clone()),
+        samplers,
+    }
 }
 
 fn empty_node() -> Node {
@@ -329,8 +509,12 @@ fn mesh_extras(avatar: &Avatar, first_joint: u32) -> Result<Box<serde_json::valu
             MorphKind::Corrective { joint, row, col } => {
                 correctives.push(json!({"target": i, "joint": joint, "row": row, "col": col}))
             }
-            MorphKind::Shape { component } => shape.push(json!({"target": i, "component": component})),
-            MorphKind::Dmpl { component } => dmpl.push(json!({"target": i, "component": component})),
+            MorphKind::Shape { component } => {
+                shape.push(json!({"target": i, "component": component}))
+            }
+            MorphKind::Dmpl { component } => {
+                dmpl.push(json!({"target": i, "component": component}))
+            }
             MorphKind::Expression { component } => {
                 expression.push(json!({"target": i, "component": component}))
             }
@@ -370,7 +554,8 @@ fn mesh_extras(avatar: &Avatar, first_joint: u32) -> Result<Box<serde_json::valu
 /// Serialise to `.glb` or `.gltf` bytes.
 pub fn to_bytes(avatar: &Avatar, container: Container) -> Result<(Vec<u8>, GltfReport)> {
     let (mut root, bin, mut report) = build(avatar)?;
-    let ser = |e: gltf_json::Error| Error::Usage(format!("internal: glTF JSON did not serialise: {e}"));
+    let ser =
+        |e: gltf_json::Error| Error::Usage(format!("internal: glTF JSON did not serialise: {e}"));
     let bytes = match container {
         Container::Glb => {
             let json = root.to_vec().map_err(ser)?;
