@@ -4,13 +4,17 @@ One process for many cases, since importing bpy costs seconds:
 
     python blender_eval.py CASES.json [REPORT.json]
 
-CASES.json is a list of {"glb": path, "out_npy": path, "frame": optional Blender frame}. For each
-case: a fresh empty scene, `import_scene.gltf`, every shape key's slider range widened to
+CASES.json is a list of {"glb": path, "out_npy": path, "frame": optional Blender frame,
+"keyframes": optional list of key indices of the file's first animation, "fps": optional scene
+rate set before import (default 24)}. For each case: a fresh empty scene, `import_scene.gltf`, every shape key's slider range widened to
 -10..10 and its value set to the file's default morph weight (node.weights, else mesh.weights),
 the mesh evaluated through the depsgraph and written to out_npy as (N, 3) float64 points in
 glTF scene axes (Blender's (x, y, z) -> glTF's (x, z, -y)), one row per glTF vertex in glTF order.
 The bodyport_root conversion (up axis, units) is left in: the comparer undoes it from the file.
 Rows of vertices that no triangle uses are NaN (Blender's importer drops those vertices).
+With "keyframes", out_npy is (len(keyframes), N, 3): the scene is set to frame t * fps of each
+key, where Blender's component-wise quaternion lerp is exact; the widened slider ranges let the
+shape-key F-curves reach values outside 0..1, which is checked against the file's weight track.
 
 Before mapping, the harness checks its vertex-order assumption: the imported mesh's own
 (undeformed) coordinates must equal POSITION at the sorted unique indices of the index buffer.
@@ -44,6 +48,43 @@ def _find_mesh(bpy):
     return meshes[0]
 
 
+def _evaluated_points(bpy, ob, path, used) -> np.ndarray:
+    """World positions of the evaluated mesh, glTF axes, Blender vertex order."""
+    depsgraph = bpy.context.evaluated_depsgraph_get()
+    depsgraph.update()
+    ev = ob.evaluated_get(depsgraph)
+    tm = ev.to_mesh()
+    try:
+        if len(tm.vertices) != len(used):
+            raise RuntimeError(f"{path}: evaluated mesh has {len(tm.vertices)} vertices, expected {len(used)}")
+        co = np.empty(len(tm.vertices) * 3)
+        tm.vertices.foreach_get("co", co)
+        mw = np.array(ev.matrix_world, dtype=np.float64)
+    finally:
+        ev.to_mesh_clear()
+    return gltf_io.gltf_from_blender(co.reshape(-1, 3) @ mw[:3, :3].T + mw[:3, 3])
+
+
+def _animation_times_and_weights(doc):
+    """Key times of the first animation and its morph-weight track (keys, targets) or None."""
+    anims = doc.json.get("animations", [])
+    if not anims:
+        raise RuntimeError(f"{doc.path}: keyframes asked for, but the file has no animation")
+    anim = anims[0]
+    mesh_node = doc.skinned_mesh_node()
+    times, track = None, None
+    for ch in anim["channels"]:
+        sampler = anim["samplers"][ch["sampler"]]
+        t = doc.accessor(sampler["input"])[:, 0]
+        if times is None:
+            times = t
+        elif len(t) != len(times) or np.abs(t - times).max() > 0:
+            raise RuntimeError(f"{doc.path}: channels with different key times")
+        if ch["target"].get("node") == mesh_node and ch["target"]["path"] == "weights":
+            track = doc.accessor(sampler["output"])[:, 0].reshape(len(t), -1)
+    return times, track
+
+
 def _eval_case(bpy, case) -> dict:
     path = Path(case["glb"])
     doc = gltf_io.load(path)
@@ -57,6 +98,10 @@ def _eval_case(bpy, case) -> dict:
     weights = doc.default_weights()
 
     bpy.ops.wm.read_factory_settings(use_empty=True)
+    if case.get("fps"):
+        # the importer turns key times into frames at the scene rate
+        bpy.context.scene.render.fps = int(case["fps"])
+        bpy.context.scene.render.fps_base = 1.0
     result = bpy.ops.import_scene.gltf(filepath=str(path))
     if "FINISHED" not in result:
         raise RuntimeError(f"{path}: import_scene.gltf returned {result}")
@@ -103,23 +148,29 @@ def _eval_case(bpy, case) -> dict:
         raise RuntimeError(f"{path}: shape-key values did not take the file's weights")
 
     scene = bpy.context.scene
-    if case.get("frame") is not None:
-        scene.frame_set(int(case["frame"]))
-    depsgraph = bpy.context.evaluated_depsgraph_get()
-    depsgraph.update()
-    ev = ob.evaluated_get(depsgraph)
-    tm = ev.to_mesh()
-    try:
-        if len(tm.vertices) != len(used):
-            raise RuntimeError(f"{path}: evaluated mesh has {len(tm.vertices)} vertices, expected {len(used)}")
-        co = np.empty(len(tm.vertices) * 3)
-        tm.vertices.foreach_get("co", co)
-        mw = np.array(ev.matrix_world, dtype=np.float64)
-    finally:
-        ev.to_mesh_clear()
-    co = co.reshape(-1, 3) @ mw[:3, :3].T + mw[:3, 3]
-    out = np.full((n_gltf, 3), np.nan)
-    out[used] = gltf_io.gltf_from_blender(co)
+    if case.get("keyframes") is not None:
+        times, track = _animation_times_and_weights(doc)
+        info["frames"], info["max_key_value_minus_track"] = [], 0.0
+        stack = []
+        for i in case["keyframes"]:
+            f = float(times[i]) * scene.render.fps / scene.render.fps_base
+            whole = int(np.floor(f + 1e-6))
+            scene.frame_set(whole, subframe=max(0.0, f - whole))
+            info["frames"].append(f)
+            if track is not None and n_targets:
+                diff = float(np.abs(np.array([kb.value for kb in blocks]) - track[i]).max())
+                info["max_key_value_minus_track"] = max(info["max_key_value_minus_track"], diff)
+                if diff > 1e-5:
+                    raise RuntimeError(f"{path}: key {i}: shape-key values differ from the weight track by {diff:.3e}")
+            out_k = np.full((n_gltf, 3), np.nan)
+            out_k[used] = _evaluated_points(bpy, ob, path, used)
+            stack.append(out_k)
+        out = np.stack(stack)
+    else:
+        if case.get("frame") is not None:
+            scene.frame_set(int(case["frame"]))
+        out = np.full((n_gltf, 3), np.nan)
+        out[used] = _evaluated_points(bpy, ob, path, used)
     np.save(case["out_npy"], out)
     return info
 

@@ -51,12 +51,13 @@ class Case:
     id: str
     family: str
     args: list
-    ref: tuple  # ("rest",) | ("poses", i) | ("motion", frame)
+    ref: tuple  # ("rest",) | ("poses", i) | ("motion", start, stop): `bodyport pose --frames start:stop`
     ref_args: tuple = ()  # options the export and its reference share beyond the family's
     suffix: str = ".glb"
     up: str = "y"
     units: str = "m"
     truncated: bool = False  # --max-influences 4 below the model's count: no pose reference
+    keyframes: tuple = ()  # animated export: compare at these keys (Blender lerps quaternions between)
 
 
 def _cases() -> list:
@@ -72,7 +73,11 @@ def _cases() -> list:
             Case(f"{fam}-max4-pose", fam, ["--pose", "{poses}", "--frame", "2", "--max-influences", "4"], ("poses", 2), truncated=True)
         )
     out.append(Case("smpl-gltf-container", "smpl", ["--pose", "{poses}", "--frame", "3"], ("poses", 3), suffix=".gltf"))
-    out.append(Case("smplh_dmpl-motion", "smplh_dmpl", ["--motion", "{clip}", "--frame", "7"], ("motion", 7)))
+    out.append(Case("smplh_dmpl-motion", "smplh_dmpl", ["--motion", "{clip}", "--frame", "7"], ("motion", 7, 8)))
+    anim = ["--motion", "{clip}", "--frames", "0:6"]
+    out.append(Case("smplh_dmpl-animation", "smplh_dmpl", anim, ("motion", 0, 6), keyframes=(0, 1, 3, 5)))
+    out.append(Case("smplh_dmpl-animation-max4", "smplh_dmpl", [*anim, "--max-influences", "4"], ("motion", 0, 6),
+                    keyframes=(0, 2, 5), truncated=True))  # fmt: skip
     out.append(
         Case("smpl-up-z-cm-max4-gltf", "smpl", ["--pose", "{poses}", "--frame", "4", "--up", "z", "--units", "cm", "--max-influences", "4"],
              ("poses", 4), suffix=".gltf", up="z", units="cm", truncated=True)  # fmt: skip
@@ -257,9 +262,10 @@ class Session:
             else:
                 # the clip brings its own betas and DMPL coefficients, as in the motion export
                 keep = [a for a in fam.common if str(a).split("=")[0] not in ("--betas", "--dmpl-coeffs")]
-                args = [*keep, "--motion", fam.clip, "--frames", f"{c.ref[1]}:{c.ref[1] + 1}"]
-            refs[(c.family, kind, c.ref_args)] = [*args, *c.ref_args]
-        for i, ((name, kind, _), args) in enumerate(refs.items()):
+                args = [*keep, "--motion", fam.clip, "--frames", f"{c.ref[1]}:{c.ref[2]}"]
+            refs[(c.family, *c.ref, c.ref_args) if kind == "motion" else (c.family, kind, c.ref_args)] = [*args, *c.ref_args]
+        for i, (key, args) in enumerate(refs.items()):
+            name, kind = key[0], key[1]
             out = self.work / f"ref{i}_{name}_{kind}.npy"
             jobs.append(([self.bin, "pose", self.fams[name].model, *args, "-o", out], f"pose {name} {kind}"))
         with ThreadPoolExecutor(2) as ex:
@@ -277,12 +283,20 @@ class Session:
         out = self.work / "clients"
         out.mkdir()
         blender_cases = [{"glb": str(self.path(c)), "out_npy": str(out / f"{c.id}.blender.npy")} for c in CASES]
+        for c, bc in zip(CASES, blender_cases):
+            if c.keyframes:
+                t = self.key_times(c)
+                bc["keyframes"] = list(c.keyframes)
+                bc["fps"] = int(round(1.0 / (t[1] - t[0])))  # whole frames at every key
         (out / "blender_cases.json").write_text(json.dumps(blender_cases))
         three_cases = [
             {"glb": str(self.path(c)), "out_npy": str(out / f"{c.id}.three.npy"), "out_driven_npy": str(out / f"{c.id}.three_driven.npy")}
             for c in CASES
             if c.truncated
         ]
+        for c, tc in zip([c for c in CASES if c.truncated], three_cases):
+            if c.keyframes:
+                tc["times"] = [float(self.key_times(c)[k]) for k in c.keyframes]
         (out / "three_cases.json").write_text(json.dumps(three_cases))
         # validator and Blender side by side (one core each), three.js after
         procs = {
@@ -322,8 +336,17 @@ class Session:
     def doc(self, case) -> gltf_io.Gltf:
         return gltf_io.load(self.path(case))
 
+    def key_times(self, case) -> np.ndarray:
+        doc = self.doc(case)
+        anim = doc.json["animations"][0]
+        return doc.accessor(anim["samplers"][0]["input"])[:, 0]
+
     def reference(self, case) -> np.ndarray:
+        """(V, 3), or (len(keyframes), V, 3) for an animated case."""
         kind = case.ref[0]
+        if kind == "motion":
+            ref = self.refs[(case.family, *case.ref, case.ref_args)]
+            return ref[list(case.keyframes)] if case.keyframes else ref[0]
         frame = case.ref[1] if kind == "poses" else 0
         return self.refs[(case.family, kind, case.ref_args)][frame]
 
@@ -414,10 +437,14 @@ def test_blender_matches_bodyport_pose(rt, case_id):
     doc = rt.doc(case)
     pts, info = rt.blender_points(case)
     ref = rt.reference(case)
-    assert doc.bodyport()["modelVertices"] == len(ref)
-    mp, src = model_points(doc, pts, len(ref))
-    assert info["dropped_vertices"] == int(np.isnan(pts).any(1).sum())
-    assert_points(mp, ref[src], f"{case_id}: Blender vs bodyport pose")
+    if not case.keyframes:
+        pts, ref = pts[None], ref[None]
+    assert pts.shape[0] == ref.shape[0]
+    for k in range(len(ref)):
+        assert doc.bodyport()["modelVertices"] == ref.shape[1]
+        mp, src = model_points(doc, pts[k], ref.shape[1])
+        assert info["dropped_vertices"] == int(np.isnan(pts[k]).any(1).sum())
+        assert_points(mp, ref[k][src], f"{case_id}: Blender vs bodyport pose (key {k})")
 
 
 @pytest.mark.parametrize("family", FAMILIES)
@@ -439,10 +466,14 @@ def test_three_matches_blender_on_four_influence_export(rt, case_id):
     n = doc.bodyport()["modelVertices"]
     b, _ = rt.blender_points(case)
     t, _ = rt.three_points(case)
-    bm, _ = model_points(doc, b, n)
-    tm, _ = model_points(doc, t, n)
-    assert not np.isnan(tm).any(), "three.js gave NaN"
-    assert_points(tm, np.where(np.isnan(bm), tm, bm), f"{case_id}: three.js vs Blender")
+    if not case.keyframes:
+        b, t = b[None], t[None]
+    assert b.shape == t.shape
+    for k in range(len(b)):
+        bm, _ = model_points(doc, b[k], n)
+        tm, _ = model_points(doc, t[k], n)
+        assert not np.isnan(tm).any(), "three.js gave NaN"
+        assert_points(tm, np.where(np.isnan(bm), tm, bm), f"{case_id}: three.js vs Blender (key {k})")
 
 
 @pytest.mark.parametrize("case_id", TRUNCATED_CASES)
@@ -455,7 +486,8 @@ def test_three_corrective_driver_reproduces_file_weights(rt, case_id):
     assert info["driven_targets"] == len(doc.bodyport()["correctives"]["targets"]) > 0
     # file weights are f32; the driver works from f32 quaternions
     assert info["max_driven_minus_file_weight"] < 1e-5, info
-    assert_points(model_points(doc, d, n)[0], model_points(doc, t, n)[0], f"{case_id}: driven vs file weights")
+    for dk, tk in zip(d.reshape(-1, *d.shape[-2:]), t.reshape(-1, *t.shape[-2:])):
+        assert_points(model_points(doc, dk, n)[0], model_points(doc, tk, n)[0], f"{case_id}: driven vs file weights")
 
 
 def test_blender_import_keeps_weights_outside_unit_range(rt):

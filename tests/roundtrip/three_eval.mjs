@@ -1,12 +1,14 @@
 // Skinned vertex positions of glTF files as three.js computes them on the CPU (GLTFLoader in Node).
 //
 // Usage: node three_eval.mjs CASES.json [REPORT.json]
-// CASES.json: [{"glb": path, "out_npy": path, "out_driven_npy": optional path}, ...]
+// CASES.json: [{"glb": path, "out_npy": path, "out_driven_npy": optional path,
+//               "times": optional list of seconds in the file's first animation}, ...]
 //   out_npy         morph weights as in the file (node.weights, else mesh.weights)
 //   out_driven_npy  corrective weights recomputed from the joint quaternions by
 //                   docs/three-corrective-driver.js (other weights as in the file)
 // Points are (N, 3) float64 in glTF scene axes, one row per glTF vertex in glTF order, root
-// conversion left in (the comparer undoes bodyport_root). REPORT.json records each case or its
+// conversion left in (the comparer undoes bodyport_root). With "times" the arrays are (T, N, 3),
+// the animation played once and clamped (LoopOnce), so t = duration does not wrap to 0. REPORT.json records each case or its
 // error; a failed case does not stop the others, and any failure exits 1.
 import fs from 'node:fs';
 import path from 'node:path';
@@ -49,9 +51,9 @@ function parse(file) {
   return new Promise((ok, err) => new GLTFLoader().parse(readForParse(file), '', ok, (e) => err(new Error(`${file}: ${e}`))));
 }
 
-/** Writes a float64 (rows, 3) array as .npy. */
-function saveNpy(file, data, rows) {
-  let header = `{'descr': '<f8', 'fortran_order': False, 'shape': (${rows}, 3), }`;
+/** Writes a float64 array of `shape` as .npy. */
+function saveNpy(file, data, shape) {
+  let header = `{'descr': '<f8', 'fortran_order': False, 'shape': (${shape.join(', ')},), }`;
   const pad = 64 - ((10 + header.length + 1) % 64);
   header += ' '.repeat(pad % 64) + '\n';
   const head = Buffer.alloc(10);
@@ -86,20 +88,46 @@ async function evalCase(c) {
   const mesh = meshes[0];
   const meta = mesh.userData.bodyport;
   if (!meta) throw new Error(`${c.glb}: the SkinnedMesh has no userData.bodyport (mesh.extras.bodyport)`);
-  gltf.scene.updateMatrixWorld(true);
   const n = mesh.geometry.attributes.position.count;
-  const fileWeights = Array.from(mesh.morphTargetInfluences || []);
-  saveNpy(c.out_npy, skinnedPoints(mesh), n);
-  const info = { glb: c.glb, vertices: n, targets: fileWeights.length };
-  if (c.out_driven_npy) {
-    const drive = driver.correctiveDriver(gltf);
-    drive();
-    const driven = mesh.morphTargetInfluences;
-    let maxDiff = 0;
-    for (let i = 0; i < driven.length; i++) maxDiff = Math.max(maxDiff, Math.abs(driven[i] - fileWeights[i]));
+  const info = { glb: c.glb, vertices: n, targets: (mesh.morphTargetInfluences || []).length };
+  let mixer = null;
+  if (c.times) {
+    if (!gltf.animations.length) throw new Error(`${c.glb}: times given, but the file has no animation`);
+    mixer = new THREE.AnimationMixer(gltf.scene);
+    const action = mixer.clipAction(gltf.animations[0]);
+    action.setLoop(THREE.LoopOnce, 1);
+    action.clampWhenFinished = true;
+    action.play();
+  }
+  const drive = c.out_driven_npy ? driver.correctiveDriver(gltf) : null;
+  const times = c.times || [null];
+  const plain = [];
+  const driven = [];
+  let maxDiff = 0;
+  for (const t of times) {
+    if (mixer) mixer.setTime(t);
+    gltf.scene.updateMatrixWorld(true);
+    const fileWeights = Array.from(mesh.morphTargetInfluences || []);
+    plain.push(skinnedPoints(mesh));
+    if (drive) {
+      drive();
+      const w = mesh.morphTargetInfluences;
+      for (let i = 0; i < w.length; i++) maxDiff = Math.max(maxDiff, Math.abs(w[i] - fileWeights[i]));
+      driven.push(skinnedPoints(mesh));
+      fileWeights.forEach((x, i) => (w[i] = x)); // the next time starts from the file again
+    }
+  }
+  const shape = c.times ? [times.length, n, 3] : [n, 3];
+  const join = (parts) => {
+    const all = new Float64Array(parts.length * n * 3);
+    parts.forEach((p, i) => all.set(p, i * n * 3));
+    return all;
+  };
+  saveNpy(c.out_npy, join(plain), shape);
+  if (drive) {
     info.driven_targets = meta.correctives.targets.length;
     info.max_driven_minus_file_weight = maxDiff;
-    saveNpy(c.out_driven_npy, skinnedPoints(mesh), n);
+    saveNpy(c.out_driven_npy, join(driven), shape);
   }
   return info;
 }
