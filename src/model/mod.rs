@@ -5,7 +5,9 @@
 
 pub mod arrays;
 mod body;
+pub mod bodyfile;
 mod info;
+pub mod makehuman;
 pub mod names;
 pub mod npy;
 pub mod pickle;
