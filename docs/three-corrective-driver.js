@@ -39,6 +39,7 @@ export function correctiveWeight(q, row, col) {
  */
 export function updateCorrectives(mesh, correctives, joints) {
   const influences = mesh.morphTargetInfluences;
+  if (!correctives.targets.length) return; // a model without correctives (e.g. MakeHuman)
   for (const { target, joint, row, col } of correctives.targets) {
     influences[target] = correctiveWeight(joints[joint].quaternion, row, col);
   }

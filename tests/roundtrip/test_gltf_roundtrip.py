@@ -163,24 +163,8 @@ class Family:
     clip: Path = None
 
 
-def _write_model_npz(path, m):
-    """A smplx-style npz of an in-memory fixture Model (the MANO fixture only ships as a pickle)."""
-    parents = np.array([4294967295 if p < 0 else p for p in m.parents], dtype=np.int64)
-    np.savez(
-        path,
-        v_template=m.v_template,
-        f=m.faces.astype(np.int32),
-        weights=m.weights,
-        shapedirs=m.shapedirs,
-        posedirs=m.posedirs,
-        J_regressor=m.J_regressor,
-        kintree_table=np.stack([parents, np.arange(len(parents))]),
-    )
-
-
 def _families(fx, work: Path, rng) -> dict:
     fams = {}
-    sm = fx.models["smpl_npz"]
     fams["smpl"] = (fx.paths["smpl_npz"], [f"--betas={_numbers(rng.normal(size=10))}"])
     fams["smplh_dmpl"] = (
         fx.paths["amass_smplh_model"],
@@ -190,12 +174,9 @@ def _families(fx, work: Path, rng) -> dict:
         fx.paths["smplx_npz"],
         [f"--betas={_numbers(rng.normal(size=10))}", f"--expression={_numbers(1.5 * rng.normal(size=10))}"],
     )
-    mano = work / "MANO_RIGHT.npz"
-    _write_model_npz(mano, fx.models["mano_pkl"])
-    fams["mano"] = (mano, [f"--betas={_numbers(rng.normal(size=10))}"])
+    fams["mano"] = (fx.paths["mano_pkl"], [f"--betas={_numbers(rng.normal(size=10))}"])
     if "makehuman" in FAMILIES:
         fams["makehuman"] = (MAKEHUMAN, [])
-    del sm
     return fams
 
 
@@ -483,7 +464,8 @@ def test_three_corrective_driver_reproduces_file_weights(rt, case_id):
     n = doc.bodyport()["modelVertices"]
     t, _ = rt.three_points(case)
     d, info = rt.three_points(case, driven=True)
-    assert info["driven_targets"] == len(doc.bodyport()["correctives"]["targets"]) > 0
+    assert info["driven_targets"] == len(doc.bodyport()["correctives"]["targets"])
+    assert info["driven_targets"] > 0 or case.family == "makehuman", "SMPL-family models have correctives"
     # file weights are f32; the driver works from f32 quaternions
     assert info["max_driven_minus_file_weight"] < 1e-5, info
     for dk, tk in zip(d.reshape(-1, *d.shape[-2:]), t.reshape(-1, *t.shape[-2:])):

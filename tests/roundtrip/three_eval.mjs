@@ -111,7 +111,7 @@ async function evalCase(c) {
     plain.push(skinnedPoints(mesh));
     if (drive) {
       drive();
-      const w = mesh.morphTargetInfluences;
+      const w = mesh.morphTargetInfluences || [];
       for (let i = 0; i < w.length; i++) maxDiff = Math.max(maxDiff, Math.abs(w[i] - fileWeights[i]));
       driven.push(skinnedPoints(mesh));
       fileWeights.forEach((x, i) => (w[i] = x)); // the next time starts from the file again
