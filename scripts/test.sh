@@ -43,4 +43,9 @@ step "pytest tests/python (BODYPORT_BIN=$bin)"
 BODYPORT_BIN="$bin" "$venv/bin/python" -m pytest tests/python -q --tb=short -p no:cacheprovider \
     || die "pytest tests/python failed"
 
+# 5. the glTF round trip through the Khronos validator, Blender (bpy) and three.js
+step "glTF round trip (tests/roundtrip)"
+command -v node >/dev/null || die "node not found (the round trip runs three.js and gltf-validator)"
+BODYPORT_BIN="$bin" bash tests/roundtrip/run.sh --tb=short || die "glTF round trip failed"
+
 step "all tests passed"
