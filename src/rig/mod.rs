@@ -8,6 +8,7 @@
 //! corrective features (R − I of each joint's local rotation) stay valid.
 
 mod build;
+pub mod driver;
 
 use nalgebra::{UnitQuaternion, Vector3};
 use serde::Serialize;
