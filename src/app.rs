@@ -297,6 +297,8 @@ pub struct ExportSettings {
     pub skeleton: SkeletonMode,
     /// Avatar options (bind coefficients are filled in from the input).
     pub avatar: AvatarOptions,
+    /// UVs from an OBJ with the model's vertex order.
+    pub uv_obj: Option<PathBuf>,
     /// Output `.glb` or `.gltf`.
     pub output: PathBuf,
 }
@@ -477,6 +479,9 @@ pub fn export_with(model: &BodyModel, s: &ExportSettings) -> Result<ExportReport
         }
     }
     opts.bind_coeffs = bind.clone();
+    if let Some(obj) = &s.uv_obj {
+        opts.uvs = Some(crate::model::obj_uv::read_uvs(obj, model)?);
+    }
 
     let posed = !animate
         && (i.pose.is_some() || !clips.is_empty() || i.trans.is_some() || i.dmpl_coeffs.is_some());

@@ -130,6 +130,9 @@ enum Command {
         /// Output .glb, .gltf, .usda or .usdz; with --motion DIR, a folder.
         #[arg(short, long)]
         output: PathBuf,
+        /// Texture coordinates from an OBJ with the model's vertex order.
+        #[arg(long)]
+        uv: Option<PathBuf>,
         /// File type of each output of a batch (--motion DIR).
         #[arg(long, default_value = "glb")]
         format: String,
@@ -381,6 +384,7 @@ fn run(cli: Cli) -> Result<()> {
             frames,
             skeleton,
             format,
+            uv,
             shape_morphs,
             correctives,
             max_influences,
@@ -440,6 +444,7 @@ fn run(cli: Cli) -> Result<()> {
                 },
                 frame,
                 avatar,
+                uv_obj: uv,
                 output: output.clone(),
             };
             if let Some(dir) = batch_dir {

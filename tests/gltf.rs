@@ -564,3 +564,75 @@ fn batch_converts_good_clips_and_reports_the_corrupt_one() {
         .collect();
     assert_eq!(leftovers.len(), 1, "no partial files: {leftovers:?}");
 }
+
+#[test]
+fn uvs_from_an_obj_split_seams_and_duplicates_skin_like_their_source() {
+    let dir = tempfile::tempdir().unwrap();
+    let parts = synth_parts(24, 120, 10, 40);
+    let model = dir.path().join("m.npz");
+    write_model(&parts, &model);
+    // An OBJ with the model's vertices, faces listed backwards and rotated,
+    // and a texture index per face corner (every vertex on a seam).
+    let mut obj = String::new();
+    for p in parts.v_template.chunks_exact(3) {
+        obj += &format!("v {} {} {}\n", p[0], p[1], p[2]);
+    }
+    let nf = parts.faces.len();
+    for i in 0..3 * nf {
+        obj += &format!("vt {} {}\n", (i % 17) as f64 / 17.0, (i % 5) as f64 / 5.0);
+    }
+    for (i, f) in parts.faces.iter().enumerate().rev() {
+        let t = [3 * i + 1, 3 * i + 2, 3 * i + 3];
+        obj += &format!(
+            "f {}/{} {}/{} {}/{}\n",
+            f[1] + 1,
+            t[1],
+            f[2] + 1,
+            t[2],
+            f[0] + 1,
+            t[0]
+        );
+    }
+    let obj_path = dir.path().join("uv.obj");
+    std::fs::write(&obj_path, obj).unwrap();
+    let mut rng = Rng(6);
+    let pose: Vec<f64> = (0..72).map(|_| rng.range(-0.6, 0.6)).collect();
+    let pose_path = dir.path().join("p.npy");
+    std::fs::write(&pose_path, encode_npy(&[72], NpyData::F64(&pose)).unwrap()).unwrap();
+    let glb = dir.path().join("uv.glb");
+    let p = pose_path.to_str().unwrap();
+    run(&[
+        "export",
+        model.to_str().unwrap(),
+        "--uv",
+        obj_path.to_str().unwrap(),
+        "--pose",
+        p,
+        "-o",
+        glb.to_str().unwrap(),
+    ]);
+    let bytes = std::fs::read(&glb).unwrap();
+    let g = gltf::Gltf::from_slice(&bytes).unwrap();
+    let mesh = g.meshes().next().unwrap();
+    let prim = mesh.primitives().next().unwrap();
+    let n_gltf = prim.get(&gltf::Semantic::Positions).unwrap().count();
+    let uv = prim
+        .get(&gltf::Semantic::TexCoords(0))
+        .expect("TEXCOORD_0")
+        .count();
+    assert_eq!(uv, n_gltf);
+    let extras: serde_json::Value =
+        serde_json::from_str(mesh.extras().as_ref().unwrap().get()).unwrap();
+    let seams = extras["bodyport"]["seamSources"].as_array().unwrap().len();
+    assert_eq!(n_gltf, 120 + seams);
+    assert!(seams > 100, "per-corner UVs split most vertices ({seams})");
+    // The model's own vertices skin to the forward pass.
+    let reference = posed_reference(&model, &["--pose", p], dir.path());
+    let (skinned, doc) = skin_file(&bytes);
+    assert_close(
+        &to_model_space(&skinned, &doc),
+        &reference,
+        vertex_tolerance(),
+        "uv export",
+    );
+}
