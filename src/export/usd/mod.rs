@@ -1,11 +1,38 @@
-//! UsdSkel writer: reads only the [`Avatar`].
+//! UsdSkel writer: reads only the [`Avatar`] and writes a `.usda` layer,
+//! or a `.usdz` package holding that layer.
 //!
-//! (Stub: being written.)
+//! Layout (prim paths):
+//! - `/Body` `SkelRoot`, the stage's default prim; carries the axis/unit
+//!   conversion as xformOps (`rotateX = 90` for `--up z`, `scale` for
+//!   `--units cm`) and `customData.bodyport` (family, betas, what each
+//!   blend shape is).
+//! - `/Body/Skeleton` `Skeleton` (+ SkelBindingAPI): joint paths, original
+//!   `jointNames`, world `bindTransforms` = Translate(J_k), local
+//!   `restTransforms`; `skel:animationSource` (a `clip` variant set when
+//!   there are several clips).
+//! - `/Body/Mesh` `Mesh` (+ SkelBindingAPI): the model's vertices in the
+//!   bind pose, UVs face-varying, `primvars:skel:jointIndices/jointWeights`
+//!   (elementSize = influences), identity `geomBindTransform`, the blend
+//!   shapes `/Body/Mesh/<name>` (sparse `pointIndices` where smaller).
+//! - `/Body/Animations/<clip>` `SkelAnimation` per clip (time code i =
+//!   frame i), or `/Body/Animations/pose` with untimed values.
+//!
+//! Everything below `/Body` is in model space (metres, Y-up); stage
+//! metadata says what the file space is.
+
+mod names;
+mod stage;
+mod text;
+mod usdz;
 
 use std::path::Path;
 
 use crate::error::{Error, Result};
+use crate::io::write_atomic;
 use crate::rig::Avatar;
+
+pub use stage::{ANIMATIONS, MESH, ROOT, SKELETON};
+pub use usdz::ALIGNMENT as USDZ_ALIGNMENT;
 
 /// What the USD writer produced.
 #[derive(Debug, Clone, Default)]
@@ -14,13 +41,72 @@ pub struct UsdReport {
     pub bytes: usize,
     /// Blend shapes written.
     pub blend_shapes: usize,
+    /// Blend shapes stored with sparse `pointIndices`.
+    pub sparse_blend_shapes: usize,
+    /// `SkelAnimation` clips written (a pose is not counted).
+    pub animations: usize,
+    /// Time samples over all clips.
+    pub time_samples: usize,
+    /// Joints of the skeleton.
+    pub joints: usize,
+    /// Mesh points (the model's vertices; UV seams are face-varying).
+    pub points: usize,
 }
 
-/// Write `avatar` as `.usda` or `.usdz`, atomically.
+/// Container of the written file.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum UsdContainer {
+    /// Text layer `.usda`.
+    Usda,
+    /// Zip package `.usdz` (uncompressed, 64-byte aligned) holding `body.usda`.
+    Usdz,
+}
+
+/// Name of the root layer inside a `.usdz` (fixed, so bytes do not depend on the output name).
+pub const USDZ_ROOT_LAYER: &str = "body.usda";
+
+/// The `.usda` text of `avatar`.
+pub fn to_usda(avatar: &Avatar) -> Result<(String, UsdReport)> {
+    stage::usda(avatar)
+}
+
+/// Serialise `avatar` into `container` bytes.
+pub fn to_bytes(avatar: &Avatar, container: UsdContainer) -> Result<(Vec<u8>, UsdReport)> {
+    let (text, mut report) = stage::usda(avatar)?;
+    let bytes = match container {
+        UsdContainer::Usda => text.into_bytes(),
+        UsdContainer::Usdz => usdz::package(&[(USDZ_ROOT_LAYER, text.as_bytes())])?,
+    };
+    report.bytes = bytes.len();
+    Ok((bytes, report))
+}
+
+/// Write `avatar` as `.usda` or `.usdz`, atomically. `.usdc` (the binary
+/// crate format) is refused with a message saying how to get one.
 pub fn write(avatar: &Avatar, path: &Path) -> Result<UsdReport> {
-    let _ = avatar;
-    Err(Error::Unsupported {
-        path: path.to_path_buf(),
-        detail: "USD output is not implemented yet".into(),
-    })
+    let container = match crate::model::extension(path).as_str() {
+        "usda" => UsdContainer::Usda,
+        "usdz" => UsdContainer::Usdz,
+        "usdc" => {
+            return Err(Error::Unsupported {
+                path: path.to_path_buf(),
+                detail: "bodyport does not write the binary .usdc (crate) format; write .usda \
+                         or .usdz instead, and convert with usd-core if you need crate files: \
+                         `usdcat body.usda -o body.usdc`"
+                    .into(),
+            })
+        }
+        e => {
+            return Err(Error::Usage(format!(
+                "{}: USD output must end in .usda or .usdz, not '.{e}'",
+                path.display()
+            )))
+        }
+    };
+    let (bytes, report) = to_bytes(avatar, container)?;
+    write_atomic(path, |w| {
+        use std::io::Write;
+        w.write_all(&bytes).map_err(|e| Error::io(path, e))
+    })?;
+    Ok(report)
 }

@@ -1,0 +1,470 @@
+//! The UsdSkel stage as `.usda` text, built from the [`Avatar`] only.
+
+use nalgebra::{UnitQuaternion, Vector3};
+
+use super::names::{joint_paths, quote, unique_identifiers};
+use super::text::Text;
+use super::UsdReport;
+use crate::error::{Error, Result};
+use crate::rig::{AnimClip, Avatar, FrameState, MorphKind, Units, Up};
+
+/// Name of the `SkelRoot` (and the stage's default prim).
+pub const ROOT: &str = "Body";
+/// Prim names below the root.
+pub const SKELETON: &str = "Skeleton";
+/// The skinned mesh.
+pub const MESH: &str = "Mesh";
+/// Scope holding the `SkelAnimation` prims.
+pub const ANIMATIONS: &str = "Animations";
+
+/// Store a blend shape sparsely when it touches fewer than this share of the points.
+const SPARSE_SHARE: f64 = 0.75;
+
+/// The stage text and what it holds.
+pub fn usda(avatar: &Avatar) -> Result<(String, UsdReport)> {
+    check_finite(avatar)?;
+    let joints = joint_paths(&avatar.skeleton)?;
+    let shape_names = unique_identifiers(avatar.morphs.iter().map(|m| m.name.as_str()));
+    let clip_names = unique_identifiers(avatar.clips.iter().map(|c| c.name.as_str()));
+    let mut t = Text::new();
+    let mut report = UsdReport::default();
+
+    // Stage metadata. The first clip sets the time code rate and range.
+    t.line("#usda 1.0");
+    t.open("(");
+    t.open("customLayerData = {");
+    t.line(&format!(
+        "string generator = {}",
+        quote(&format!("bodyport {}", env!("CARGO_PKG_VERSION")))
+    ));
+    t.close("}");
+    t.line(&format!("defaultPrim = \"{ROOT}\""));
+    if let Some(c) = avatar.clips.first() {
+        let last = (c.frames.len().saturating_sub(1)) as f64;
+        t.line(&format!("endTimeCode = {last}"));
+        t.line(&format!("framesPerSecond = {}", c.fps));
+    }
+    t.line(&format!("metersPerUnit = {}", 1.0 / avatar.axes.scale()));
+    if let Some(c) = avatar.clips.first() {
+        t.line("startTimeCode = 0");
+        t.line(&format!("timeCodesPerSecond = {}", c.fps));
+    }
+    t.line(&format!(
+        "upAxis = \"{}\"",
+        match avatar.axes.up {
+            Up::Y => "Y",
+            Up::Z => "Z",
+        }
+    ));
+    t.close(")");
+    t.line("");
+
+    // SkelRoot: the one axis/unit conversion, above everything.
+    t.open(&format!("def SkelRoot \"{ROOT}\" ("));
+    custom_data(&mut t, avatar);
+    t.close(")");
+    t.open("{");
+    let (has_rot, has_scale) = (avatar.axes.up != Up::Y, avatar.axes.units != Units::Metres);
+    let mut order = Vec::new();
+    if has_rot {
+        // +90° about X takes the model's +Y to the file's +Z (Axes::rotation).
+        t.line("double xformOp:rotateX = 90");
+        order.push("\"xformOp:rotateX\"");
+    }
+    if has_scale {
+        let s = avatar.axes.scale();
+        t.line(&format!("double3 xformOp:scale = ({s}, {s}, {s})"));
+        order.push("\"xformOp:scale\"");
+    }
+    if !order.is_empty() {
+        t.line(&format!(
+            "uniform token[] xformOpOrder = [{}]",
+            order.join(", ")
+        ));
+    }
+    t.line("");
+
+    skeleton(&mut t, avatar, &joints, &clip_names);
+    t.line("");
+    mesh(&mut t, avatar, &shape_names, &mut report);
+
+    let animated = avatar.pose.is_some() || !avatar.clips.is_empty();
+    if animated {
+        t.line("");
+        t.line(&format!("def Scope \"{ANIMATIONS}\""));
+        t.open("{");
+        if let Some(pose) = &avatar.pose {
+            skel_animation(&mut t, avatar, "pose", &joints, &shape_names, Frames::Pose(pose));
+        }
+        let rate = avatar.clips.first().map_or(1.0, |c| c.fps);
+        for (clip, name) in avatar.clips.iter().zip(&clip_names) {
+            skel_animation(
+                &mut t,
+                avatar,
+                name,
+                &joints,
+                &shape_names,
+                Frames::Clip(clip, rate),
+            );
+            report.time_samples += clip.frames.len();
+        }
+        t.close("}");
+    }
+    t.close("}");
+    report.blend_shapes = avatar.morphs.len();
+    report.animations = avatar.clips.len();
+    report.joints = joints.len();
+    report.points = avatar.mesh.n_model_verts();
+    Ok((t.s, report))
+}
+
+/// Rest-pose joint transforms go in as written; non-finite values would
+/// make an unreadable file, so they are refused up front.
+fn check_finite(avatar: &Avatar) -> Result<()> {
+    let bad = |what: &str| {
+        Err(Error::Usage(format!(
+            "internal: the avatar's {what} holds a non-finite number; nothing was written"
+        )))
+    };
+    if !avatar.mesh.positions.iter().flatten().all(|x| x.is_finite()) {
+        return bad("mesh positions");
+    }
+    if !avatar
+        .morphs
+        .iter()
+        .all(|m| m.offsets.iter().flatten().all(|x| x.is_finite()))
+    {
+        return bad("blend shapes");
+    }
+    let state_ok = |s: &FrameState| {
+        s.morph_weights.iter().all(|w| w.is_finite())
+            && s.joints.iter().all(|j| {
+                j.translation.iter().all(|x| x.is_finite())
+                    && j.rotation.coords.iter().all(|x| x.is_finite())
+            })
+    };
+    let all_states = std::iter::once(&avatar.rest)
+        .chain(avatar.pose.iter())
+        .chain(avatar.clips.iter().flat_map(|c| c.frames.iter()));
+    for s in all_states {
+        if !state_ok(s) {
+            return bad("joint transforms or blend-shape weights");
+        }
+    }
+    Ok(())
+}
+
+/// Provenance and the meaning of each blend shape, for tools that drive them.
+fn custom_data(t: &mut Text, avatar: &Avatar) {
+    t.open("customData = {");
+    t.open("dictionary bodyport = {");
+    t.start("double[] betas = ");
+    t.f64_array(avatar.betas.iter().copied());
+    t.end("");
+    t.line(&format!(
+        "string correctiveFeature = {}",
+        quote("R - I of the joint's local rotation, row-major")
+    ));
+    t.start("double[] expression = ");
+    t.f64_array(avatar.expression.iter().copied());
+    t.end("");
+    t.line(&format!("string family = {}", quote(avatar.family.name())));
+    // One entry per blend shape, in skel:blendShapes order.
+    let kinds: Vec<String> = avatar
+        .morphs
+        .iter()
+        .map(|m| match m.kind {
+            MorphKind::Shape { component } => format!("shape {component}"),
+            MorphKind::Expression { component } => format!("expression {component}"),
+            MorphKind::Corrective { joint, row, col } => format!("corrective {joint} {row} {col}"),
+            MorphKind::Dmpl { component } => format!("dmpl {component}"),
+        })
+        .map(|s| quote(&s))
+        .collect();
+    t.line(&format!("string[] blendShapeKinds = [{}]", kinds.join(", ")));
+    t.line("int version = 1");
+    t.close("}");
+    t.close("}");
+}
+
+fn token_array(names: &[String]) -> String {
+    let q: Vec<String> = names.iter().map(|n| quote(n)).collect();
+    format!("[{}]", q.join(", "))
+}
+
+fn skeleton(t: &mut Text, avatar: &Avatar, joints: &[String], clip_names: &[String]) {
+    let sk = &avatar.skeleton;
+    let source = |name: &str| format!("rel skel:animationSource = </{ROOT}/{ANIMATIONS}/{name}>");
+    t.open(&format!("def Skeleton \"{SKELETON}\" ("));
+    t.line("prepend apiSchemas = [\"SkelBindingAPI\"]");
+    if clip_names.len() > 1 {
+        t.line(&format!(
+            "variants = {{ string clip = {} }}",
+            quote(&clip_names[0])
+        ));
+        t.line("prepend variantSets = \"clip\"");
+    }
+    t.close(")");
+    t.open("{");
+    t.line(&format!("uniform token[] joints = {}", token_array(joints)));
+    t.line(&format!(
+        "uniform token[] jointNames = {}",
+        token_array(&sk.names)
+    ));
+    // World (skeleton-space) bind transforms: the inverse of glTF's Translate(−J_k).
+    t.start("uniform matrix4d[] bindTransforms = ");
+    t.matrix_array(
+        sk.bind_joints
+            .iter()
+            .map(|j| (UnitQuaternion::identity(), *j)),
+    );
+    t.end("");
+    t.start("uniform matrix4d[] restTransforms = ");
+    t.matrix_array(avatar.rest.joints.iter().map(|p| (p.rotation, p.translation)));
+    t.end("");
+    if avatar.pose.is_some() {
+        t.line(&source("pose"));
+    } else if clip_names.len() == 1 {
+        t.line(&source(&clip_names[0]));
+    } else if clip_names.len() > 1 {
+        // One variant per clip, so a DCC can switch clips; the first is selected.
+        t.line("");
+        t.open("variantSet \"clip\" = {");
+        for name in clip_names {
+            t.open(&format!("{} {{", quote(name)));
+            t.line(&source(name));
+            t.close("}");
+        }
+        t.close("}");
+    }
+    t.close("}");
+}
+
+fn mesh(t: &mut Text, avatar: &Avatar, shape_names: &[String], report: &mut UsdReport) {
+    let m = &avatar.mesh;
+    // Model vertices only: seam duplicates become face-varying UVs instead.
+    let nv = m.n_model_verts();
+    let skin = &avatar.skin;
+    let n = skin.influences;
+    let shape_paths: Vec<String> = shape_names
+        .iter()
+        .map(|s| format!("</{ROOT}/{MESH}/{s}>"))
+        .collect();
+    t.open(&format!("def Mesh \"{MESH}\" ("));
+    t.line("prepend apiSchemas = [\"SkelBindingAPI\"]");
+    t.close(")");
+    t.open("{");
+    let (mut lo, mut hi) = ([f32::INFINITY; 3], [f32::NEG_INFINITY; 3]);
+    for p in &m.positions[..nv] {
+        for c in 0..3 {
+            lo[c] = lo[c].min(p[c]);
+            hi[c] = hi[c].max(p[c]);
+        }
+    }
+    if nv > 0 {
+        t.start("float3[] extent = ");
+        t.vec3_array([&lo, &hi]);
+        t.end("");
+    }
+    t.start("int[] faceVertexCounts = ");
+    t.int_array(std::iter::repeat_n(3, m.indices.len() / 3));
+    t.end("");
+    t.start("int[] faceVertexIndices = ");
+    t.int_array(m.indices.iter().map(|&i| m.source[i as usize] as u64));
+    t.end("");
+    t.start("normal3f[] normals = ");
+    t.vec3_array(&m.normals[..nv]);
+    t.end(" (");
+    t.line("    interpolation = \"vertex\"");
+    t.line(")");
+    t.start("point3f[] points = ");
+    t.vec3_array(&m.positions[..nv]);
+    t.end("");
+    if let Some(uv) = &m.uvs {
+        // The IR holds glTF UVs (v down); USD's st has v up.
+        t.start("texCoord2f[] primvars:st = ");
+        t.s.push('[');
+        for (i, p) in uv.iter().enumerate() {
+            if i > 0 {
+                t.s.push_str(", ");
+            }
+            t.tuple_f32(&[p[0], 1.0 - p[1]]);
+        }
+        t.s.push(']');
+        t.end(" (");
+        t.line("    interpolation = \"faceVarying\"");
+        t.line(")");
+        t.start("int[] primvars:st:indices = ");
+        t.int_array(m.indices.iter().map(|&i| i as u64));
+        t.end("");
+    }
+    t.line("uniform token subdivisionScheme = \"none\"");
+    t.line("matrix4d primvars:skel:geomBindTransform = ( (1, 0, 0, 0), (0, 1, 0, 0), (0, 0, 1, 0), (0, 0, 0, 1) )");
+    t.start("int[] primvars:skel:jointIndices = ");
+    t.int_array(skin.joints[..nv * n].iter().map(|&j| j as u64));
+    t.end(" (");
+    t.line(&format!("    elementSize = {n}"));
+    t.line("    interpolation = \"vertex\"");
+    t.line(")");
+    t.start("float[] primvars:skel:jointWeights = ");
+    t.f32_array(skin.weights[..nv * n].iter().copied());
+    t.end(" (");
+    t.line(&format!("    elementSize = {n}"));
+    t.line("    interpolation = \"vertex\"");
+    t.line(")");
+    if !avatar.morphs.is_empty() {
+        t.line(&format!(
+            "uniform token[] skel:blendShapes = {}",
+            token_array(shape_names)
+        ));
+        t.line(&format!(
+            "rel skel:blendShapeTargets = [{}]",
+            shape_paths.join(", ")
+        ));
+    }
+    t.line(&format!("rel skel:skeleton = </{ROOT}/{SKELETON}>"));
+    for (morph, name) in avatar.morphs.iter().zip(shape_names) {
+        t.line("");
+        t.line(&format!("def BlendShape \"{name}\""));
+        t.open("{");
+        let offsets = &morph.offsets[..nv];
+        let nz: Vec<usize> = (0..nv)
+            .filter(|&i| offsets[i].iter().any(|&x| x != 0.0))
+            .collect();
+        if (nz.len() as f64) < SPARSE_SHARE * nv as f64 {
+            report.sparse_blend_shapes += 1;
+            // An all-zero target keeps one entry: empty arrays read as "dense".
+            let nz = if nz.is_empty() { vec![0] } else { nz };
+            t.start("uniform vector3f[] offsets = ");
+            t.vec3_array(nz.iter().map(|&i| &offsets[i]));
+            t.end("");
+            t.start("uniform int[] pointIndices = ");
+            t.int_array(nz.iter().map(|&i| i as u64));
+            t.end("");
+        } else {
+            t.start("uniform vector3f[] offsets = ");
+            t.vec3_array(offsets);
+            t.end("");
+        }
+        t.close("}");
+    }
+    t.close("}");
+}
+
+/// The states one `SkelAnimation` holds.
+enum Frames<'a> {
+    /// A single pose: default (untimed) values.
+    Pose(&'a FrameState),
+    /// A clip, with the stage's time codes per second.
+    Clip(&'a AnimClip, f64),
+}
+
+fn skel_animation(
+    t: &mut Text,
+    avatar: &Avatar,
+    name: &str,
+    joints: &[String],
+    shape_names: &[String],
+    frames: Frames,
+) {
+    let k = joints.len();
+    t.line(&format!("def SkelAnimation \"{name}\""));
+    t.open("{");
+    t.line(&format!("uniform token[] joints = {}", token_array(joints)));
+    t.start("half3[] scales = [");
+    for j in 0..k {
+        if j > 0 {
+            t.s.push_str(", ");
+        }
+        t.s.push_str("(1, 1, 1)");
+    }
+    t.end("]");
+    if !avatar.morphs.is_empty() {
+        t.line(&format!(
+            "uniform token[] blendShapes = {}",
+            token_array(shape_names)
+        ));
+    }
+    let translations = |t: &mut Text, s: &FrameState| {
+        t.s.push('[');
+        for (j, p) in s.joints.iter().enumerate() {
+            if j > 0 {
+                t.s.push_str(", ");
+            }
+            let v: Vector3<f64> = p.translation;
+            t.tuple_f32(&[v.x as f32, v.y as f32, v.z as f32]);
+        }
+        t.s.push(']');
+    };
+    let weights = |t: &mut Text, s: &FrameState| {
+        t.f32_array(s.morph_weights.iter().map(|&w| w as f32));
+    };
+    match frames {
+        Frames::Pose(s) => {
+            t.start("float3[] translations = ");
+            translations(t, s);
+            t.end("");
+            t.start("quatf[] rotations = [");
+            for (j, p) in s.joints.iter().enumerate() {
+                if j > 0 {
+                    t.s.push_str(", ");
+                }
+                let q = p.rotation;
+                t.quatf([q.i, q.j, q.k, q.w]);
+            }
+            t.end("]");
+            if !avatar.morphs.is_empty() {
+                t.start("float[] blendShapeWeights = ");
+                weights(t, s);
+                t.end("");
+            }
+        }
+        Frames::Clip(clip, rate) => {
+            // Clips are uniformly sampled at clip.fps: frame i at i / fps seconds.
+            let code = |i: usize| {
+                if clip.fps == rate {
+                    i as f64
+                } else {
+                    i as f64 * rate / clip.fps
+                }
+            };
+            t.open("float3[] translations.timeSamples = {");
+            for (i, s) in clip.frames.iter().enumerate() {
+                t.start(&format!("{}: ", code(i)));
+                translations(t, s);
+                t.end(",");
+            }
+            t.close("}");
+            t.open("quatf[] rotations.timeSamples = {");
+            // Keep each joint's keys in one hemisphere, so interpolation takes the short arc.
+            let mut prev = vec![[0.0f64, 0.0, 0.0, 1.0]; k];
+            for (i, s) in clip.frames.iter().enumerate() {
+                t.start(&format!("{}: [", code(i)));
+                for (j, p) in s.joints.iter().enumerate() {
+                    if j > 0 {
+                        t.s.push_str(", ");
+                    }
+                    let q = p.rotation;
+                    let mut c = [q.i, q.j, q.k, q.w];
+                    if c.iter().zip(&prev[j]).map(|(a, b)| a * b).sum::<f64>() < 0.0 {
+                        c = c.map(|x| -x);
+                    }
+                    prev[j] = c;
+                    t.quatf(c);
+                }
+                t.end("],");
+            }
+            t.close("}");
+            if !avatar.morphs.is_empty() {
+                t.open("float[] blendShapeWeights.timeSamples = {");
+                for (i, s) in clip.frames.iter().enumerate() {
+                    t.start(&format!("{}: ", code(i)));
+                    weights(t, s);
+                    t.end(",");
+                }
+                t.close("}");
+            }
+        }
+    }
+    t.close("}");
+}
