@@ -15,7 +15,8 @@
 //!   (elementSize = influences), identity `geomBindTransform`, the blend
 //!   shapes `/Body/Mesh/<name>` (sparse `pointIndices` where smaller).
 //! - `/Body/Animations/<clip>` `SkelAnimation` per clip (time code i =
-//!   frame i), or `/Body/Animations/pose` with untimed values.
+//!   frame i), or `/Body/Animations/pose`: one time sample at 0 (Blender's
+//!   importer ignores untimed SkelAnimation values).
 //!
 //! Everything below `/Body` is in model space (metres, Y-up); stage
 //! metadata says what the file space is.

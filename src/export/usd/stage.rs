@@ -6,7 +6,7 @@ use super::names::{joint_paths, quote, unique_identifiers};
 use super::text::Text;
 use super::UsdReport;
 use crate::error::{Error, Result};
-use crate::rig::{AnimClip, Avatar, FrameState, MorphKind, Units, Up};
+use crate::rig::{Avatar, FrameState, MorphKind, Units, Up};
 
 /// Name of the `SkelRoot` (and the stage's default prim).
 pub const ROOT: &str = "Body";
@@ -43,10 +43,15 @@ pub fn usda(avatar: &Avatar) -> Result<(String, UsdReport)> {
         let last = (c.frames.len().saturating_sub(1)) as f64;
         t.line(&format!("endTimeCode = {last}"));
         t.line(&format!("framesPerSecond = {}", c.fps));
+    } else if avatar.pose.is_some() {
+        // A pose is one time sample at 0.
+        t.line("endTimeCode = 0");
     }
     t.line(&format!("metersPerUnit = {}", 1.0 / avatar.axes.scale()));
-    if let Some(c) = avatar.clips.first() {
+    if avatar.pose.is_some() || !avatar.clips.is_empty() {
         t.line("startTimeCode = 0");
+    }
+    if let Some(c) = avatar.clips.first() {
         t.line(&format!("timeCodesPerSecond = {}", c.fps));
     }
     t.line(&format!(
@@ -94,7 +99,11 @@ pub fn usda(avatar: &Avatar) -> Result<(String, UsdReport)> {
         t.line(&format!("def Scope \"{ANIMATIONS}\""));
         t.open("{");
         if let Some(pose) = &avatar.pose {
-            skel_animation(&mut t, avatar, "pose", &joints, &shape_names, Frames::Pose(pose));
+            let frames = Frames {
+                states: std::slice::from_ref(pose),
+                step: 1.0,
+            };
+            skel_animation(&mut t, avatar, "pose", &joints, &shape_names, frames);
         }
         let rate = avatar.clips.first().map_or(1.0, |c| c.fps);
         for (clip, name) in avatar.clips.iter().zip(&clip_names) {
@@ -104,7 +113,11 @@ pub fn usda(avatar: &Avatar) -> Result<(String, UsdReport)> {
                 name,
                 &joints,
                 &shape_names,
-                Frames::Clip(clip, rate),
+                Frames {
+                    states: &clip.frames,
+                    // Clips are uniformly sampled: frame i at i / fps seconds.
+                    step: rate / clip.fps,
+                },
             );
             report.time_samples += clip.frames.len();
         }
@@ -351,12 +364,18 @@ fn mesh(t: &mut Text, avatar: &Avatar, shape_names: &[String], report: &mut UsdR
     t.close("}");
 }
 
-/// The states one `SkelAnimation` holds.
-enum Frames<'a> {
-    /// A single pose: default (untimed) values.
-    Pose(&'a FrameState),
-    /// A clip, with the stage's time codes per second.
-    Clip(&'a AnimClip, f64),
+/// The states one `SkelAnimation` holds, and the time code of each.
+struct Frames<'a> {
+    states: &'a [FrameState],
+    /// Stage time codes per frame of this clip (1 for a clip at the stage rate).
+    step: f64,
+}
+
+impl Frames<'_> {
+    fn code(&self, i: usize) -> f64 {
+        // Exact integers when the clip runs at the stage rate (step 1).
+        i as f64 * self.step
+    }
 }
 
 fn skel_animation(
@@ -385,8 +404,10 @@ fn skel_animation(
             token_array(shape_names)
         ));
     }
-    let translations = |t: &mut Text, s: &FrameState| {
-        t.s.push('[');
+    // Time samples even for a single pose: Blender's importer ignores untimed values.
+    t.open("float3[] translations.timeSamples = {");
+    for (i, s) in frames.states.iter().enumerate() {
+        t.start(&format!("{}: [", frames.code(i)));
         for (j, p) in s.joints.iter().enumerate() {
             if j > 0 {
                 t.s.push_str(", ");
@@ -394,77 +415,37 @@ fn skel_animation(
             let v: Vector3<f64> = p.translation;
             t.tuple_f32(&[v.x as f32, v.y as f32, v.z as f32]);
         }
-        t.s.push(']');
-    };
-    let weights = |t: &mut Text, s: &FrameState| {
-        t.f32_array(s.morph_weights.iter().map(|&w| w as f32));
-    };
-    match frames {
-        Frames::Pose(s) => {
-            t.start("float3[] translations = ");
-            translations(t, s);
-            t.end("");
-            t.start("quatf[] rotations = [");
-            for (j, p) in s.joints.iter().enumerate() {
-                if j > 0 {
-                    t.s.push_str(", ");
-                }
-                let q = p.rotation;
-                t.quatf([q.i, q.j, q.k, q.w]);
+        t.end("],");
+    }
+    t.close("}");
+    t.open("quatf[] rotations.timeSamples = {");
+    // Keep each joint's keys in one hemisphere, so interpolation takes the short arc.
+    let mut prev = vec![[0.0f64, 0.0, 0.0, 1.0]; k];
+    for (i, s) in frames.states.iter().enumerate() {
+        t.start(&format!("{}: [", frames.code(i)));
+        for (j, p) in s.joints.iter().enumerate() {
+            if j > 0 {
+                t.s.push_str(", ");
             }
-            t.end("]");
-            if !avatar.morphs.is_empty() {
-                t.start("float[] blendShapeWeights = ");
-                weights(t, s);
-                t.end("");
+            let q = p.rotation;
+            let mut c = [q.i, q.j, q.k, q.w];
+            if c.iter().zip(&prev[j]).map(|(a, b)| a * b).sum::<f64>() < 0.0 {
+                c = c.map(|x| -x);
             }
+            prev[j] = c;
+            t.quatf(c);
         }
-        Frames::Clip(clip, rate) => {
-            // Clips are uniformly sampled at clip.fps: frame i at i / fps seconds.
-            let code = |i: usize| {
-                if clip.fps == rate {
-                    i as f64
-                } else {
-                    i as f64 * rate / clip.fps
-                }
-            };
-            t.open("float3[] translations.timeSamples = {");
-            for (i, s) in clip.frames.iter().enumerate() {
-                t.start(&format!("{}: ", code(i)));
-                translations(t, s);
-                t.end(",");
-            }
-            t.close("}");
-            t.open("quatf[] rotations.timeSamples = {");
-            // Keep each joint's keys in one hemisphere, so interpolation takes the short arc.
-            let mut prev = vec![[0.0f64, 0.0, 0.0, 1.0]; k];
-            for (i, s) in clip.frames.iter().enumerate() {
-                t.start(&format!("{}: [", code(i)));
-                for (j, p) in s.joints.iter().enumerate() {
-                    if j > 0 {
-                        t.s.push_str(", ");
-                    }
-                    let q = p.rotation;
-                    let mut c = [q.i, q.j, q.k, q.w];
-                    if c.iter().zip(&prev[j]).map(|(a, b)| a * b).sum::<f64>() < 0.0 {
-                        c = c.map(|x| -x);
-                    }
-                    prev[j] = c;
-                    t.quatf(c);
-                }
-                t.end("],");
-            }
-            t.close("}");
-            if !avatar.morphs.is_empty() {
-                t.open("float[] blendShapeWeights.timeSamples = {");
-                for (i, s) in clip.frames.iter().enumerate() {
-                    t.start(&format!("{}: ", code(i)));
-                    weights(t, s);
-                    t.end(",");
-                }
-                t.close("}");
-            }
+        t.end("],");
+    }
+    t.close("}");
+    if !avatar.morphs.is_empty() {
+        t.open("float[] blendShapeWeights.timeSamples = {");
+        for (i, s) in frames.states.iter().enumerate() {
+            t.start(&format!("{}: ", frames.code(i)));
+            t.f32_array(s.morph_weights.iter().map(|&w| w as f32));
+            t.end(",");
         }
+        t.close("}");
     }
     t.close("}");
 }
