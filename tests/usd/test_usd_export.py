@@ -399,3 +399,39 @@ def test_blender_clamps_negative_shape_key_weights_to_the_default_slider_range(f
     err, _ = max_abs_error(_blender_to_model(as_imported), e.reference)
     assert err > 10 * tolerance(), f"importer ranges gave {err:.2e} m: has Blender stopped clamping?"
     assert_close(_blender_to_model(widened), e.reference, "widened")
+
+
+def test_rest_export_has_no_animation_and_skins_to_the_rest_mesh(fx, bodyport, work):
+    out = work / "rest.usda"
+    spec = dict(model="smplh_pkl", betas=[0.9, -0.3])
+    run_ok(export_args(fx, spec, out, None))
+    stage = usd_eval.open_stage(out)
+    assert usd_eval.validation_errors(stage) == []
+    info = usd_eval.skel_checks(stage)
+    assert not info["animated"]
+    assert not stage.GetPrimAtPath("/Body/Animations")
+    times = usd_eval.time_codes(stage)
+    assert len(times) == 1 and times[0].IsDefault()
+    ref = reference(fx, spec, work, "rest")
+    assert_close(usd_eval.skinned_points(stage, times), ref, "rest export, UsdSkel")
+    assert_close(usd_eval.baked_points(stage, times), ref, "rest export, BakeSkinning")
+
+
+def test_mesh_topology_and_face_varying_uvs_are_the_models(fx, bodyport, work):
+    from pxr import UsdGeom
+
+    e = get_export("smplx_expression_posed", fx, work)
+    stage = usd_eval.open_stage(e.path)
+    mesh = UsdGeom.Mesh(stage.GetPrimAtPath("/Body/Mesh"))
+    model = fx.models["smplx_npz_v10"]
+    assert list(mesh.GetFaceVertexCountsAttr().Get()) == [3] * len(model.faces)
+    assert np.array_equal(np.array(mesh.GetFaceVertexIndicesAttr().Get()), np.ravel(model.faces))
+    assert mesh.GetSubdivisionSchemeAttr().Get() == "none"
+    st = UsdGeom.PrimvarsAPI(mesh).GetPrimvar("st")
+    assert st.GetInterpolation() == UsdGeom.Tokens.faceVarying
+    with np.load(fx.paths["smplx_npz_v10"]) as z:
+        vt, ft = z["vt"], z["ft"]
+    per_corner = np.array(st.ComputeFlattened(), dtype=np.float64)
+    # USD's st has v up, as the model's vt; f32 storage (unitless, so no length tolerance)
+    err, where = max_abs_error(per_corner, vt[np.ravel(ft)])
+    assert err < 1e-6, f"st per face corner off by {err} at {where}"

@@ -139,7 +139,13 @@ fn check_finite(avatar: &Avatar) -> Result<()> {
             "internal: the avatar's {what} holds a non-finite number; nothing was written"
         )))
     };
-    if !avatar.mesh.positions.iter().flatten().all(|x| x.is_finite()) {
+    if !avatar
+        .mesh
+        .positions
+        .iter()
+        .flatten()
+        .all(|x| x.is_finite())
+    {
         return bad("mesh positions");
     }
     if !avatar
@@ -194,7 +200,10 @@ fn custom_data(t: &mut Text, avatar: &Avatar) {
         })
         .map(|s| quote(&s))
         .collect();
-    t.line(&format!("string[] blendShapeKinds = [{}]", kinds.join(", ")));
+    t.line(&format!(
+        "string[] blendShapeKinds = [{}]",
+        kinds.join(", ")
+    ));
     t.line("int version = 1");
     t.close("}");
     t.close("}");
@@ -233,7 +242,13 @@ fn skeleton(t: &mut Text, avatar: &Avatar, joints: &[String], clip_names: &[Stri
     );
     t.end("");
     t.start("uniform matrix4d[] restTransforms = ");
-    t.matrix_array(avatar.rest.joints.iter().map(|p| (p.rotation, p.translation)));
+    t.matrix_array(
+        avatar
+            .rest
+            .joints
+            .iter()
+            .map(|p| (p.rotation, p.translation)),
+    );
     t.end("");
     if avatar.pose.is_some() {
         t.line(&source("pose"));

@@ -129,7 +129,10 @@ impl Text {
 
     /// `[(...), ...]` of 4×4 matrices `[R | t]` in USD's row-vector layout
     /// (rows are the images of the axes, translation in the last row).
-    pub fn matrix_array(&mut self, m: impl IntoIterator<Item = (UnitQuaternion<f64>, Vector3<f64>)>) {
+    pub fn matrix_array(
+        &mut self,
+        m: impl IntoIterator<Item = (UnitQuaternion<f64>, Vector3<f64>)>,
+    ) {
         self.s.push('[');
         for (i, (r, t)) in m.into_iter().enumerate() {
             if i > 0 {
@@ -183,12 +186,11 @@ mod tests {
         let q = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), std::f64::consts::FRAC_PI_2);
         let mut t = Text::new();
         t.matrix(&q, &Vector3::new(1.0, 2.0, 3.0));
-        let nums: Vec<f64> = t
-            .s
-            .replace(['(', ')'], "")
-            .split(", ")
-            .map(|s| s.trim().parse().unwrap())
-            .collect();
+        let nums: Vec<f64> =
+            t.s.replace(['(', ')'], "")
+                .split(", ")
+                .map(|s| s.trim().parse().unwrap())
+                .collect();
         // Row-vector convention: p' = p · M, so row 0 is the image of +X (= +Y here).
         let x_image = [nums[0], nums[1], nums[2]];
         assert!((x_image[0]).abs() < 1e-15 && (x_image[1] - 1.0).abs() < 1e-15);
