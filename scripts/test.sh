@@ -48,4 +48,10 @@ step "glTF round trip (tests/roundtrip)"
 command -v node >/dev/null || die "node not found (the round trip runs three.js and gltf-validator)"
 BODYPORT_BIN="$bin" bash tests/roundtrip/run.sh --tb=short || die "glTF round trip failed"
 
+# 6. USD: usd-core validation and skinning, BakeSkinning, Blender's USD importer
+step "pytest tests/usd (usd-core, Blender)"
+eval "$(bash tests/roundtrip/setup.sh --env)"
+BODYPORT_BIN="$bin" "$BODYPORT_RT_PYTHON" -m pytest tests/usd -q --tb=short -p no:cacheprovider \
+    || die "pytest tests/usd failed"
+
 step "all tests passed"

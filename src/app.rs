@@ -541,7 +541,7 @@ pub fn export_with(model: &BodyModel, s: &ExportSettings) -> Result<ExportReport
             crate::export::gltf::GltfReport {
                 bytes: r.bytes,
                 morph_targets: r.blend_shapes,
-                sparse_targets: 0,
+                sparse_targets: r.sparse_blend_shapes,
                 influences: avatar.skin.influences,
             }
         }

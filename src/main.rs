@@ -127,7 +127,9 @@ enum Command {
         /// Length unit of the file.
         #[arg(long, value_enum, default_value = "m")]
         units: UnitsArg,
-        /// Output .glb, .gltf, .usda or .usdz; with --motion DIR, a folder.
+        /// Output .glb, .gltf, .usda or .usdz (UsdSkel; the binary .usdc is not
+        /// written: convert with `usdcat body.usda -o body.usdc`); with
+        /// --motion DIR, a folder.
         #[arg(short, long)]
         output: PathBuf,
         /// Texture coordinates from an OBJ with the model's vertex order.
