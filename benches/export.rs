@@ -51,7 +51,11 @@ fn main() {
     };
     let rest = run(None, "rest.glb");
     let anim = run(Some(&clip), "anim.glb");
-    let size = |n: &str| std::fs::metadata(dir.path().join(n)).map(|m| m.len()).unwrap_or(0);
+    let size = |n: &str| {
+        std::fs::metadata(dir.path().join(n))
+            .map(|m| m.len())
+            .unwrap_or(0)
+    };
     println!(
         "bodyport export: rest avatar {:.1} ms ({:.1} MB); 1000-frame clip {:.1} ms ({:.1} MB)",
         rest * 1e3,

@@ -89,4 +89,3 @@ pub fn smpl_sized() -> BodyModel {
     };
     BodyModel::new(parts, Path::new("synthetic SMPL-sized")).unwrap()
 }
-

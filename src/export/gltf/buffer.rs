@@ -58,26 +58,7 @@ macro_rules! le {
 le!(f32, u8, u16, u32);
 
 impl Bin {
-    /// Append `bytes` as a new view.
-    pub fn view(&mut self, root: &mut Root, bytes: &[u8], target: Option<Target>) -> Index<View> {
-        while self.data.len() % 4 != 0 {
-            self.data.push(0);
-        }
-        let offset = self.data.len();
-        self.data.extend_from_slice(bytes);
-        root.push(View {
-            buffer: Index::new(0),
-            byte_length: USize64(bytes.len() as u64),
-            byte_offset: Some(USize64(offset as u64)),
-            byte_stride: None,
-            name: None,
-            target: target.map(Checked::Valid),
-            extensions: None,
-            extras: Default::default(),
-        })
-    }
-
-    /// A new view holding `values`.
+    /// A new view holding `values`, encoded straight into the buffer.
     pub fn view_of<T>(
         &mut self,
         root: &mut Root,
@@ -87,9 +68,22 @@ impl Bin {
     where
         [T]: LeBytes,
     {
-        let mut bytes = Vec::new();
-        values.put(&mut bytes);
-        self.view(root, &bytes, target)
+        while self.data.len() % 4 != 0 {
+            self.data.push(0);
+        }
+        let offset = self.data.len();
+        values.put(&mut self.data);
+        let len = self.data.len() - offset;
+        root.push(View {
+            buffer: Index::new(0),
+            byte_length: USize64(len as u64),
+            byte_offset: Some(USize64(offset as u64)),
+            byte_stride: None,
+            name: None,
+            target: target.map(Checked::Valid),
+            extensions: None,
+            extras: Default::default(),
+        })
     }
 }
 
