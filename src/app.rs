@@ -70,6 +70,8 @@ pub struct PoseSettings {
     pub fps: Option<f64>,
     /// Hand mean convention.
     pub hand_mean: HandMean,
+    /// Hand PCA coefficients per side.
+    pub hand_pca: Vec<(model::HandSide, Vec<f64>)>,
     /// Output: `.npy`, `.obj`, `.ply` or a folder.
     pub output: PathBuf,
     /// Optional joints `.npy`.
@@ -122,6 +124,7 @@ pub fn pose_frames(s: &PoseSettings) -> Result<(BodyModel, Posed, Vec<String>)> 
         dmpl: s.dmpl_coeffs.clone(),
         trans: s.trans,
         hand_mean: s.hand_mean,
+        hand_pca: s.hand_pca.clone(),
         ..Default::default()
     };
     let mut warnings = Vec::new();
@@ -367,6 +370,7 @@ pub fn export_with(model: &BodyModel, s: &ExportSettings) -> Result<ExportReport
         dmpl: i.dmpl_coeffs.clone(),
         trans: i.trans,
         hand_mean: i.hand_mean,
+        hand_pca: i.hand_pca.clone(),
         ..Default::default()
     };
     let mut warnings = Vec::new();

@@ -7,6 +7,7 @@ use anyhow::{anyhow, Context, Result};
 use clap::{Parser, Subcommand, ValueEnum};
 
 use bodyport::app;
+use bodyport::model::HandSide;
 use bodyport::motion::FrameRange;
 use bodyport::pose::HandMean;
 use bodyport::rig::{AvatarOptions, Axes, CorrectiveSel, ShapeMorphs, SkeletonMode, Units, Up};
@@ -214,6 +215,12 @@ struct InputArgs {
     /// Add the model's mean hand pose (for smplx flat_hand_mean=False inputs).
     #[arg(long, value_enum, default_value = "none")]
     hand_mean: HandMeanArg,
+    /// Left-hand PCA coefficients (smplx use_pca); replace the left fingers' rotations.
+    #[arg(long, value_delimiter = ',', allow_negative_numbers = true)]
+    left_hand_pca: Option<Vec<f64>>,
+    /// Right-hand PCA coefficients (MANO: the hand's coefficients).
+    #[arg(long, value_delimiter = ',', allow_negative_numbers = true)]
+    right_hand_pca: Option<Vec<f64>>,
 }
 
 impl InputArgs {
@@ -247,6 +254,13 @@ impl InputArgs {
                     HandMeanArg::None => HandMean::None,
                     HandMeanArg::Model => HandMean::Model,
                 },
+                hand_pca: [
+                    (HandSide::Left, self.left_hand_pca),
+                    (HandSide::Right, self.right_hand_pca),
+                ]
+                .into_iter()
+                .filter_map(|(side, c)| c.map(|c| (side, c)))
+                .collect(),
                 output: PathBuf::new(),
                 joints: None,
             },

@@ -86,6 +86,9 @@ pub struct PoseInput {
     pub motion: Option<Sampled>,
     /// Hand mean convention.
     pub hand_mean: HandMean,
+    /// PCA coefficients of a hand's finger pose (smplx `use_pca`); they
+    /// replace that hand's finger rotations in every frame.
+    pub hand_pca: Vec<(crate::model::HandSide, Vec<f64>)>,
 }
 
 /// A batch plus what the user should be told about it.
@@ -236,6 +239,7 @@ pub fn prepare(model: &BodyModel, input: &PoseInput) -> Result<Prepared> {
         )));
     }
     let mean = hand_mean_offsets(model, input.hand_mean);
+    let pca = hand_pca_rotations(model, &input.hand_pca)?;
 
     // Rotations.
     let (n_frames, rotations) = if let Some(p) = &input.pose {
@@ -244,7 +248,9 @@ pub fn prepare(model: &BodyModel, input: &PoseInput) -> Result<Prepared> {
         for f in 0..p.n_frames {
             for (jk, src) in map.iter().enumerate() {
                 let mut r = [0.0; 3];
-                if let Some(j) = src {
+                if let Some(h) = pca[jk] {
+                    r = h;
+                } else if let Some(j) = src {
                     let o = (f * p.n_joints + j) * 3;
                     r.copy_from_slice(&p.axis_angle[o..o + 3]);
                 }
@@ -260,14 +266,19 @@ pub fn prepare(model: &BodyModel, input: &PoseInput) -> Result<Prepared> {
         for fr in 0..f {
             for (jk, src) in map.iter().enumerate() {
                 let q = src.map(|j| m.rotations[fr * m.n_joints + j]);
-                rots.push(match (q, mean[jk]) {
-                    (Some(q), None) => q.to_rotation_matrix().into_inner(),
-                    (q, Some(h)) => {
+                rots.push(match (q, mean[jk], pca[jk]) {
+                    (_, h, Some(p)) => {
+                        let mut r = p;
+                        add(&mut r, &h);
+                        rodrigues(r)
+                    }
+                    (Some(q), None, None) => q.to_rotation_matrix().into_inner(),
+                    (q, Some(h), None) => {
                         let mut r = q.map_or([0.0; 3], quat_to_axis_angle);
                         add(&mut r, &Some(h));
                         rodrigues(r)
                     }
-                    (None, None) => Matrix3::identity(),
+                    (None, None, None) => Matrix3::identity(),
                 });
             }
         }
@@ -275,7 +286,7 @@ pub fn prepare(model: &BodyModel, input: &PoseInput) -> Result<Prepared> {
     } else {
         let rots = (0..k)
             .map(|jk| {
-                let mut r = [0.0; 3];
+                let mut r = pca[jk].unwrap_or([0.0; 3]);
                 add(&mut r, &mean[jk]);
                 rodrigues(r)
             })
@@ -397,6 +408,45 @@ fn add(r: &mut [f64; 3], h: &Option<[f64; 3]>) {
             r[c] += h[c];
         }
     }
+}
+
+/// Per model joint, the finger rotation given by hand PCA coefficients:
+/// `coeffs · components[..n]` (smplx `use_pca`).
+fn hand_pca_rotations(
+    model: &BodyModel,
+    pca: &[(crate::model::HandSide, Vec<f64>)],
+) -> Result<Vec<Option<[f64; 3]>>> {
+    let mut out = vec![None; model.n_joints()];
+    for (side, coeffs) in pca {
+        let h = model
+            .hands
+            .iter()
+            .find(|h| h.side == *side)
+            .ok_or_else(|| {
+                Error::Usage(format!(
+                    "--hand-pca: {} has no {side:?} hand PCA (hands_components)",
+                    model.source().display()
+                ))
+            })?;
+        if coeffs.len() > h.n_components() {
+            return Err(Error::Usage(format!(
+                "--hand-pca: {} coefficients for {} components",
+                coeffs.len(),
+                h.n_components()
+            )));
+        }
+        check_finite(Path::new("command line"), "--hand-pca", coeffs)?;
+        let mut full = [0.0; 45];
+        for (c, &w) in coeffs.iter().enumerate() {
+            for (e, x) in full.iter_mut().enumerate() {
+                *x += w * h.components[c * 45 + e];
+            }
+        }
+        for i in 0..15 {
+            out[h.first_joint + i] = Some([full[3 * i], full[3 * i + 1], full[3 * i + 2]]);
+        }
+    }
+    Ok(out)
 }
 
 /// Per model joint, the axis-angle mean to add (finger joints only).
