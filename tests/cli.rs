@@ -374,3 +374,39 @@ fn folder_output_writes_one_obj_per_frame() {
         ["frame_00000.obj", "frame_00001.obj", "frame_00002.obj"]
     );
 }
+
+#[test]
+fn info_without_a_model_describes_the_bundled_sample() {
+    let o = Command::new(bin())
+        .args(["info", "--json"])
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(v["family"], "custom");
+    assert_eq!(v["vertices"], 13380);
+    assert_eq!(v["joints"], 53);
+    assert_eq!(v["corrective_dims"], 0, "MakeHuman has no pose correctives");
+    assert_eq!(v["uvs"], true);
+    assert!(v["path"].as_str().unwrap().ends_with("makehuman.npz"));
+}
+
+#[test]
+fn the_sample_poses_and_exports_with_no_model_argument() {
+    let dir = tempfile::tempdir().unwrap();
+    for (cmd, out) in [("pose", "body.obj"), ("export", "avatar.glb")] {
+        let path = dir.path().join(out);
+        let o = Command::new(bin())
+            .args([cmd, "-o", s(&path)])
+            .current_dir(env!("CARGO_MANIFEST_DIR"))
+            .output()
+            .unwrap();
+        assert!(
+            o.status.success(),
+            "{cmd}: {}",
+            String::from_utf8_lossy(&o.stderr)
+        );
+        assert!(std::fs::metadata(&path).unwrap().len() > 100_000);
+    }
+}
