@@ -233,28 +233,33 @@ pub fn write_vat(
         VatMode::Offsets => Some(&base_f32[..]),
     };
 
-    let packed = pack(
-        &posed.vertices,
-        offset_base,
-        v,
-        f,
-        width * rows,
-        opts.precision,
-        path,
-        "vertices",
-    )?;
+    let n3 = 3 * v;
+    let positions = |fi: usize, out: &mut [f64]| {
+        let src = &posed.vertices[fi * n3..(fi + 1) * n3];
+        match offset_base {
+            None => out.copy_from_slice(src),
+            Some(b) => {
+                for ((o, p), b) in out.iter_mut().zip(src).zip(b) {
+                    *o = p - b;
+                }
+            }
+        }
+    };
+    let frame_px = width * rows;
+    let packed = pack(&positions, v, f, frame_px, opts.precision, path, "vertices")?;
     let max_error = packed.max_error;
     let texture = encode_exr(packed.channels, width, height, opts.compression, path)?;
 
     let (normals_path, rest_path, sidecar_path) = companion_paths(path);
     let normals = if opts.normals {
-        let n = vertex_normals(&posed.vertices, &model.faces, v);
+        let normals = |fi: usize, out: &mut [f64]| {
+            frame_normals(&posed.vertices[fi * n3..(fi + 1) * n3], &model.faces, out)
+        };
         let packed = pack(
-            &n,
-            None,
+            &normals,
             v,
             f,
-            width * rows,
+            frame_px,
             opts.precision,
             &normals_path,
             "normals",
@@ -496,12 +501,13 @@ impl Sample for f16 {
 /// Per frame: min, max, largest rounding error, first value that overflows.
 type Stats = ([f64; 3], [f64; 3], f64, Option<f64>);
 
-/// Scatter (F, V, 3) `values` (minus `base` per vertex when given) into
-/// three planes of `frame_px` pixels per frame, rounded to `precision`.
-#[allow(clippy::too_many_arguments)] // one call per texture; a struct would only rename them
+/// Fills the (V, 3) values of one frame.
+type FrameSource<'a> = dyn Fn(usize, &mut [f64]) + Sync + 'a;
+
+/// Scatter the (V, 3) values that `source` gives for each of `f` frames
+/// into three planes of `frame_px` pixels per frame, rounded to `precision`.
 fn pack(
-    values: &[f64],
-    base: Option<&[f64]>,
+    source: &FrameSource,
     v: usize,
     f: usize,
     frame_px: usize,
@@ -510,8 +516,8 @@ fn pack(
     what: &str,
 ) -> Result<Packed> {
     let (planes, stats) = match precision {
-        VatPrecision::F32 => pack_as::<f32>(values, base, v, f, frame_px),
-        VatPrecision::F16 => pack_as::<f16>(values, base, v, f, frame_px),
+        VatPrecision::F32 => pack_as::<f32>(source, v, f, frame_px),
+        VatPrecision::F16 => pack_as::<f16>(source, v, f, frame_px),
     };
     let mut lo = [f64::INFINITY; 3];
     let mut hi = [f64::NEG_INFINITY; 3];
@@ -540,8 +546,7 @@ fn pack(
 }
 
 fn pack_as<T: Sample>(
-    values: &[f64],
-    base: Option<&[f64]>,
+    source: &FrameSource,
     v: usize,
     f: usize,
     frame_px: usize,
@@ -557,28 +562,31 @@ fn pack_as<T: Sample>(
         .zip(pg.par_chunks_exact_mut(frame_px))
         .zip(pb.par_chunks_exact_mut(frame_px))
         .enumerate()
-        .map(|(fi, ((r, g), b))| {
-            let mut lo = [f64::INFINITY; 3];
-            let mut hi = [f64::NEG_INFINITY; 3];
-            let (mut err, mut bad) = (0.0f64, None);
-            let src = &values[fi * 3 * v..(fi + 1) * 3 * v];
-            let planes = [r, g, b];
-            for (c, plane) in planes.into_iter().enumerate() {
-                for (i, out) in plane[..v].iter_mut().enumerate() {
-                    let x = src[3 * i + c] - base.map_or(0.0, |b| b[3 * i + c]);
-                    let s = T::round(x);
-                    let sv = s.value();
-                    if !sv.is_finite() && bad.is_none() {
-                        bad = Some(x);
+        .map_init(
+            || vec![0.0; 3 * v],
+            |src, (fi, ((r, g), b))| {
+                source(fi, src);
+                let mut lo = [f64::INFINITY; 3];
+                let mut hi = [f64::NEG_INFINITY; 3];
+                let (mut err, mut bad) = (0.0f64, None);
+                let planes = [r, g, b];
+                for (c, plane) in planes.into_iter().enumerate() {
+                    for (i, out) in plane[..v].iter_mut().enumerate() {
+                        let x = src[3 * i + c];
+                        let s = T::round(x);
+                        let sv = s.value();
+                        if !sv.is_finite() && bad.is_none() {
+                            bad = Some(x);
+                        }
+                        lo[c] = lo[c].min(sv);
+                        hi[c] = hi[c].max(sv);
+                        err = err.max((sv - x).abs());
+                        *out = s;
                     }
-                    lo[c] = lo[c].min(sv);
-                    hi[c] = hi[c].max(sv);
-                    err = err.max((sv - x).abs());
-                    *out = s;
                 }
-            }
-            (lo, hi, err, bad)
-        })
+                (lo, hi, err, bad)
+            },
+        )
         .collect();
     (T::planes(pr, pg, pb), stats)
 }
@@ -627,38 +635,43 @@ fn encode_exr(
     Ok(out.into_inner())
 }
 
-/// Per-frame unit vertex normals (F, V, 3): each vertex sums the cross
-/// products of its faces (area-weighted normals), then normalises.
+/// Per-frame unit vertex normals (F, V, 3) of (F, V, 3) `vertices`.
 pub fn vertex_normals(vertices: &[f64], faces: &[[u32; 3]], v: usize) -> Vec<f64> {
     let mut out = vec![0.0; vertices.len()];
     out.par_chunks_exact_mut(3 * v)
         .zip(vertices.par_chunks_exact(3 * v))
-        .for_each(|(n, p)| {
-            for t in faces {
-                let [a, b, c] = t.map(|i| 3 * i as usize);
-                let e1 = [p[b] - p[a], p[b + 1] - p[a + 1], p[b + 2] - p[a + 2]];
-                let e2 = [p[c] - p[a], p[c + 1] - p[a + 1], p[c + 2] - p[a + 2]];
-                let x = [
-                    e1[1] * e2[2] - e1[2] * e2[1],
-                    e1[2] * e2[0] - e1[0] * e2[2],
-                    e1[0] * e2[1] - e1[1] * e2[0],
-                ];
-                for i in [a, b, c] {
-                    n[i] += x[0];
-                    n[i + 1] += x[1];
-                    n[i + 2] += x[2];
-                }
-            }
-            for q in n.chunks_exact_mut(3) {
-                let l = (q[0] * q[0] + q[1] * q[1] + q[2] * q[2]).sqrt();
-                if l > 0.0 && l.is_finite() {
-                    q.iter_mut().for_each(|x| *x /= l);
-                } else {
-                    q.iter_mut().for_each(|x| *x = 0.0);
-                }
-            }
-        });
+        .for_each(|(n, p)| frame_normals(p, faces, n));
     out
+}
+
+/// Unit vertex normals (V, 3) of one frame: each vertex sums the cross
+/// products of its faces (area-weighted normals), then normalises; 0 where
+/// that sum is 0. Face indices must be < V (checked by [`BodyModel::new`]).
+pub fn frame_normals(p: &[f64], faces: &[[u32; 3]], n: &mut [f64]) {
+    n.fill(0.0);
+    for t in faces {
+        let [a, b, c] = t.map(|i| 3 * i as usize);
+        let e1 = [p[b] - p[a], p[b + 1] - p[a + 1], p[b + 2] - p[a + 2]];
+        let e2 = [p[c] - p[a], p[c + 1] - p[a + 1], p[c + 2] - p[a + 2]];
+        let x = [
+            e1[1] * e2[2] - e1[2] * e2[1],
+            e1[2] * e2[0] - e1[0] * e2[2],
+            e1[0] * e2[1] - e1[1] * e2[0],
+        ];
+        for i in [a, b, c] {
+            n[i] += x[0];
+            n[i + 1] += x[1];
+            n[i + 2] += x[2];
+        }
+    }
+    for q in n.chunks_exact_mut(3) {
+        let l = (q[0] * q[0] + q[1] * q[1] + q[2] * q[2]).sqrt();
+        if l > 0.0 && l.is_finite() {
+            q.iter_mut().for_each(|x| *x /= l);
+        } else {
+            q.fill(0.0);
+        }
+    }
 }
 
 /// `dir/.name.vat-tmp-<pid>` next to `target`, renamed into place at the end.
