@@ -344,7 +344,10 @@ fn wrapped_rows_reconstruct_the_same_positions() {
 #[test]
 fn offsets_are_taken_from_the_written_rest_mesh() {
     let fx = fixture(1.0);
-    for base in [OffsetBase::Template, OffsetBase::Shaped(fx.betas.clone())] {
+    // The model has only β components, so the clip's betas are its shape.
+    let shaped = OffsetBase::shape_of(&fx.model, &fx.betas);
+    assert_eq!(shaped, OffsetBase::Shaped(fx.betas.clone()));
+    for base in [OffsetBase::Template, shaped] {
         let out = fx.dir.path().join("off.exr");
         let o = VatOptions {
             mode: VatMode::Offsets,
@@ -406,52 +409,56 @@ fn offsets_are_taken_from_the_written_rest_mesh() {
 fn normals_are_unit_area_weighted_and_in_their_own_texture() {
     let fx = fixture(1.0);
     let out = fx.dir.path().join("n.exr");
-    let o = VatOptions {
-        normals: true,
-        max_width: 7,
-        ..opts()
-    };
-    let report = write_vat(&fx.model, &fx.posed, &o, &out).unwrap();
-    let npath = out.with_file_name("n.normals.exr");
-    assert!(report.written.contains(&npath));
-    assert_eq!(sidecar(&out)["normals_texture"], "n.normals.exr");
-    let (normals, _) = reconstruct(&out, &npath);
-    let v = VERTS;
-    for fr in 0..FRAMES {
-        let p = &fx.posed.vertices[fr * 3 * v..(fr + 1) * 3 * v];
-        // Independent area-weighted sum: 0.5 |e1 x e2| times the unit normal.
-        let mut acc = vec![[0.0f64; 3]; v];
-        for t in &fx.model.faces {
-            let q = |i: u32| {
-                [
-                    p[3 * i as usize],
-                    p[3 * i as usize + 1],
-                    p[3 * i as usize + 2],
-                ]
-            };
-            let (a, b, c) = (q(t[0]), q(t[1]), q(t[2]));
-            let e1 = [b[0] - a[0], b[1] - a[1], b[2] - a[2]];
-            let e2 = [c[0] - a[0], c[1] - a[1], c[2] - a[2]];
-            let cr = [
-                e1[1] * e2[2] - e1[2] * e2[1],
-                e1[2] * e2[0] - e1[0] * e2[2],
-                e1[0] * e2[1] - e1[1] * e2[0],
-            ];
-            let len = (cr[0] * cr[0] + cr[1] * cr[1] + cr[2] * cr[2]).sqrt();
-            let area = 0.5 * len;
-            for &i in t {
-                for k in 0..3 {
-                    acc[i as usize][k] += area * cr[k] / len;
+    // Normals are absolute in offsets mode too.
+    for mode in [VatMode::Positions, VatMode::Offsets] {
+        let o = VatOptions {
+            normals: true,
+            max_width: 7,
+            mode,
+            ..opts()
+        };
+        let report = write_vat(&fx.model, &fx.posed, &o, &out).unwrap();
+        let npath = out.with_file_name("n.normals.exr");
+        assert!(report.written.contains(&npath));
+        assert_eq!(sidecar(&out)["normals_texture"], "n.normals.exr");
+        let (normals, _) = reconstruct(&out, &npath);
+        let v = VERTS;
+        for fr in 0..FRAMES {
+            let p = &fx.posed.vertices[fr * 3 * v..(fr + 1) * 3 * v];
+            // Independent area-weighted sum: 0.5 |e1 x e2| times the unit normal.
+            let mut acc = vec![[0.0f64; 3]; v];
+            for t in &fx.model.faces {
+                let q = |i: u32| {
+                    [
+                        p[3 * i as usize],
+                        p[3 * i as usize + 1],
+                        p[3 * i as usize + 2],
+                    ]
+                };
+                let (a, b, c) = (q(t[0]), q(t[1]), q(t[2]));
+                let e1 = [b[0] - a[0], b[1] - a[1], b[2] - a[2]];
+                let e2 = [c[0] - a[0], c[1] - a[1], c[2] - a[2]];
+                let cr = [
+                    e1[1] * e2[2] - e1[2] * e2[1],
+                    e1[2] * e2[0] - e1[0] * e2[2],
+                    e1[0] * e2[1] - e1[1] * e2[0],
+                ];
+                let len = (cr[0] * cr[0] + cr[1] * cr[1] + cr[2] * cr[2]).sqrt();
+                let area = 0.5 * len;
+                for &i in t {
+                    for k in 0..3 {
+                        acc[i as usize][k] += area * cr[k] / len;
+                    }
                 }
             }
-        }
-        for (vi, a) in acc.iter().enumerate() {
-            let l = (a[0] * a[0] + a[1] * a[1] + a[2] * a[2]).sqrt();
-            let n = &normals[(fr * v + vi) * 3..(fr * v + vi) * 3 + 3];
-            let nl = (n[0] * n[0] + n[1] * n[1] + n[2] * n[2]).sqrt();
-            assert!((nl - 1.0).abs() < 1e-6, "unit length, got {nl}");
-            for k in 0..3 {
-                assert!((n[k] - a[k] / l).abs() < 1e-6, "frame {fr} vertex {vi}");
+            for (vi, a) in acc.iter().enumerate() {
+                let l = (a[0] * a[0] + a[1] * a[1] + a[2] * a[2]).sqrt();
+                let n = &normals[(fr * v + vi) * 3..(fr * v + vi) * 3 + 3];
+                let nl = (n[0] * n[0] + n[1] * n[1] + n[2] * n[2]).sqrt();
+                assert!((nl - 1.0).abs() < 1e-6, "unit length, got {nl}");
+                for k in 0..3 {
+                    assert!((n[k] - a[k] / l).abs() < 1e-6, "frame {fr} vertex {vi}");
+                }
             }
         }
     }

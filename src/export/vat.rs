@@ -77,6 +77,22 @@ pub enum OffsetBase {
     Shaped(Vec<f64>),
 }
 
+impl OffsetBase {
+    /// The shaped rest mesh of per-frame coefficients `coeffs` (length S):
+    /// only the β range is kept, since expression and DMPL coefficients
+    /// are motion that the texture stores.
+    pub fn shape_of(model: &BodyModel, coeffs: &[f64]) -> OffsetBase {
+        let mut c = vec![0.0; model.n_shape_total()];
+        if let Some(r) = model.range(crate::model::ShapeKind::Shape) {
+            let end = (r.start + r.len).min(coeffs.len()).min(c.len());
+            if r.start < end {
+                c[r.start..end].copy_from_slice(&coeffs[r.start..end]);
+            }
+        }
+        OffsetBase::Shaped(c)
+    }
+}
+
 /// Options of a vertex-animation texture.
 #[derive(Debug, Clone)]
 pub struct VatOptions {
@@ -302,7 +318,7 @@ pub fn write_vat(
                 "frame = y / rows_per_frame, vertex = (y % rows_per_frame) * width + x",
             padding: "pixels with vertex >= vertex_count are 0",
             texel_center:
-                "u = (x + 0.5) / width, v = (y + 0.5) / height, v measured from the top row",
+                "u = (x + 0.5) / width, v = (y + 0.5) / height from the top row (bottom-up: 1 - v)",
         },
         channels: [["R", "x"], ["G", "y"], ["B", "z"]],
         mode: match opts.mode {
@@ -339,7 +355,7 @@ pub fn write_vat(
         bounds: packed.bounds,
         max_error,
         units: "metres",
-        axes: "the model file's axes, unchanged (SMPL family: +Y up, +Z forward)",
+        axes: "the model file's axes, unchanged (SMPL-family files are +Y up)",
         normals: normals.as_ref().map(|(_, b)| Normals {
             kind: "per-frame vertex normals: area-weighted sum of face normals, unit length; \
                    0 for vertices on no face or only on degenerate faces",
@@ -436,9 +452,9 @@ fn rest_mesh(model: &BodyModel, base: &OffsetBase) -> Result<Vec<f64>> {
     match base {
         OffsetBase::Template => Ok(model.v_template.clone()),
         OffsetBase::Shaped(c) => {
-            if c.len() != model.n_shape_total() {
+            if c.len() != model.n_shape_total() || c.iter().any(|x| !x.is_finite()) {
                 return Err(Error::Usage(format!(
-                    "{}: the offset base has {} shape coefficients; the model has {}",
+                    "{}: the offset base needs {2} finite shape coefficients, found {1}",
                     model.source().display(),
                     c.len(),
                     model.n_shape_total()
