@@ -5,7 +5,8 @@
 //! vertices, 13776 faces, 24 joints) once, then times `write_vat` (packing,
 //! EXR encoding, rest OBJ, sidecar, files written to a temporary folder) in
 //! a one-thread rayon pool, for several option sets. Prints the median of
-//! five runs each. `-- MODEL.npz` uses a model file instead.
+//! five runs each: wall time, and process CPU time (the honest figure on
+//! a shared machine). `-- MODEL.npz` uses a model file instead.
 
 use std::path::Path;
 use std::time::Instant;
@@ -64,6 +65,17 @@ fn smpl_sized() -> BodyModel {
         hands: vec![],
     };
     BodyModel::new(parts, Path::new("synthetic SMPL-sized")).expect("valid model")
+}
+
+/// Process CPU seconds (user + system) from /proc/self/stat, if readable:
+/// on a shared machine wall time also counts other people's work.
+fn cpu_seconds() -> Option<f64> {
+    let stat = std::fs::read_to_string("/proc/self/stat").ok()?;
+    // Fields after the parenthesised command name; utime and stime are 14 and 15.
+    let rest = &stat[stat.rfind(')')? + 2..];
+    let f: Vec<&str> = rest.split_whitespace().collect();
+    let ticks: f64 = f.get(11)?.parse::<f64>().ok()? + f.get(12)?.parse::<f64>().ok()?;
+    Some(ticks / 100.0) // USER_HZ is 100 on Linux
 }
 
 fn main() {
@@ -134,20 +146,23 @@ fn main() {
     );
     for (name, opts) in cases {
         let mut bytes = 0;
-        let mut times: Vec<f64> = (0..5)
+        let mut runs: Vec<(f64, Option<f64>)> = (0..5)
             .map(|_| {
-                let t = Instant::now();
+                let (t, c) = (Instant::now(), cpu_seconds());
                 let r = pool
                     .install(|| write_vat(&model, &posed, &opts, &out))
                     .expect("write_vat");
                 bytes = r.texture_bytes;
-                t.elapsed().as_secs_f64()
+                let cpu = c.zip(cpu_seconds()).map(|(a, b)| b - a);
+                (t.elapsed().as_secs_f64(), cpu)
             })
             .collect();
-        times.sort_by(f64::total_cmp);
+        runs.sort_by(|a, b| a.0.total_cmp(&b.0));
+        let (wall, cpu) = runs[runs.len() / 2];
+        let cpu = cpu.map_or("n/a".into(), |c| format!("{:.0} ms", c * 1e3));
         println!(
-            "  {name:<24} median {:7.1} ms   texture {:6.1} MB",
-            times[times.len() / 2] * 1e3,
+            "  {name:<24} median wall {:7.1} ms (cpu {cpu:>7})   texture {:6.1} MB",
+            wall * 1e3,
             bytes as f64 / 1e6
         );
     }

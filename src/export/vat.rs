@@ -664,28 +664,32 @@ pub fn vertex_normals(vertices: &[f64], faces: &[[u32; 3]], v: usize) -> Vec<f64
 /// products of its faces (area-weighted normals), then normalises; 0 where
 /// that sum is 0. Face indices must be < V (checked by [`BodyModel::new`]).
 pub fn frame_normals(p: &[f64], faces: &[[u32; 3]], n: &mut [f64]) {
-    n.fill(0.0);
+    // Whole points, so each face costs three bounds checks, not nine.
+    let pts: Vec<[f64; 3]> = p.chunks_exact(3).map(|q| [q[0], q[1], q[2]]).collect();
+    let mut acc = vec![[0.0f64; 3]; pts.len()];
     for t in faces {
-        let [a, b, c] = t.map(|i| 3 * i as usize);
-        let e1 = [p[b] - p[a], p[b + 1] - p[a + 1], p[b + 2] - p[a + 2]];
-        let e2 = [p[c] - p[a], p[c + 1] - p[a + 1], p[c + 2] - p[a + 2]];
+        let [a, b, c] = t.map(|i| i as usize);
+        let (pa, pb, pc) = (pts[a], pts[b], pts[c]);
+        let e1 = [pb[0] - pa[0], pb[1] - pa[1], pb[2] - pa[2]];
+        let e2 = [pc[0] - pa[0], pc[1] - pa[1], pc[2] - pa[2]];
         let x = [
             e1[1] * e2[2] - e1[2] * e2[1],
             e1[2] * e2[0] - e1[0] * e2[2],
             e1[0] * e2[1] - e1[1] * e2[0],
         ];
         for i in [a, b, c] {
-            n[i] += x[0];
-            n[i + 1] += x[1];
-            n[i + 2] += x[2];
+            let q = &mut acc[i];
+            q[0] += x[0];
+            q[1] += x[1];
+            q[2] += x[2];
         }
     }
-    for q in n.chunks_exact_mut(3) {
+    for (out, q) in n.chunks_exact_mut(3).zip(&acc) {
         let l = (q[0] * q[0] + q[1] * q[1] + q[2] * q[2]).sqrt();
         if l > 0.0 && l.is_finite() {
-            q.iter_mut().for_each(|x| *x /= l);
+            out.iter_mut().zip(q).for_each(|(o, x)| *o = x / l);
         } else {
-            q.fill(0.0);
+            out.fill(0.0);
         }
     }
 }
