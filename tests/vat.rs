@@ -258,8 +258,10 @@ fn sidecar_describes_the_texture() {
     assert_eq!(j["texture"], "walk.exr");
     assert_eq!(j["rest_mesh"], "walk.rest.obj");
     assert!(j["normals_texture"].is_null());
-    assert_eq!(j["channels"][0][0], "R");
-    assert_eq!(j["channels"][2][1], "z");
+    assert_eq!(
+        j["channels"],
+        serde_json::json!({"R": "x", "G": "y", "B": "z"})
+    );
     // Bounds are the extremes of the stored values, per axis.
     let (pos, _) = reconstruct(&out, &out);
     for c in 0..3 {

@@ -165,7 +165,7 @@ struct Sidecar {
     height: usize,
     rows_per_frame: usize,
     layout: Layout,
-    channels: [[&'static str; 2]; 3],
+    channels: Channels,
     mode: &'static str,
     offset_base: Base,
     precision: &'static str,
@@ -185,6 +185,17 @@ struct Layout {
     vertex_of_pixel: &'static str,
     padding: &'static str,
     texel_center: &'static str,
+}
+
+/// Which axis each EXR channel holds.
+#[derive(Debug, Clone, Serialize)]
+struct Channels {
+    #[serde(rename = "R")]
+    r: &'static str,
+    #[serde(rename = "G")]
+    g: &'static str,
+    #[serde(rename = "B")]
+    b: &'static str,
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -320,7 +331,11 @@ pub fn write_vat(
             texel_center:
                 "u = (x + 0.5) / width, v = (y + 0.5) / height from the top row (bottom-up: 1 - v)",
         },
-        channels: [["R", "x"], ["G", "y"], ["B", "z"]],
+        channels: Channels {
+            r: "x",
+            g: "y",
+            b: "z",
+        },
         mode: match opts.mode {
             VatMode::Positions => "positions",
             VatMode::Offsets => "offsets",
@@ -362,8 +377,9 @@ pub fn write_vat(
             bounds: b.clone(),
         }),
     };
-    let json = serde_json::to_vec_pretty(&sidecar)
+    let mut json = serde_json::to_vec_pretty(&sidecar)
         .map_err(|e| Error::io(&sidecar_path, std::io::Error::other(e)))?;
+    json.push(b'\n');
 
     // Stage every file, then rename them all into place, the sidecar last.
     let mut staged: Vec<(PathBuf, PathBuf)> = Vec::new();
