@@ -117,6 +117,26 @@ fn out_kind(path: &Path) -> Result<OutKind> {
 
 /// Read the inputs, evaluate and return the model and frames (no output).
 pub fn pose_frames(s: &PoseSettings) -> Result<(BodyModel, Posed, Vec<String>)> {
+    let f = evaluate_input(s)?;
+    Ok((f.model, f.posed, f.warnings))
+}
+
+/// Evaluated frames with what produced them.
+pub struct Evaluated {
+    /// The model.
+    pub model: BodyModel,
+    /// The frames.
+    pub posed: Posed,
+    /// Warnings for the user.
+    pub warnings: Vec<String>,
+    /// Output frame rate, when the frames come from a clip.
+    pub fps: Option<f64>,
+    /// Shape-basis coefficients of the first frame.
+    pub first_coeffs: Vec<f64>,
+}
+
+/// [`pose_frames`] with the frame rate and coefficients kept.
+pub fn evaluate_input(s: &PoseSettings) -> Result<Evaluated> {
     let model = load_model(s.model.as_deref(), s.dmpl.as_deref())?;
     let mut input = PoseInput {
         betas: s.betas.clone(),
@@ -157,10 +177,18 @@ pub fn pose_frames(s: &PoseSettings) -> Result<(BodyModel, Posed, Vec<String>)> 
             "--frames and --fps need --motion or --pose".into(),
         ));
     }
+    let fps = input.motion.as_ref().map(|m| m.fps);
     let prepared = prepare(&model, &input)?;
     warnings.extend(prepared.warnings);
     let posed = evaluate(&model, &prepared.batch);
-    Ok((model, posed, warnings))
+    let first_coeffs = frame_coeffs(&prepared.batch, 0, model.n_shape_total());
+    Ok(Evaluated {
+        model,
+        posed,
+        warnings,
+        fps,
+        first_coeffs,
+    })
 }
 
 fn select_pose_frames(p: PoseArray, r: FrameRange) -> Result<PoseArray> {
@@ -683,4 +711,38 @@ pub fn convert(s: &ConvertSettings) -> Result<ModelInfo> {
     };
     crate::model::bodyfile::write_model(&m, &s.output, &s.write)?;
     Ok(ModelInfo::of(&m))
+}
+
+/// Settings of `bodyport bake`.
+#[derive(Debug, Clone, Default)]
+pub struct BakeSettings {
+    /// Inputs and output as for `pose` (`.exr` is the vertex-animation texture).
+    pub input: PoseSettings,
+    /// VAT options (fps is filled in from the clip).
+    pub vat: crate::export::vat::VatOptions,
+    /// Offsets relative to the shaped rest body (true) or the template.
+    pub shaped_base: bool,
+}
+
+/// `bodyport bake`: a vertex cache of a clip.
+pub fn bake(s: &BakeSettings) -> Result<PoseReport> {
+    if s.input.motion.is_none() {
+        return Err(Error::Usage("bake needs --motion CLIP".into()));
+    }
+    if model::extension(&s.input.output) != "exr" {
+        return pose(&s.input);
+    }
+    let e = evaluate_input(&s.input)?;
+    let mut vat = s.vat.clone();
+    vat.fps = e.fps.unwrap_or(0.0);
+    if s.shaped_base {
+        vat.base = crate::export::vat::OffsetBase::shape_of(&e.model, &e.first_coeffs);
+    }
+    let r = crate::export::vat::write_vat(&e.model, &e.posed, &vat, &s.input.output)?;
+    Ok(PoseReport {
+        frames: e.posed.n_frames,
+        vertices: e.model.n_verts(),
+        written: r.written,
+        warnings: e.warnings,
+    })
 }

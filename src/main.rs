@@ -93,6 +93,40 @@ enum Command {
         #[arg(long)]
         joints: Option<PathBuf>,
     },
+    /// Bake a clip into a vertex cache: an OpenEXR vertex-animation texture
+    /// (one row per frame, one pixel per vertex) with a JSON sidecar, a .npy,
+    /// or a folder of OBJ frames.
+    #[command(
+        after_help = "Examples:\n  bodyport bake --motion samples/makehuman_walk.npz -o walk.exr\n  bodyport bake model.npz --dmpl dmpls.npz --motion clip.npz --fps 30 --mode offsets --precision f16 --normals -o clip.exr\n  bodyport bake model.npz --motion clip.npz -o frames/\n\nFor OUT.exr, bodyport also writes OUT.json (frame count, fps, vertex count, layout,\nbounds), OUT.rest.obj (the offset base and the topology) and with --normals\nOUT.normals.exr. Pixel (x, y) holds vertex (y % rows_per_frame)·width + x of frame\ny / rows_per_frame; a frame wraps onto several rows when V exceeds --max-width."
+    )]
+    Bake {
+        #[command(flatten)]
+        input: InputArgs,
+        /// Output frames A:B[:STEP] (after resampling).
+        #[arg(long)]
+        frames: Option<String>,
+        /// Texel contents: absolute positions, or offsets from the rest body.
+        #[arg(long, value_enum, default_value = "positions")]
+        mode: VatModeArg,
+        /// Offsets relative to the clip's shaped body (shaped) or the model template.
+        #[arg(long, value_enum, default_value = "shaped")]
+        offset_base: OffsetBaseArg,
+        /// Texel precision.
+        #[arg(long, value_enum, default_value = "f32")]
+        precision: VatPrecisionArg,
+        /// Also write per-frame vertex normals (OUT.normals.exr).
+        #[arg(long)]
+        normals: bool,
+        /// Texture width limit; wider frames wrap onto several rows.
+        #[arg(long, default_value_t = 8192)]
+        max_width: usize,
+        /// EXR compression.
+        #[arg(long, value_enum, default_value = "none")]
+        compression: VatCompressionArg,
+        /// Output: .exr, .npy or a folder.
+        #[arg(short, long)]
+        output: PathBuf,
+    },
     /// Write a rigged glTF 2.0 avatar: one node per joint, inverse binds from
     /// the rest joints, skinning weights, and morph targets for the pose
     /// correctives (driven by R − I of each joint), DMPL and optionally shape.
@@ -270,6 +304,38 @@ impl InputArgs {
 }
 
 #[derive(Clone, Copy, ValueEnum)]
+enum VatModeArg {
+    /// Absolute positions.
+    Positions,
+    /// Offsets from the rest body (OUT.rest.obj).
+    Offsets,
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+enum OffsetBaseArg {
+    /// The clip's shaped rest body (small offsets).
+    Shaped,
+    /// The model's template.
+    Template,
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+enum VatPrecisionArg {
+    /// float32.
+    F32,
+    /// half float (error reported in the sidecar).
+    F16,
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+enum VatCompressionArg {
+    /// Uncompressed.
+    None,
+    /// ZIP (lossless).
+    Zip,
+}
+
+#[derive(Clone, Copy, ValueEnum)]
 enum PrecisionArg {
     /// float64 (exact).
     F64,
@@ -318,6 +384,60 @@ fn run(cli: Cli) -> Result<()> {
             } else {
                 print!("{}", info.to_text());
             }
+        }
+        Command::Bake {
+            input,
+            frames,
+            mode,
+            offset_base,
+            precision,
+            normals,
+            max_width,
+            compression,
+            output,
+        } => {
+            use bodyport::export::vat::{VatCompression, VatMode, VatOptions, VatPrecision};
+            let (mut settings, more) = input.settings()?;
+            if !more.is_empty() {
+                return Err(anyhow!("bake takes one --motion clip"));
+            }
+            settings.frames = frames
+                .as_deref()
+                .map(FrameRange::parse)
+                .transpose()
+                .context("--frames")?;
+            settings.output = output;
+            let report = app::bake(&app::BakeSettings {
+                input: settings,
+                vat: VatOptions {
+                    mode: match mode {
+                        VatModeArg::Positions => VatMode::Positions,
+                        VatModeArg::Offsets => VatMode::Offsets,
+                    },
+                    precision: match precision {
+                        VatPrecisionArg::F32 => VatPrecision::F32,
+                        VatPrecisionArg::F16 => VatPrecision::F16,
+                    },
+                    normals,
+                    max_width,
+                    compression: match compression {
+                        VatCompressionArg::None => VatCompression::None,
+                        VatCompressionArg::Zip => VatCompression::Zip,
+                    },
+                    ..Default::default()
+                },
+                shaped_base: matches!(offset_base, OffsetBaseArg::Shaped),
+            })?;
+            for w in &report.warnings {
+                eprintln!("warning: {w}");
+            }
+            for p in &report.written {
+                eprintln!("wrote {}", p.display());
+            }
+            eprintln!(
+                "baked {} frame(s) of {} vertices",
+                report.frames, report.vertices
+            );
         }
         Command::Convert {
             source,

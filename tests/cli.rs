@@ -410,3 +410,40 @@ fn the_sample_poses_and_exports_with_no_model_argument() {
         assert!(std::fs::metadata(&path).unwrap().len() > 100_000);
     }
 }
+
+#[test]
+fn bake_writes_a_vertex_animation_texture_with_its_sidecar() {
+    let dir = tempfile::tempdir().unwrap();
+    let exr = dir.path().join("walk.exr");
+    let o = Command::new(bin())
+        .args([
+            "bake",
+            "--motion",
+            "samples/makehuman_walk.npz",
+            "--frames",
+            "0:10",
+            "--precision",
+            "f16",
+            "-o",
+            s(&exr),
+        ])
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let side: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(dir.path().join("walk.json")).unwrap()).unwrap();
+    assert_eq!(side["frame_count"], 10);
+    assert_eq!(side["vertex_count"], 13380);
+    assert_eq!(side["fps"], 30.0);
+    assert!(dir.path().join("walk.rest.obj").is_file());
+    // Without a clip there is nothing to bake, and nothing is written.
+    let out = dir.path().join("none.exr");
+    let o = Command::new(bin())
+        .args(["bake", "-o", s(&out)])
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .output()
+        .unwrap();
+    assert!(!o.status.success());
+    assert!(!out.exists());
+}
