@@ -5,8 +5,9 @@ One process for many cases, since importing bpy costs seconds:
     python blender_eval.py CASES.json [REPORT.json]
 
 CASES.json is a list of {"glb": path, "out_npy": path, "frame": optional Blender frame,
-"keyframes": optional list of key indices of the file's first animation, "fps": optional scene
-rate set before import (default 24)}. For each case: a fresh empty scene, `import_scene.gltf`, every shape key's slider range widened to
+"keyframes": optional list of key indices of an animation, "animation": which animation (index,
+default 0), "fps": optional scene rate set before import (default 24), "widen_sliders": optional,
+default true}. For each case: a fresh empty scene, `import_scene.gltf`, every shape key's slider range widened to
 -10..10 and its value set to the file's default morph weight (node.weights, else mesh.weights),
 the mesh evaluated through the depsgraph and written to out_npy as (N, 3) float64 points in
 glTF scene axes (Blender's (x, y, z) -> glTF's (x, z, -y)), one row per glTF vertex in glTF order.
@@ -15,6 +16,11 @@ Rows of vertices that no triangle uses are NaN (Blender's importer drops those v
 With "keyframes", out_npy is (len(keyframes), N, 3): the scene is set to frame t * fps of each
 key, where Blender's component-wise quaternion lerp is exact; the widened slider ranges let the
 shape-key F-curves reach values outside 0..1, which is checked against the file's weight track.
+Another animation than the first is made active the way the importer's own animation switcher
+does it: the action and slot of the NLA track named after it, on every animated data-block.
+With "widen_sliders": false the importer's slider ranges are kept (it widens them from the first
+key only): the report then records how far the evaluated values fall from the weight track
+instead of failing, so a test can show that the widening is needed.
 
 Before mapping, the harness checks its vertex-order assumption: the imported mesh's own
 (undeformed) coordinates must equal POSITION at the sorted unique indices of the index buffer.
@@ -65,12 +71,12 @@ def _evaluated_points(bpy, ob, path, used) -> np.ndarray:
     return gltf_io.gltf_from_blender(co.reshape(-1, 3) @ mw[:3, :3].T + mw[:3, 3])
 
 
-def _animation_times_and_weights(doc):
-    """Key times of the first animation and its morph-weight track (keys, targets) or None."""
+def _animation_times_and_weights(doc, index=0):
+    """Key times of animation `index` and its morph-weight track (keys, targets) or None."""
     anims = doc.json.get("animations", [])
-    if not anims:
-        raise RuntimeError(f"{doc.path}: keyframes asked for, but the file has no animation")
-    anim = anims[0]
+    if not index < len(anims):
+        raise RuntimeError(f"{doc.path}: keyframes of animation {index} asked for, but the file has {len(anims)}")
+    anim = anims[index]
     mesh_node = doc.skinned_mesh_node()
     times, track = None, None
     for ch in anim["channels"]:
@@ -83,6 +89,38 @@ def _animation_times_and_weights(doc):
         if ch["target"].get("node") == mesh_node and ch["target"]["path"] == "weights":
             track = doc.accessor(sampler["output"])[:, 0].reshape(len(t), -1)
     return times, track
+
+
+def _activate_animation(bpy, doc, index) -> int:
+    """Make animation `index` the active one; returns how many data-blocks got its action."""
+    # the importer names each animation's NLA tracks after it (made unique as Blender's own "Anim_i")
+    seen, names = set(), []
+    for i, anim in enumerate(doc.json.get("animations", [])):
+        name = (anim.get("name") or f"Anim_{i}")[:63]
+        base, n = name, 0
+        while name in seen:
+            n += 1
+            name = f"{base}.{n:03d}"
+        seen.add(name)
+        names.append(name)
+    want = names[index]
+    hits = 0
+    for block in [*bpy.data.objects, *bpy.data.shape_keys]:
+        ad = getattr(block, "animation_data", None)
+        if ad is None:
+            continue
+        track = next((t for t in ad.nla_tracks if t.name == want and t.strips), None)
+        if track is None:
+            if ad.action is not None:
+                ad.action_slot = None
+            ad.action = None
+            continue
+        ad.action = track.strips[0].action
+        ad.action_slot = track.strips[0].action_slot
+        hits += 1
+    if hits == 0:
+        raise RuntimeError(f"{doc.path}: no NLA track named {want!r} for animation {index}")
+    return hits
 
 
 def _eval_case(bpy, case) -> dict:
@@ -138,29 +176,40 @@ def _eval_case(bpy, case) -> dict:
         {"target": i, "file": float(weights[i]), "imported": imported[i][0], "slider": imported[i][1:]} for i in clamped[:5]
     ]
     info["import_slider_ranges"] = sorted({(round(lo, 6), round(hi, 6)) for _, lo, hi in imported})
+    widen = case.get("widen_sliders", True)
+    info["widened"] = bool(widen)
     for kb, w in zip(blocks, weights):
+        if not widen:
+            break
         if abs(w) > SLIDER:
             raise RuntimeError(f"{path}: morph weight {w} outside the widened slider range ±{SLIDER}")
         kb.slider_min, kb.slider_max = -SLIDER, SLIDER
         kb.value = float(w)
     readback = np.array([kb.value for kb in blocks])
-    if n_targets and np.abs(readback - weights).max() > 1e-6:
+    if widen and n_targets and np.abs(readback - weights).max() > 1e-6:
         raise RuntimeError(f"{path}: shape-key values did not take the file's weights")
 
     scene = bpy.context.scene
     if case.get("keyframes") is not None:
-        times, track = _animation_times_and_weights(doc)
+        index = int(case.get("animation", 0))
+        times, track = _animation_times_and_weights(doc, index)
+        info["animation"] = index
+        info["activated_blocks"] = _activate_animation(bpy, doc, index)
+        if track is not None and widen and np.abs(track).max() > SLIDER:
+            raise RuntimeError(f"{path}: weight track reaches {np.abs(track).max()}, beyond the widened range ±{SLIDER}")
         info["frames"], info["max_key_value_minus_track"] = [], 0.0
         stack = []
+        # the importer puts a key at t * fps * fps_base (not / fps_base): the same here
+        rate = scene.render.fps * scene.render.fps_base
         for i in case["keyframes"]:
-            f = float(times[i]) * scene.render.fps / scene.render.fps_base
+            f = float(times[i]) * rate
             whole = int(np.floor(f + 1e-6))
             scene.frame_set(whole, subframe=max(0.0, f - whole))
             info["frames"].append(f)
             if track is not None and n_targets:
                 diff = float(np.abs(np.array([kb.value for kb in blocks]) - track[i]).max())
                 info["max_key_value_minus_track"] = max(info["max_key_value_minus_track"], diff)
-                if diff > 1e-5:
+                if widen and diff > 1e-5:
                     raise RuntimeError(f"{path}: key {i}: shape-key values differ from the weight track by {diff:.3e}")
             out_k = np.full((n_gltf, 3), np.nan)
             out_k[used] = _evaluated_points(bpy, ob, path, used)

@@ -2,10 +2,12 @@
 //
 // Usage: node three_eval.mjs CASES.json [REPORT.json]
 // CASES.json: [{"glb": path, "out_npy": path, "out_driven_npy": optional path,
-//               "times": optional list of seconds in the file's first animation}, ...]
+//               "times": optional list of seconds in an animation,
+//               "animation": optional index of that animation (default 0)}, ...]
 //   out_npy         morph weights as in the file (node.weights, else mesh.weights)
 //   out_driven_npy  corrective weights recomputed from the joint quaternions by
-//                   docs/three-corrective-driver.js (other weights as in the file)
+//                   docs/three-corrective-driver.js (other weights as in the file); the file's
+//                   corrective weights are zeroed first, so none of them can survive
 // Points are (N, 3) float64 in glTF scene axes, one row per glTF vertex in glTF order, root
 // conversion left in (the comparer undoes bodyport_root). With "times" the arrays are (T, N, 3),
 // the animation played once and clamped (LoopOnce), so t = duration does not wrap to 0. REPORT.json records each case or its
@@ -92,9 +94,15 @@ async function evalCase(c) {
   const info = { glb: c.glb, vertices: n, targets: (mesh.morphTargetInfluences || []).length };
   let mixer = null;
   if (c.times) {
-    if (!gltf.animations.length) throw new Error(`${c.glb}: times given, but the file has no animation`);
+    const index = c.animation || 0;
+    if (!(index < gltf.animations.length)) {
+      throw new Error(`${c.glb}: times of animation ${index} given, but the file has ${gltf.animations.length}`);
+    }
     mixer = new THREE.AnimationMixer(gltf.scene);
-    const action = mixer.clipAction(gltf.animations[0]);
+    const action = mixer.clipAction(gltf.animations[index]);
+    info.animation = index;
+    info.clip = gltf.animations[index].name;
+    info.duration = gltf.animations[index].duration;
     action.setLoop(THREE.LoopOnce, 1);
     action.clampWhenFinished = true;
     action.play();
@@ -110,6 +118,8 @@ async function evalCase(c) {
     const fileWeights = Array.from(mesh.morphTargetInfluences || []);
     plain.push(skinnedPoints(mesh));
     if (drive) {
+      const w0 = mesh.morphTargetInfluences || [];
+      for (const { target } of meta.correctives.targets) w0[target] = 0;
       drive();
       const w = mesh.morphTargetInfluences || [];
       for (let i = 0; i < w.length; i++) maxDiff = Math.max(maxDiff, Math.abs(w[i] - fileWeights[i]));
