@@ -15,7 +15,7 @@ command -v cargo >/dev/null || die "cargo not found"
 
 # 1. venv keyed by the requirements file; the marker is written only after a full install
 hash="$(sha256sum "$req" | cut -c1-12)"
-venv="${BODYPORT_VENV:-$HOME/.cache/bodyport/venv-$hash}"
+venv="${BODYPORT_VENV:-${BODYPORT_CACHE:-$HOME/.cache/bodyport}/venv-$hash}"
 marker="$venv/.bodyport-install-ok"
 if [[ ! -f "$marker" ]]; then
     step "creating Python venv $venv"

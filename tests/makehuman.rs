@@ -24,8 +24,14 @@ fn test_options() -> ImportOptions {
 fn assets() -> &'static Path {
     static DIR: OnceLock<PathBuf> = OnceLock::new();
     DIR.get_or_init(|| {
-        let home = std::env::var_os("HOME").expect("HOME is set");
-        let dir = PathBuf::from(home).join(".cache/bodyport/anny");
+        // The shared cache folder (BODYPORT_CACHE, as the test scripts use).
+        let cache = std::env::var_os("BODYPORT_CACHE")
+            .map(PathBuf::from)
+            .unwrap_or_else(|| {
+                PathBuf::from(std::env::var_os("HOME").expect("HOME is set"))
+                    .join(".cache/bodyport")
+            });
+        let dir = cache.join("anny");
         let data = dir.join("anny/data/mpfb2/3dobjs/base.obj");
         if !data.is_file() {
             std::fs::create_dir_all(&dir).unwrap();
