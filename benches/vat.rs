@@ -13,59 +13,10 @@ use std::time::Instant;
 
 use bodyport::eval::{evaluate, rodrigues, Batch, Coeffs};
 use bodyport::export::vat::{write_vat, VatCompression, VatMode, VatOptions, VatPrecision};
-use bodyport::model::{self, BodyModel, Family, ModelParts, ShapeKind, ShapeRange, SparseRows};
+use bodyport::model;
 
-struct Rng(u64);
-impl Rng {
-    fn next(&mut self) -> f64 {
-        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        ((z ^ (z >> 31)) >> 11) as f64 / (1u64 << 53) as f64 * 2.0 - 1.0
-    }
-}
-
-fn smpl_sized() -> BodyModel {
-    let (v, k, s) = (6890, 24, 10);
-    let mut rng = Rng(1);
-    let parents: Vec<Option<usize>> = (0..k).map(|j: usize| j.checked_sub(1)).collect();
-    let mut reg = vec![0.0; k * v];
-    let mut w = vec![0.0; v * k];
-    for vi in 0..v {
-        let j = vi % k;
-        reg[j * v + vi] = 1.0;
-        w[vi * k + j] = 0.6;
-        w[vi * k + (j + 1) % k] = 0.4;
-    }
-    for j in 0..k {
-        let sum: f64 = reg[j * v..(j + 1) * v].iter().sum();
-        reg[j * v..(j + 1) * v].iter_mut().for_each(|x| *x /= sum);
-    }
-    let parts = ModelParts {
-        family: Family::Smpl,
-        gender: None,
-        v_template: (0..3 * v).map(|_| rng.next()).collect(),
-        faces: (0..13776u32)
-            .map(|i| [i % 6890, (i + 1) % 6890, (i + 2) % 6890])
-            .collect(),
-        joint_names: Family::Smpl.joint_names().expect("SMPL joint names"),
-        parents,
-        joint_regressor: SparseRows::from_dense(k, v, &reg),
-        weights: SparseRows::from_dense(v, k, &w),
-        shapedirs: (0..s * 3 * v).map(|_| rng.next() * 0.01).collect(),
-        shape_ranges: vec![ShapeRange {
-            kind: ShapeKind::Shape,
-            start: 0,
-            len: s,
-        }],
-        shape_names: None,
-        posedirs: (0..207 * 3 * v).map(|_| rng.next() * 0.001).collect(),
-        uvs: None,
-        hands: vec![],
-    };
-    BodyModel::new(parts, Path::new("synthetic SMPL-sized")).expect("valid model")
-}
+mod common;
+use common::{smpl_sized, Rng};
 
 /// Process CPU seconds (user + system) from /proc/self/stat, if readable:
 /// on a shared machine wall time also counts other people's work.

@@ -217,7 +217,12 @@ fn run_batch(
     }
 }
 
-/// Inputs shared by `pose` and `export`.
+/// `--frames A:B[:STEP]`, when given.
+fn parse_frames(text: Option<&str>) -> Result<Option<FrameRange>> {
+    text.map(FrameRange::parse).transpose().context("--frames")
+}
+
+/// Inputs shared by `pose`, `bake` and `export`.
 #[derive(clap::Args)]
 struct InputArgs {
     /// Model file (.pkl or .npz); the bundled sample when omitted.
@@ -401,11 +406,7 @@ fn run(cli: Cli) -> Result<()> {
             if !more.is_empty() {
                 return Err(anyhow!("bake takes one --motion clip"));
             }
-            settings.frames = frames
-                .as_deref()
-                .map(FrameRange::parse)
-                .transpose()
-                .context("--frames")?;
+            settings.frames = parse_frames(frames.as_deref())?;
             settings.output = output;
             let report = app::bake(&app::BakeSettings {
                 input: settings,
@@ -492,11 +493,7 @@ fn run(cli: Cli) -> Result<()> {
             if !more.is_empty() {
                 return Err(anyhow!("pose takes one --motion clip"));
             }
-            settings.frames = frames
-                .as_deref()
-                .map(FrameRange::parse)
-                .transpose()
-                .context("--frames")?;
+            settings.frames = parse_frames(frames.as_deref())?;
             settings.output = output;
             settings.joints = joints;
             let report = app::pose(&settings)?;
@@ -565,11 +562,7 @@ fn run(cli: Cli) -> Result<()> {
                 ..Default::default()
             };
             let (mut input, more_motions) = input.settings()?;
-            input.frames = frames
-                .as_deref()
-                .map(FrameRange::parse)
-                .transpose()
-                .context("--frames")?;
+            input.frames = parse_frames(frames.as_deref())?;
             let batch_dir = input.motion.clone().filter(|m| m.is_dir());
             let settings = app::ExportSettings {
                 input,

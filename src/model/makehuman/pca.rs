@@ -41,27 +41,8 @@ pub(crate) fn mul_abt(a: &[f64], b: &[f64], m: usize, k: usize, n: usize) -> Vec
 /// `a (m × k) · b (k × n)`, both row-major; result (m × n).
 pub(crate) fn mul_ab(a: &[f64], b: &[f64], m: usize, k: usize, n: usize) -> Vec<f64> {
     let mut c = vec![0.0; m * n];
-    if m == 0 || n == 0 || k == 0 {
-        return c;
-    }
-    // SAFETY: a is m×k, b is k×n and c is m×n, all row-major and exactly sized.
-    unsafe {
-        matrixmultiply::dgemm(
-            m,
-            k,
-            n,
-            1.0,
-            a.as_ptr(),
-            k as isize,
-            1,
-            b.as_ptr(),
-            n as isize,
-            1,
-            0.0,
-            c.as_mut_ptr(),
-            n as isize,
-            1,
-        );
+    if k > 0 {
+        crate::eval::kernels::gemm(m, k, n, a, b, 0.0, &mut c);
     }
     c
 }
