@@ -170,6 +170,15 @@ enum Command {
         /// Texture coordinates from an OBJ with the model's vertex order.
         #[arg(long)]
         uv: Option<PathBuf>,
+        /// Root motion for engines: `ground` adds a ground-level `root` joint carrying the
+        /// horizontal motion (the pelvis keeps the vertical); `unreal` is `ground` in
+        /// centimetres. The skinned result is unchanged.
+        #[arg(long, value_enum, default_value = "none")]
+        root_motion: RootMotionArg,
+        /// Up axis of the clip's world, which decides what is horizontal
+        /// (AMASS clips are Z-up; MakeHuman and glTF-style data Y-up).
+        #[arg(long, value_enum, default_value = "y")]
+        world_up: UpArg,
         /// File type of each output of a batch (--motion DIR).
         #[arg(long, default_value = "glb")]
         format: String,
@@ -306,6 +315,16 @@ impl InputArgs {
             more,
         ))
     }
+}
+
+#[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
+enum RootMotionArg {
+    /// The model's skeleton as it is.
+    None,
+    /// A ground-level root joint with the horizontal motion.
+    Ground,
+    /// `ground`, in centimetres (Unreal).
+    Unreal,
 }
 
 #[derive(Clone, Copy, ValueEnum)]
@@ -518,6 +537,8 @@ fn run(cli: Cli) -> Result<()> {
             skeleton,
             format,
             uv,
+            root_motion,
+            world_up,
             shape_morphs,
             correctives,
             max_influences,
@@ -554,11 +575,15 @@ fn run(cli: Cli) -> Result<()> {
                         UpArg::Y => Up::Y,
                         UpArg::Z => Up::Z,
                     },
-                    units: match units {
-                        UnitsArg::M => Units::Metres,
-                        UnitsArg::Cm => Units::Centimetres,
+                    units: match (units, root_motion) {
+                        (UnitsArg::Cm, _) | (_, RootMotionArg::Unreal) => Units::Centimetres,
+                        (UnitsArg::M, _) => Units::Metres,
                     },
                 },
+                root_motion: (root_motion != RootMotionArg::None).then(|| match world_up {
+                    UpArg::Y => nalgebra::Vector3::y(),
+                    UpArg::Z => nalgebra::Vector3::z(),
+                }),
                 ..Default::default()
             };
             let (mut input, more_motions) = input.settings()?;

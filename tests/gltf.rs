@@ -636,3 +636,81 @@ fn uvs_from_an_obj_split_seams_and_duplicates_skin_like_their_source() {
         "uv export",
     );
 }
+
+#[test]
+fn root_motion_moves_the_ground_root_horizontally_and_keeps_the_skinning() {
+    use gltf::animation::util::ReadOutputs;
+    let dir = tempfile::tempdir().unwrap();
+    let parts = synth_parts(24, 150, 10, 15);
+    let model = dir.path().join("m.npz");
+    write_model(&parts, &model);
+    let clip = dir.path().join("c.npz");
+    write_clip(&clip, 30, 30.0, 4, false);
+    let (m, c) = (model.to_str().unwrap(), clip.to_str().unwrap());
+    let out = dir.path().join("ref.npy");
+    run(&["pose", m, "--motion", c, "-o", out.to_str().unwrap()]);
+    let reference = match bodyport::model::npy::read_npy(&out).unwrap().data {
+        bodyport::model::ArrayData::Float(v) => v,
+        _ => unreachable!(),
+    };
+    for (preset, up) in [("ground", "z"), ("unreal", "y")] {
+        let glb = dir.path().join(format!("{preset}.glb"));
+        run(&[
+            "export",
+            m,
+            "--motion",
+            c,
+            "--root-motion",
+            preset,
+            "--world-up",
+            up,
+            "-o",
+            glb.to_str().unwrap(),
+        ]);
+        let bytes = std::fs::read(&glb).unwrap();
+        for key in [0, 17, 29] {
+            let (skinned, doc) = skin_file_at(&bytes, Some(key));
+            let n3 = 3 * 150;
+            assert_close(
+                &to_model_space(&skinned, &doc),
+                &reference[key * n3..(key + 1) * n3],
+                vertex_tolerance(),
+                &format!("{preset} key {key}"),
+            );
+        }
+        let g = gltf::Gltf::from_slice(&bytes).unwrap();
+        let root = g
+            .nodes()
+            .find(|n| n.name() == Some("root"))
+            .expect("root joint");
+        let pelvis = root.children().next().expect("pelvis under root");
+        assert_eq!(pelvis.name(), Some("pelvis"));
+        assert!(g
+            .skins()
+            .next()
+            .unwrap()
+            .joints()
+            .any(|j| j.index() == root.index()));
+        let axis = if up == "z" { 2 } else { 1 };
+        let blob = g.blob.clone();
+        let anim = g.animations().next().unwrap();
+        for ch in anim.channels() {
+            let n = ch.target().node().index();
+            if n != root.index() && n != pelvis.index() {
+                continue;
+            }
+            if let Some(ReadOutputs::Translations(t)) =
+                ch.reader(|_| blob.as_deref()).read_outputs()
+            {
+                for p in t {
+                    for (a, x) in p.iter().enumerate() {
+                        let along_up = a == axis;
+                        if (n == root.index()) == along_up {
+                            assert_eq!(*x, 0.0, "{preset}: node {n} axis {a}");
+                        }
+                    }
+                }
+            }
+        }
+    }
+}

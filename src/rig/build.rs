@@ -54,6 +54,8 @@ pub struct AvatarOptions {
     pub axes: Axes,
     /// Texture coordinates to use instead of the model's.
     pub uvs: Option<Uvs>,
+    /// Root motion with this world up direction (see [`Avatar::root_motion`]).
+    pub root_motion: Option<Vector3<f64>>,
 }
 
 /// One frame's inputs: local rotations (K), translation, coefficients (S).
@@ -135,6 +137,7 @@ pub fn build_avatar(
         },
         pose: None,
         clips: Vec::new(),
+        root_motion: opts.root_motion.map(|u| u.normalize()),
     };
     let rig = RigFrames::new(model, &avatar, &opts.bind_coeffs);
     let identity = vec![Matrix3::identity(); k];

@@ -213,6 +213,17 @@ pub struct Avatar {
     pub pose: Option<FrameState>,
     /// Baked animations.
     pub clips: Vec<AnimClip>,
+    /// Root motion: the world up direction (unit, model space). When set,
+    /// writers add a ground-level `root` joint above the first joint that
+    /// carries the horizontal part of its translation; the first joint keeps
+    /// the vertical part. The skinned result is unchanged.
+    pub root_motion: Option<Vector3<f64>>,
+}
+
+/// Split a root translation into (horizontal, vertical) parts for `up`.
+pub fn split_root_motion(t: Vector3<f64>, up: Vector3<f64>) -> (Vector3<f64>, Vector3<f64>) {
+    let v = up * t.dot(&up);
+    (t - v, v)
 }
 
 /// How joint translations are animated.

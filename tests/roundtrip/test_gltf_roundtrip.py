@@ -82,6 +82,11 @@ def _cases() -> list:
         Case("smpl-up-z-cm-max4-gltf", "smpl", ["--pose", "{poses}", "--frame", "4", "--up", "z", "--units", "cm", "--max-influences", "4"],
              ("poses", 4), suffix=".gltf", up="z", units="cm", truncated=True)  # fmt: skip
     )
+    # engine presets: a ground-level root joint with the horizontal motion; the rest skeleton
+    out.append(Case("smplh_dmpl-root-motion", "smplh_dmpl", [*anim, "--root-motion", "ground", "--world-up", "z"],
+                    ("motion", 0, 6), keyframes=(0, 2, 5)))  # fmt: skip
+    out.append(Case("smplh_dmpl-skeleton-fixed-max4", "smplh_dmpl", [*anim, "--skeleton", "fixed", "--max-influences", "4"],
+                    ("motion", 0, 6), keyframes=(0, 3, 5), truncated=True))  # fmt: skip
     # shape morphs at weight 0 next to the baked shape must not move anything
     out.append(Case("smplx_expr-shape-morphs", "smplx_expr", ["--pose", "{poses}", "--frame", "5", "--shape-morphs", "3"], ("poses", 5)))
     out.append(Case("smpl-shape-morphs-all-max4", "smpl", ["--shape-morphs", "all", "--max-influences", "4"], ("rest",), truncated=True))
@@ -409,7 +414,12 @@ def test_root_node_carries_the_axis_and_unit_conversion(rt, case_id):
     nodes = meta["jointNodes"]
     assert len(names) == len(nodes) == rt.fams[case.family].n_joints
     assert [doc.json["nodes"][n].get("name") for n in nodes] == names
-    assert nodes[0] in doc.json["nodes"][root].get("children", [])
+    motion = meta.get("rootMotion")
+    if motion:  # --root-motion: bodyport_root > root (ground joint) > first joint
+        assert motion["node"] in doc.json["nodes"][root].get("children", [])
+        assert nodes[0] in doc.json["nodes"][motion["node"]].get("children", [])
+    else:
+        assert nodes[0] in doc.json["nodes"][root].get("children", [])
 
 
 @pytest.mark.parametrize("case_id", REFERENCE_CASES)

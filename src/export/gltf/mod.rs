@@ -236,11 +236,26 @@ pub fn build(avatar: &Avatar) -> Result<(Root, Vec<u8>, GltfReport)> {
         set_trs(&mut node, state, j);
         root.push(node);
     }
+    // Root motion: a ground-level `root` joint after the model's joints
+    // takes the horizontal part of the first joint's translation.
+    let k = avatar.skeleton.names.len();
+    let motion_node = avatar.root_motion.map(|up| {
+        let (h, v) = crate::rig::split_root_motion(state.joints[0].translation, up);
+        root.nodes[first_joint as usize].translation = Some([v.x as f32, v.y as f32, v.z as f32]);
+        let node = root.push(Node {
+            name: Some("root".into()),
+            translation: Some([h.x as f32, h.y as f32, h.z as f32]),
+            ..empty_node()
+        });
+        root.nodes[root_index.value()].children = Some(vec![node]);
+        node
+    });
     for (j, p) in avatar.skeleton.parents.iter().enumerate() {
         let child = Index::new(first_joint + j as u32);
-        let parent = match p {
-            Some(p) => first_joint + *p as u32,
-            None => root_index.value() as u32,
+        let parent = match (p, motion_node) {
+            (Some(p), _) => first_joint + *p as u32,
+            (None, Some(m)) => m.value() as u32,
+            (None, None) => root_index.value() as u32,
         };
         root.nodes[parent as usize]
             .children
@@ -283,16 +298,33 @@ pub fn build(avatar: &Avatar) -> Result<(Root, Vec<u8>, GltfReport)> {
             ]
         })
         .collect();
+    let mut ibm = ibm;
+    let mut skin_joints: Vec<Index<Node>> =
+        (0..k).map(|j| Index::new(first_joint + j as u32)).collect();
+    if let Some(m) = motion_node {
+        // The root-motion joint skins nothing; its bind is the identity.
+        ibm.extend([
+            1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0,
+        ]);
+        skin_joints.push(m);
+    }
     let ibm_view = bin.view_of(&mut root, &ibm, None);
-    let ibm_acc = accessor(&mut root, Some(ibm_view), k, Elem::F32, Type::Mat4, None);
+    let ibm_acc = accessor(
+        &mut root,
+        Some(ibm_view),
+        skin_joints.len(),
+        Elem::F32,
+        Type::Mat4,
+        None,
+    );
     let ibm_acc = root.push(ibm_acc);
     let skin_index = root.push(gltf_json::Skin {
         extensions: None,
         extras: Default::default(),
         inverse_bind_matrices: Some(ibm_acc),
-        joints: (0..k).map(|j| Index::new(first_joint + j as u32)).collect(),
+        joints: skin_joints,
         name: Some("body_skin".into()),
-        skeleton: Some(Index::new(first_joint)),
+        skeleton: Some(motion_node.unwrap_or(Index::new(first_joint))),
     });
 
     // Mesh and its node.
@@ -301,7 +333,7 @@ pub fn build(avatar: &Avatar) -> Result<(Root, Vec<u8>, GltfReport)> {
     } else {
         Some(state.morph_weights.iter().map(|&w| w as f32).collect())
     };
-    let extras = mesh_extras(avatar, first_joint)?;
+    let extras = mesh_extras(avatar, first_joint, motion_node.map(|m| m.value()))?;
     let mesh_index = root.push(gltf_json::Mesh {
         extensions: None,
         extras: Some(extras),
@@ -329,7 +361,15 @@ pub fn build(avatar: &Avatar) -> Result<(Root, Vec<u8>, GltfReport)> {
         ..empty_node()
     });
     for clip in &avatar.clips {
-        let anim = animation(&mut root, &mut bin, avatar, clip, first_joint, mesh_node);
+        let anim = animation(
+            &mut root,
+            &mut bin,
+            avatar,
+            clip,
+            first_joint,
+            mesh_node,
+            motion_node,
+        );
         root.push(anim);
     }
     let scene = root.push(gltf_json::Scene {
@@ -369,6 +409,7 @@ fn animation(
     clip: &crate::rig::AnimClip,
     first_joint: u32,
     mesh_node: Index<Node>,
+    motion_node: Option<Index<Node>>,
 ) -> gltf_json::Animation {
     use gltf_json::animation::{Channel, Interpolation, Property, Sampler, Target as ATarget};
     let nf = clip.frames.len();
@@ -439,6 +480,17 @@ fn animation(
                 [t.x as f32, t.y as f32, t.z as f32]
             })
             .collect();
+        if let (0, Some(m), Some(up)) = (j, motion_node, avatar.root_motion) {
+            let (mut hs, mut vs) = (Vec::with_capacity(3 * nf), Vec::with_capacity(3 * nf));
+            for f in &clip.frames {
+                let (h, v) = crate::rig::split_root_motion(f.joints[0].translation, up);
+                hs.extend([h.x as f32, h.y as f32, h.z as f32]);
+                vs.extend([v.x as f32, v.y as f32, v.z as f32]);
+            }
+            add(root, bin, hs, Type::Vec3, nf, m, Property::Translation);
+            add(root, bin, vs, Type::Vec3, nf, node, Property::Translation);
+            continue;
+        }
         let moves = tr.chunks_exact(3).any(|c| c != &tr[..3]);
         let rest = avatar.rest.joints[j].translation;
         let differs_from_rest = tr[..3] != [rest.x as f32, rest.y as f32, rest.z as f32];
@@ -500,7 +552,11 @@ fn set_trs(node: &mut Node, state: &FrameState, j: usize) {
 }
 
 /// `mesh.extras`: target names and the machine-readable map (schema in docs/GUIDE.md).
-fn mesh_extras(avatar: &Avatar, first_joint: u32) -> Result<Box<serde_json::value::RawValue>> {
+fn mesh_extras(
+    avatar: &Avatar,
+    first_joint: u32,
+    motion_node: Option<usize>,
+) -> Result<Box<serde_json::value::RawValue>> {
     let names: Vec<&str> = avatar.morphs.iter().map(|m| m.name.as_str()).collect();
     let mut correctives = Vec::new();
     let (mut shape, mut dmpl, mut expression) = (Vec::new(), Vec::new(), Vec::new());
@@ -543,6 +599,7 @@ fn mesh_extras(avatar: &Avatar, first_joint: u32) -> Result<Box<serde_json::valu
             },
             "expression_targets": expression,
             "dmpl": {"targets": dmpl},
+            "rootMotion": avatar.root_motion.map(|u| json!({"node": motion_node, "up": [u.x, u.y, u.z]})),
             "modelVertices": n_model,
             "seamSources": avatar.mesh.source[n_model..],
         }
