@@ -300,3 +300,23 @@ fn bundled_walk_clip_drives_the_sample_without_sinking_or_flying() {
     let z1 = posed.joints[((clip.n_frames - 1) * k + pelvis) * 3 + 2];
     assert!(z1 - z0 > 2.0, "walked {} m", z1 - z0);
 }
+
+#[test]
+fn convert_rebuilds_the_bundled_sample_byte_for_byte() {
+    // The exact command of samples/README.md, on the fetched wheel.
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("makehuman.npz");
+    let o = std::process::Command::new(env!("CARGO_BIN_EXE_bodyport"))
+        .arg("convert")
+        .arg(assets())
+        .args(["--precision", "f32", "--compress", "-o"])
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let committed = Path::new(env!("CARGO_MANIFEST_DIR")).join("samples/makehuman.npz");
+    assert!(
+        std::fs::read(&out).unwrap() == std::fs::read(&committed).unwrap(),
+        "bodyport convert of the anny wheel must reproduce samples/makehuman.npz"
+    );
+}
