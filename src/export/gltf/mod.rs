@@ -22,7 +22,6 @@ use gltf_json::{Index, Node, Root};
 use serde_json::json;
 
 use crate::error::{Error, Result};
-use crate::io::write_atomic;
 use crate::rig::{Avatar, FrameState, MorphKind, Units, Up};
 use buffer::{accessor, bounds3, flat3, Bin, Elem};
 
@@ -655,9 +654,6 @@ pub fn write(avatar: &Avatar, path: &Path) -> Result<GltfReport> {
         }
     };
     let (bytes, report) = to_bytes(avatar, container)?;
-    write_atomic(path, |w| {
-        use std::io::Write;
-        w.write_all(&bytes).map_err(|e| Error::io(path, e))
-    })?;
+    crate::io::write_bytes_atomic(path, &bytes)?;
     Ok(report)
 }

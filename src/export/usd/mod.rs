@@ -29,7 +29,6 @@ mod usdz;
 use std::path::Path;
 
 use crate::error::{Error, Result};
-use crate::io::write_atomic;
 use crate::rig::Avatar;
 
 pub use stage::{ANIMATIONS, MESH, ROOT, SKELETON};
@@ -105,9 +104,6 @@ pub fn write(avatar: &Avatar, path: &Path) -> Result<UsdReport> {
         }
     };
     let (bytes, report) = to_bytes(avatar, container)?;
-    write_atomic(path, |w| {
-        use std::io::Write;
-        w.write_all(&bytes).map_err(|e| Error::io(path, e))
-    })?;
+    crate::io::write_bytes_atomic(path, &bytes)?;
     Ok(report)
 }
