@@ -348,10 +348,33 @@ pub struct ExportReport {
     /// With `SkeletonMode::Fixed`: the largest vertex distance (m) from
     /// the exact result over all frames.
     pub fixed_skeleton_error: Option<f64>,
+    /// With shape morph targets: the largest joint displacement (m) one
+    /// unit of an exported shape component causes, which the skeleton
+    /// cannot follow (glTF morphs move vertices only).
+    pub shape_morph_joint_shift: Option<f64>,
     /// Seconds spent building and writing (excluding loading the model).
     pub seconds: f64,
     /// Warnings.
     pub warnings: Vec<String>,
+}
+
+/// Largest |Δ J_k| per unit weight over the shape morph targets of `avatar`.
+fn shape_morph_joint_shift(model: &BodyModel, avatar: &crate::rig::Avatar) -> Option<f64> {
+    let r = model.range(ShapeKind::Shape)?;
+    let v = model.n_verts();
+    avatar
+        .morphs
+        .iter()
+        .filter_map(|m| match m.kind {
+            crate::rig::MorphKind::Shape { component } => {
+                let row = r.start + component;
+                let basis = &model.shapedirs[row * 3 * v..(row + 1) * 3 * v];
+                let shift = crate::eval::kernels::regress_joints(&model.joint_regressor, basis);
+                shift.iter().map(|d| d.norm()).reduce(f64::max)
+            }
+            _ => None,
+        })
+        .reduce(f64::max)
 }
 
 fn single(f: usize) -> FrameRange {
@@ -585,6 +608,7 @@ pub fn export_with(model: &BodyModel, s: &ExportSettings) -> Result<ExportReport
         model_max_influences: avatar.skin.model_max_influences,
         animations,
         fixed_skeleton_error: fixed_err,
+        shape_morph_joint_shift: shape_morph_joint_shift(model, &avatar),
         seconds: t0.elapsed().as_secs_f64(),
         warnings,
     })

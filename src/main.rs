@@ -619,6 +619,12 @@ fn run(cli: Cli) -> Result<()> {
             for (name, n) in &r.animations {
                 eprintln!("animation '{name}': {n} frames");
             }
+            if let Some(d) = r.shape_morph_joint_shift {
+                eprintln!(
+                    "note: shape morph targets move vertices only: one unit of a shape component moves a joint by up to {:.1} mm, which the skeleton does not follow (bake the shape with --betas instead)",
+                    d * 1e3
+                );
+            }
             if let Some(e) = r.fixed_skeleton_error {
                 eprintln!("note: --skeleton fixed: skinned vertices are up to {:.3} mm from the exact result", e * 1e3);
             }

@@ -447,3 +447,25 @@ fn bake_writes_a_vertex_animation_texture_with_its_sidecar() {
     assert!(!o.status.success());
     assert!(!out.exists());
 }
+
+#[test]
+fn shape_morph_export_reports_the_joint_shift_the_skeleton_cannot_follow() {
+    let fx = smpl_fixture();
+    let out = fx.dir.path().join("s.glb");
+    let o = run(&["export", s(&fx.model), "--shape-morphs", "2", "-o", s(&out)]);
+    assert!(o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    let mm: f64 = err
+        .split("moves a joint by up to ")
+        .nth(1)
+        .and_then(|r| r.split(" mm").next())
+        .and_then(|x| x.parse().ok())
+        .unwrap_or_else(|| panic!("joint shift reported: {err}"));
+    // The synthetic shape basis (±2 cm per vertex) moves the regressed joints.
+    assert!(mm > 0.1 && mm < 100.0, "{mm} mm");
+    let o = run(&["export", s(&fx.model), "-o", s(&out)]);
+    assert!(
+        !String::from_utf8_lossy(&o.stderr).contains("moves a joint"),
+        "no note without shape morphs"
+    );
+}
