@@ -592,6 +592,12 @@ pub fn export_with(model: &BodyModel, s: &ExportSettings) -> Result<ExportReport
     }
     let report = match model::extension(&s.output).as_str() {
         "usda" | "usdz" | "usdc" => {
+            if avatar.root_motion.is_some() {
+                warnings.push(
+                    "--root-motion applies to glTF; the USD skeleton keeps the model's joints"
+                        .into(),
+                );
+            }
             let r = crate::export::usd::write(&avatar, &s.output)?;
             crate::export::gltf::GltfReport {
                 bytes: r.bytes,
