@@ -16,8 +16,8 @@ use bodyport::rig::{AvatarOptions, Axes, CorrectiveSel, ShapeMorphs, SkeletonMod
 #[command(
     name = "bodyport",
     version,
-    about = "Convert SMPL-family body models (SMPL, SMPL-H, SMPL-X, MANO, DMPL) and motion clips",
-    after_help = "Examples:\n  bodyport info SMPL_NEUTRAL.pkl\n  bodyport pose -o body.obj                      (the bundled MakeHuman sample)\n  bodyport pose SMPLX_NEUTRAL.npz --betas 1,-0.5 --expression 0.8 -o face.obj\n  bodyport pose model.npz --dmpl dmpls.npz --motion clip.npz --fps 30 -o frames/"
+    about = "Convert SMPL-family body models (SMPL, SMPL-H, SMPL-X, MANO, DMPL) and motion clips to meshes, rigged glTF and USD avatars, and vertex caches",
+    after_help = "Examples:\n  bodyport info SMPL_NEUTRAL.pkl\n  bodyport pose -o body.obj                      (the bundled MakeHuman sample)\n  bodyport pose SMPLX_NEUTRAL.npz --betas 1,-0.5 --expression 0.8 -o face.obj\n  bodyport export -o avatar.glb\n  bodyport export model.npz --dmpl dmpls.npz --motion clip.npz --fps 30 -o clip.glb\n  bodyport export model.npz --motion clip.npz -o clip.usdz\n  bodyport bake --motion samples/makehuman_walk.npz -o walk.exr\n  bodyport convert SMPL_NEUTRAL.pkl -o smpl.npz"
 )]
 struct Cli {
     #[command(subcommand)]
