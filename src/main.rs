@@ -175,8 +175,9 @@ enum Command {
         /// centimetres. The skinned result is unchanged.
         #[arg(long, value_enum, default_value = "none")]
         root_motion: RootMotionArg,
-        /// Up axis of the clip's world, which decides what is horizontal
-        /// (AMASS clips are Z-up; MakeHuman and glTF-style data Y-up).
+        /// Up axis of the content: AMASS clips stand along +Z (`z`), models and
+        /// MakeHuman clips along +Y (`y`). The root node rotates it to --up, and
+        /// root motion splits horizontal from vertical along it.
         #[arg(long, value_enum, default_value = "y")]
         world_up: UpArg,
         /// File type of each output of a batch (--motion DIR).
@@ -572,6 +573,10 @@ fn run(cli: Cli) -> Result<()> {
                 },
                 axes: Axes {
                     up: match up {
+                        UpArg::Y => Up::Y,
+                        UpArg::Z => Up::Z,
+                    },
+                    world_up: match world_up {
                         UpArg::Y => Up::Y,
                         UpArg::Z => Up::Z,
                     },

@@ -714,3 +714,54 @@ fn root_motion_moves_the_ground_root_horizontally_and_keeps_the_skinning() {
         }
     }
 }
+
+#[test]
+fn z_up_content_is_rotated_to_the_files_up_axis_at_the_root() {
+    let dir = tempfile::tempdir().unwrap();
+    let parts = synth_parts(24, 60, 10, 16);
+    let model = dir.path().join("m.npz");
+    write_model(&parts, &model);
+    for (world, up, expect) in [
+        (
+            "z",
+            "y",
+            [[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]],
+        ),
+        (
+            "z",
+            "z",
+            [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]],
+        ),
+        (
+            "y",
+            "z",
+            [[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]],
+        ),
+    ] {
+        let glb = dir.path().join(format!("{world}{up}.glb"));
+        run(&[
+            "export",
+            model.to_str().unwrap(),
+            "--world-up",
+            world,
+            "--up",
+            up,
+            "-o",
+            glb.to_str().unwrap(),
+        ]);
+        let g = gltf::Gltf::from_slice(&std::fs::read(&glb).unwrap()).unwrap();
+        let root = g
+            .nodes()
+            .find(|n| n.name() == Some("bodyport_root"))
+            .unwrap();
+        let m = m4(root.transform().matrix());
+        for r in 0..3 {
+            for c in 0..3 {
+                assert!(
+                    (m[(r, c)] - expect[r][c]).abs() < 1e-6,
+                    "world {world} up {up}: {m}"
+                );
+            }
+        }
+    }
+}

@@ -45,21 +45,36 @@ pub enum Units {
 /// The axis and unit conversion applied once, at the root.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize)]
 pub struct Axes {
-    /// Up axis.
+    /// Up axis of the written file.
     pub up: Up,
+    /// Up axis of the content in model space: Y for the models themselves,
+    /// Z for clips recorded in a Z-up world (AMASS orients the body along +Z).
+    pub world_up: Up,
     /// Units.
     pub units: Units,
 }
 
 impl Axes {
-    /// Rotation from model space to file space.
+    /// Rotation from model space to file space: takes the content's up
+    /// axis to the file's.
     pub fn rotation(&self) -> UnitQuaternion<f64> {
-        match self.up {
-            Up::Y => UnitQuaternion::identity(),
-            // +90° about X takes +Y to +Z.
-            Up::Z => {
-                UnitQuaternion::from_axis_angle(&Vector3::x_axis(), std::f64::consts::FRAC_PI_2)
-            }
+        UnitQuaternion::from_axis_angle(&Vector3::x_axis(), self.rotation_x_degrees().to_radians())
+    }
+
+    /// The rotation as an angle about +X in degrees (+90 takes +Y to +Z).
+    pub fn rotation_x_degrees(&self) -> f64 {
+        match (self.world_up, self.up) {
+            (Up::Y, Up::Y) | (Up::Z, Up::Z) => 0.0,
+            (Up::Y, Up::Z) => 90.0,
+            (Up::Z, Up::Y) => -90.0,
+        }
+    }
+
+    /// The content's up direction in model space.
+    pub fn world_up_vector(&self) -> Vector3<f64> {
+        match self.world_up {
+            Up::Y => Vector3::y(),
+            Up::Z => Vector3::z(),
         }
     }
 
@@ -73,7 +88,7 @@ impl Axes {
 
     /// True when no conversion is needed.
     pub fn is_identity(&self) -> bool {
-        self.up == Up::Y && self.units == Units::Metres
+        self.rotation_x_degrees() == 0.0 && self.units == Units::Metres
     }
 }
 

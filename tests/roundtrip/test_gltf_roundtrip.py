@@ -56,6 +56,7 @@ class Case:
     suffix: str = ".glb"
     up: str = "y"
     units: str = "m"
+    world_up: str = "y"  # --world-up: the content's up axis, rotated to `up` at the root
     truncated: bool = False  # --max-influences 4 below the model's count: no pose reference
     keyframes: tuple = ()  # animated export: compare at these keys (Blender lerps quaternions between)
 
@@ -84,7 +85,7 @@ def _cases() -> list:
     )
     # engine presets: a ground-level root joint with the horizontal motion; the rest skeleton
     out.append(Case("smplh_dmpl-root-motion", "smplh_dmpl", [*anim, "--root-motion", "ground", "--world-up", "z"],
-                    ("motion", 0, 6), keyframes=(0, 2, 5)))  # fmt: skip
+                    ("motion", 0, 6), keyframes=(0, 2, 5), world_up="z"))  # fmt: skip
     out.append(Case("smplh_dmpl-skeleton-fixed-max4", "smplh_dmpl", [*anim, "--skeleton", "fixed", "--max-influences", "4"],
                     ("motion", 0, 6), keyframes=(0, 3, 5), truncated=True))  # fmt: skip
     # shape morphs at weight 0 next to the baked shape must not move anything
@@ -401,10 +402,15 @@ def test_root_node_carries_the_axis_and_unit_conversion(rt, case_id):
     root, mesh_node = doc.root_node(), doc.skinned_mesh_node()
     assert root in scene and mesh_node in scene, f"scene roots {scene}: root {root}, mesh node {mesh_node}"
     assert np.allclose(gltf_io.node_matrix(doc.json["nodes"][mesh_node]), np.eye(4)), "skinned mesh node must be identity"
-    # the spec: --up z maps model (x, y, z) to (x, -z, y); --units cm scales by 100
+    # the spec: the root rotates the content's up axis (--world-up) to the file's (--up):
+    # Y-up content to --up z maps (x, y, z) to (x, -z, y); Z-up content to --up y maps it
+    # to (x, z, -y); --units cm scales by 100
+    assert meta.get("worldUp", "y") == case.world_up
     expected = np.eye(4)
-    if case.up == "z":
+    if (case.world_up, case.up) == ("y", "z"):
         expected[:3, :3] = [[1, 0, 0], [0, 0, -1], [0, 1, 0]]
+    if (case.world_up, case.up) == ("z", "y"):
+        expected[:3, :3] = [[1, 0, 0], [0, 0, 1], [0, -1, 0]]
     if case.units == "cm":
         expected[:3, :3] *= 100.0
     got = gltf_io.node_matrix(doc.json["nodes"][root])

@@ -22,7 +22,7 @@ use gltf_json::{Index, Node, Root};
 use serde_json::json;
 
 use crate::error::{Error, Result};
-use crate::rig::{Avatar, FrameState, MorphKind, Units, Up};
+use crate::rig::{Avatar, FrameState, MorphKind, Units};
 use buffer::{accessor, bounds3, flat3, Bin, Elem};
 
 /// Container of the written file.
@@ -263,7 +263,7 @@ pub fn build(avatar: &Avatar) -> Result<(Root, Vec<u8>, GltfReport)> {
     }
     let conv = &mut root.nodes[root_index.value()];
     let q = avatar.axes.rotation();
-    if avatar.axes.up != Up::Y {
+    if avatar.axes.rotation_x_degrees() != 0.0 {
         conv.rotation = Some(GQuat([q.i as f32, q.j as f32, q.k as f32, q.w as f32]));
     }
     if avatar.axes.units != Units::Metres {
@@ -587,6 +587,7 @@ fn mesh_extras(
             "betas": avatar.betas,
             "expression": avatar.expression,
             "up": avatar.axes.up,
+            "worldUp": avatar.axes.world_up,
             "units": avatar.axes.units,
             "correctives": {
                 "feature": "R - I of the joint's local rotation, row-major",

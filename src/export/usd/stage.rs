@@ -69,11 +69,13 @@ pub fn usda(avatar: &Avatar) -> Result<(String, UsdReport)> {
     custom_data(&mut t, avatar);
     t.close(")");
     t.open("{");
-    let (has_rot, has_scale) = (avatar.axes.up != Up::Y, avatar.axes.units != Units::Metres);
+    let angle = avatar.axes.rotation_x_degrees();
+    let (has_rot, has_scale) = (angle != 0.0, avatar.axes.units != Units::Metres);
     let mut order = Vec::new();
     if has_rot {
-        // +90° about X takes the model's +Y to the file's +Z (Axes::rotation).
-        t.line("double xformOp:rotateX = 90");
+        // Takes the content's up axis to the file's (Axes::rotation): +90°
+        // maps the model's +Y to +Z, −90° a Z-up clip's +Z to +Y.
+        t.line(&format!("double xformOp:rotateX = {angle}"));
         order.push("\"xformOp:rotateX\"");
     }
     if has_scale {
