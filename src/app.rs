@@ -337,8 +337,8 @@ pub struct ExportSettings {
 /// What `bodyport export` did.
 #[derive(Debug, Clone)]
 pub struct ExportReport {
-    /// The glTF writer's report.
-    pub gltf: crate::export::gltf::GltfReport,
+    /// What the writer produced (the glTF report shape, also filled for USD).
+    pub file: crate::export::gltf::GltfReport,
     /// Largest weight fraction removed from one vertex by `--max-influences`.
     pub max_dropped_weight: f64,
     /// Influences the model has at most.
@@ -609,7 +609,7 @@ pub fn export_with(model: &BodyModel, s: &ExportSettings) -> Result<ExportReport
         _ => crate::export::gltf::write(&avatar, &s.output)?,
     };
     Ok(ExportReport {
-        gltf: report,
+        file: report,
         max_dropped_weight: avatar.skin.max_dropped_weight,
         model_max_influences: avatar.skin.model_max_influences,
         animations,

@@ -616,7 +616,7 @@ fn run(cli: Cli) -> Result<()> {
             if r.max_dropped_weight > 0.0 {
                 eprintln!(
                     "note: --max-influences {} of the model's {}: up to {:.4}% of a vertex's weight was dropped and the rest renormalised",
-                    r.gltf.influences,
+                    r.file.influences,
                     r.model_max_influences,
                     100.0 * r.max_dropped_weight
                 );
@@ -636,10 +636,10 @@ fn run(cli: Cli) -> Result<()> {
             eprintln!(
                 "wrote {} ({} bytes, {} morph targets of which {} sparse, {} influences) in {:.1} ms",
                 output.display(),
-                r.gltf.bytes,
-                r.gltf.morph_targets,
-                r.gltf.sparse_targets,
-                r.gltf.influences,
+                r.file.bytes,
+                r.file.morph_targets,
+                r.file.sparse_targets,
+                r.file.influences,
                 r.seconds * 1e3
             );
         }
