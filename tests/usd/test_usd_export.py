@@ -46,6 +46,8 @@ CASES = {
                                    pose=_pose(55, 0.25)),  # fmt: skip
     "smplx_clip_frame_zup": dict(model="smplx_npz_v10", motion="clip_smplx", fps=30, frame=7, up="z"),
     "mano_posed": dict(model="mano_pkl", betas=[1.0, 0.5], pose=_pose(16, 0.4), ext="usdz"),
+    # AMASS content stands along +Z: --world-up z rotates it upright into the Y-up stage
+    "smplh_walk_world_z": dict(model="amass_smplh_model", motion="clip_smplh", fps=30, frames="0:8", world_up="z"),
 }
 BLENDER_CASES = ["smpl_posed_zup_cm", "smplh_dmpl_walk_30fps", "smplx_expression_walk_30fps", "mano_posed"]
 
@@ -59,6 +61,7 @@ class Export:
     stdout: str
     up: str = "y"
     units: str = "m"
+    world_up: str = "y"
     cache: dict = field(default_factory=dict)
 
 
@@ -88,6 +91,8 @@ def export_args(fx, spec, out: Path, pose_file: Path | None):
         args += ["--up", spec["up"]]
     if "units" in spec:
         args += ["--units", spec["units"]]
+    if "world_up" in spec:
+        args += ["--world-up", spec["world_up"]]
     return args + ["-o", out]
 
 
@@ -131,7 +136,8 @@ def get_export(name, fx, work) -> Export:
             np.save(pose_file, spec["pose"])
         proc = run_ok(export_args(fx, spec, out, pose_file))
         ref = reference(fx, spec, work, name)
-        _EXPORTS[name] = Export(name, spec, out, ref, proc.stderr, spec.get("up", "y"), spec.get("units", "m"))
+        _EXPORTS[name] = Export(name, spec, out, ref, proc.stderr, spec.get("up", "y"), spec.get("units", "m"),
+                                spec.get("world_up", "y"))  # fmt: skip
     return _EXPORTS[name]
 
 
@@ -146,7 +152,7 @@ def usd_points(e: Export, key="skinned"):
             p = usd_eval.skinned_points(stage, times, blend_shapes=False)
         else:
             p = usd_eval.baked_points(stage, times)
-        e.cache[key] = (times, usd_eval.model_from_file(p, e.up, e.units))
+        e.cache[key] = (times, usd_eval.model_from_file(p, e.up, e.units, e.world_up))
     return e.cache[key]
 
 

@@ -162,10 +162,13 @@ def _transform(p, m: Gf.Matrix4d) -> np.ndarray:
     return p @ m[:3, :3] + m[3, :3]
 
 
-def model_from_file(p, up="y", units="m") -> np.ndarray:
+def model_from_file(p, up="y", units="m", world_up="y") -> np.ndarray:
     """Undo the file's axis/unit conversion (computed here, not read from the file)."""
     p = np.asarray(p, dtype=np.float64) / {"m": 1.0, "cm": 100.0}[units]
-    if up == "z":
-        # the file's Z-up (x, y, z) is the model's Y-up (x, z, -y)
+    if (world_up, up) == ("y", "z"):
+        # Y-up content in a Z-up file: the file's (x, y, z) is the model's (x, z, -y)
         p = np.stack([p[..., 0], p[..., 2], -p[..., 1]], -1)
+    if (world_up, up) == ("z", "y"):
+        # Z-up content (AMASS) in a Y-up file: the file's (x, y, z) is the model's (x, -z, y)
+        p = np.stack([p[..., 0], -p[..., 2], p[..., 1]], -1)
     return p
