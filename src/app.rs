@@ -535,7 +535,7 @@ pub fn export_with(model: &BodyModel, s: &ExportSettings) -> Result<ExportReport
     }
     opts.bind_coeffs = bind.clone();
     if let Some(obj) = &s.uv_obj {
-        opts.uvs = Some(crate::model::obj_uv::read_uvs(obj, model)?);
+        opts.uvs = Some(crate::model::obj::read_uvs(obj, model)?);
     }
 
     let posed = !animate

@@ -10,7 +10,7 @@ mod info;
 pub mod makehuman;
 pub mod names;
 pub mod npy;
-pub mod obj_uv;
+pub mod obj;
 pub mod pickle;
 pub mod pkl;
 

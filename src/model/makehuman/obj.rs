@@ -47,78 +47,29 @@ pub(crate) fn read_base_obj(path: &Path) -> Result<BaseMesh> {
         format: "OBJ",
         detail,
     };
-    // tobj re-indexes the vertices of each group from 0; to keep the
-    // full-mesh index that targets and rigs use, tag every vertex with its
-    // index through the vertex-colour slot ("v x y z index 0 0").
-    let mut tagged = String::with_capacity(text.len() + text.len() / 4);
-    let mut n_verts = 0usize;
-    for (lineno, line) in text.lines().enumerate() {
-        let trimmed = line.trim_start();
-        if let Some(rest) = trimmed.strip_prefix("v ") {
-            if rest.split_whitespace().count() != 3 {
-                return Err(Error::Unsupported {
-                    path: path.to_path_buf(),
-                    detail: format!(
-                        "line {}: vertex with other than 3 coordinates (colours or w)",
-                        lineno + 1
-                    ),
-                });
-            }
-            tagged.push_str(trimmed);
-            tagged.push_str(&format!(" {n_verts} 0 0\n"));
-            n_verts += 1;
-        } else {
-            tagged.push_str(line);
-            tagged.push('\n');
-        }
-    }
-    let opts = tobj::LoadOptions {
-        single_index: false,
-        triangulate: false,
-        ignore_points: true,
-        ignore_lines: true,
-    };
-    let (models, _) = tobj::load_obj_buf(&mut tagged.as_bytes(), &opts, |_| {
-        Err(tobj::LoadError::OpenFileFailed)
-    })
-    .map_err(|e| corrupt(format!("tobj: {e}")))?;
+    // Targets and rigs use the full-mesh (file) vertex index; quads are
+    // kept (triangulated below with their UV faces).
+    let (models, n_verts) = crate::model::obj::load_file_order(path, &text, false)?;
 
     let mut positions: Vec<Option<[f64; 3]>> = vec![None; n_verts];
     let mut groups: BTreeMap<String, Vec<usize>> = BTreeMap::new();
     let mut body: Option<BodyParts> = None;
-    for model in &models {
+    for tagged in &models {
+        let (model, global) = (&tagged.model, &tagged.file_index);
         let mesh = &model.mesh;
-        let nv = mesh.positions.len() / 3;
-        if mesh.vertex_color.len() != nv * 3 {
-            return Err(corrupt(format!(
-                "group '{}': vertex tags lost ({} colours for {nv} vertices)",
-                model.name,
-                mesh.vertex_color.len() / 3
-            )));
-        }
-        let mut global = Vec::with_capacity(nv);
-        for k in 0..nv {
-            let tag = mesh.vertex_color[3 * k];
-            if tag < 0.0 || tag.fract() != 0.0 || tag as usize >= n_verts {
-                return Err(corrupt(format!(
-                    "group '{}': bad vertex tag {tag}",
-                    model.name
-                )));
-            }
-            let g = tag as usize;
+        for (k, &g) in global.iter().enumerate() {
             let p = [
                 mesh.positions[3 * k] * METRES_PER_UNIT,
                 mesh.positions[3 * k + 1] * METRES_PER_UNIT,
                 mesh.positions[3 * k + 2] * METRES_PER_UNIT,
             ];
             positions[g] = Some(p);
-            global.push(g);
         }
         let entry = groups.entry(model.name.clone()).or_default();
         entry.extend(global.iter().copied());
         if model.name == BODY_GROUP {
             let parts = body.get_or_insert_with(BodyParts::default);
-            parts.add(model, &global).map_err(corrupt)?;
+            parts.add(model, global).map_err(corrupt)?;
         }
     }
     for v in groups.values_mut() {
