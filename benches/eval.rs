@@ -6,21 +6,15 @@
 //! (e.g. the fixture the Python reference benchmark evaluates too).
 //! Prints the median of several runs, per clip and per frame.
 
-use std::path::Path;
 use std::time::Instant;
 
 use bodyport::eval::{evaluate, rodrigues, Batch, Coeffs};
-use bodyport::model;
 
 mod common;
-use common::{smpl_sized, Rng};
+use common::{model_from_args, Rng};
 
 fn main() {
-    let arg = std::env::args().skip(1).find(|a| !a.starts_with('-'));
-    let model = match &arg {
-        Some(p) => model::load(Path::new(p)).expect("model"),
-        None => smpl_sized(),
-    };
+    let model = model_from_args();
     let (f, k, s) = (1000, model.n_joints(), model.n_shape_total());
     let mut rng = Rng(7);
     let rotations = (0..f * k)

@@ -8,15 +8,13 @@
 //! five runs each: wall time, and process CPU time (the honest figure on
 //! a shared machine). `-- MODEL.npz` uses a model file instead.
 
-use std::path::Path;
 use std::time::Instant;
 
 use bodyport::eval::{evaluate, rodrigues, Batch, Coeffs};
 use bodyport::export::vat::{write_vat, VatCompression, VatMode, VatOptions, VatPrecision};
-use bodyport::model;
 
 mod common;
-use common::{smpl_sized, Rng};
+use common::{model_from_args, Rng};
 
 /// Process CPU seconds (user + system) from /proc/self/stat, if readable:
 /// on a shared machine wall time also counts other people's work.
@@ -30,11 +28,7 @@ fn cpu_seconds() -> Option<f64> {
 }
 
 fn main() {
-    let arg = std::env::args().skip(1).find(|a| !a.starts_with('-'));
-    let model = match &arg {
-        Some(p) => model::load(Path::new(p)).expect("model"),
-        None => smpl_sized(),
-    };
+    let model = model_from_args();
     let (f, k, s) = (1000, model.n_joints(), model.n_shape_total());
     let mut rng = Rng(7);
     let batch = Batch {

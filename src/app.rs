@@ -78,6 +78,21 @@ pub struct PoseSettings {
     pub joints: Option<PathBuf>,
 }
 
+impl PoseSettings {
+    /// The shape, translation and hand inputs, without poses or clips.
+    pub fn base_input(&self) -> PoseInput {
+        PoseInput {
+            betas: self.betas.clone(),
+            expression: self.expression.clone(),
+            dmpl: self.dmpl_coeffs.clone(),
+            trans: self.trans,
+            hand_mean: self.hand_mean,
+            hand_pca: self.hand_pca.clone(),
+            ..Default::default()
+        }
+    }
+}
+
 /// What `bodyport pose` did.
 #[derive(Debug, Clone)]
 pub struct PoseReport {
@@ -138,26 +153,10 @@ pub struct Evaluated {
 /// [`pose_frames`] with the frame rate and coefficients kept.
 pub fn evaluate_input(s: &PoseSettings) -> Result<Evaluated> {
     let model = load_model(s.model.as_deref(), s.dmpl.as_deref())?;
-    let mut input = PoseInput {
-        betas: s.betas.clone(),
-        expression: s.expression.clone(),
-        dmpl: s.dmpl_coeffs.clone(),
-        trans: s.trans,
-        hand_mean: s.hand_mean,
-        hand_pca: s.hand_pca.clone(),
-        ..Default::default()
-    };
+    let mut input = s.base_input();
     let mut warnings = Vec::new();
     if let Some(p) = &s.pose {
-        let a = model::npy::read_npy(p)?;
-        let data = match a.data {
-            model::ArrayData::Float(v) => v,
-            model::ArrayData::Int(v) => v.into_iter().map(|x| x as f64).collect(),
-            model::ArrayData::Text(_) => {
-                return Err(Error::bad(p, "pose", "a float array", "a text array"))
-            }
-        };
-        let mut pa = PoseArray::from_array(p, &a.shape, data)?;
+        let mut pa = read_pose_file(p)?;
         if let Some(r) = s.frames {
             pa = select_pose_frames(pa, r)?;
         }
@@ -415,15 +414,7 @@ pub fn export(s: &ExportSettings) -> Result<ExportReport> {
 pub fn export_with(model: &BodyModel, s: &ExportSettings) -> Result<ExportReport> {
     let t0 = std::time::Instant::now();
     let i = &s.input;
-    let base = PoseInput {
-        betas: i.betas.clone(),
-        expression: i.expression.clone(),
-        dmpl: i.dmpl_coeffs.clone(),
-        trans: i.trans,
-        hand_mean: i.hand_mean,
-        hand_pca: i.hand_pca.clone(),
-        ..Default::default()
-    };
+    let base = i.base_input();
     let mut warnings = Vec::new();
     let sdim = model.n_shape_total();
     let k = model.n_joints();

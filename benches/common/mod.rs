@@ -89,3 +89,12 @@ pub fn smpl_sized() -> BodyModel {
     };
     BodyModel::new(parts, Path::new("synthetic SMPL-sized")).unwrap()
 }
+
+/// The model of a bench run: the file given as the first non-flag
+/// argument, else [`smpl_sized`].
+pub fn model_from_args() -> BodyModel {
+    match std::env::args().skip(1).find(|a| !a.starts_with('-')) {
+        Some(p) => bodyport::model::load(Path::new(&p)).expect("model"),
+        None => smpl_sized(),
+    }
+}
