@@ -10,7 +10,8 @@ mod common;
 use std::path::Path;
 use std::time::Instant;
 
-use bodyport::app::{export_with, ExportSettings, PoseSettings};
+use bodyport::app::{export_with, ExportSettings, Inputs};
+use bodyport::export::Output;
 use bodyport::model::npy::NpzWriter;
 use common::{smpl_sized, Rng};
 
@@ -35,14 +36,13 @@ fn main() {
     w.add_f64("mocap_framerate", &[], &[30.0]);
     w.write(&clip).expect("clip");
     let run = |motion: Option<&Path>, out: &str| {
-        let s = ExportSettings {
-            input: PoseSettings {
-                motion: motion.map(Path::to_path_buf),
+        let s = ExportSettings::new(
+            Inputs {
+                motion: motion.map(Path::to_path_buf).into_iter().collect(),
                 ..Default::default()
             },
-            output: dir.path().join(out),
-            ..Default::default()
-        };
+            Output::new(dir.path().join(out)).expect("output"),
+        );
         median(|| {
             let t = Instant::now();
             export_with(&model, &s).expect("export");

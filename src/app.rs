@@ -3,15 +3,20 @@
 
 use std::path::{Path, PathBuf};
 
-use crate::error::{Error, Result};
-use crate::eval::Coeffs;
-use crate::eval::{evaluate, Posed};
+use crate::error::{Error, Result, Setting};
+use crate::eval::{evaluate, Batch, Posed};
 use crate::export::mesh::{write_obj, write_ply, MeshFrame};
+use crate::export::{Format, Output};
 use crate::model::ShapeKind;
 use crate::model::{self, BodyModel, ModelInfo};
-use crate::motion::{self, FrameRange};
-use crate::pose::{prepare, HandMean, PoseArray, PoseInput};
-use crate::rig::{build_avatar, AnimClip, AvatarOptions, FrameInput, RigFrames, SkeletonMode};
+use crate::motion::{self, FrameRange, Sampled};
+use crate::pose::{prepare, PoseArray, Source};
+use crate::rig::{
+    assemble, AvatarOptions, Axes, CorrectiveSel, Influences, RootMotion, ShapeMorphs,
+    SkeletonMode, Take, Units, Up,
+};
+
+pub use crate::pose::Inputs;
 
 /// The bundled free model (MakeHuman, CC0), used when no model is given.
 pub fn default_model_path() -> PathBuf {
@@ -45,52 +50,135 @@ pub fn info(path: Option<&Path>, dmpl: Option<&Path>) -> Result<ModelInfo> {
     Ok(ModelInfo::of(&load_model(path, dmpl)?))
 }
 
-/// Settings of `bodyport pose`.
-#[derive(Debug, Clone, Default)]
-pub struct PoseSettings {
-    /// Model file; `None` uses the bundled sample.
-    pub model: Option<PathBuf>,
-    /// DMPL file to append.
-    pub dmpl: Option<PathBuf>,
-    /// β.
-    pub betas: Option<Vec<f64>>,
-    /// ψ.
-    pub expression: Option<Vec<f64>>,
-    /// DMPL coefficients.
-    pub dmpl_coeffs: Option<Vec<f64>>,
-    /// Translation.
-    pub trans: Option<[f64; 3]>,
-    /// Pose `.npy`.
-    pub pose: Option<PathBuf>,
-    /// Motion clip.
-    pub motion: Option<PathBuf>,
-    /// Output frame selection.
-    pub frames: Option<FrameRange>,
-    /// Output frame rate.
-    pub fps: Option<f64>,
-    /// Hand mean convention.
-    pub hand_mean: HandMean,
-    /// Hand PCA coefficients per side.
-    pub hand_pca: Vec<(model::HandSide, Vec<f64>)>,
-    /// Output: `.npy`, `.obj`, `.ply` or a folder.
-    pub output: PathBuf,
-    /// Optional joints `.npy`.
-    pub joints: Option<PathBuf>,
+/// The rotations an input asks for, read from their file.
+#[derive(Debug, Clone)]
+pub enum Frames {
+    /// The rest pose (one frame).
+    Rest,
+    /// A pose file, frames selected.
+    Pose(PoseArray),
+    /// A clip, resampled and frames selected.
+    Clip(Sampled),
 }
 
-impl PoseSettings {
-    /// The shape, translation and hand inputs, without poses or clips.
-    pub fn base_input(&self) -> PoseInput {
-        PoseInput {
-            betas: self.betas.clone(),
-            expression: self.expression.clone(),
-            dmpl: self.dmpl_coeffs.clone(),
-            trans: self.trans,
-            hand_mean: self.hand_mean,
-            hand_pca: self.hand_pca.clone(),
-            ..Default::default()
+impl Frames {
+    /// As a [`Source`] for [`prepare`].
+    pub fn source(&self) -> Source<'_> {
+        match self {
+            Frames::Rest => Source::Rest,
+            Frames::Pose(p) => Source::Pose(p),
+            Frames::Clip(c) => Source::Clip(c),
         }
     }
+
+    /// Output frame rate, when the frames come from a clip.
+    pub fn fps(&self) -> Option<f64> {
+        match self {
+            Frames::Clip(c) => Some(c.fps),
+            _ => None,
+        }
+    }
+}
+
+/// Read what `input` poses with: the pose file, or `clip` (one of
+/// `input.motion`) resampled to `--fps`, keeping the frames `range` selects.
+/// The one place the `--fps` and `--frames` rules are applied.
+pub fn read_frames(input: &Inputs, clip: Option<&Path>, range: FrameRange) -> Result<Frames> {
+    if let Some(p) = &input.pose {
+        if input.fps.is_some() {
+            return Err(Error::setting(
+                Setting::Fps,
+                "applies to --motion clips (a pose file has no frame rate)",
+            ));
+        }
+        return Ok(Frames::Pose(select_pose_frames(read_pose_file(p)?, range)?));
+    }
+    match clip {
+        Some(c) => {
+            let clip = motion::read_clip(c)?;
+            Ok(Frames::Clip(motion::sample(&clip, range, input.fps)?))
+        }
+        None if input.fps.is_some() => Err(Error::setting(
+            Setting::Fps,
+            "needs --motion CLIP (it resamples a clip)",
+        )),
+        None if range != FrameRange::default() => Err(Error::setting(
+            Setting::Frames,
+            "needs --motion or --pose (it selects their frames)",
+        )),
+        None => Ok(Frames::Rest),
+    }
+}
+
+/// The one clip of a command that takes one.
+fn one_clip<'a>(input: &'a Inputs, command: &str) -> Result<Option<&'a Path>> {
+    match &input.motion[..] {
+        [] => Ok(None),
+        [c] if c.is_dir() => Err(Error::setting(
+            Setting::Motion,
+            format!(
+                "{}: {command} takes one clip file; a folder of clips is for `export`",
+                c.display()
+            ),
+        )),
+        [c] => Ok(Some(c)),
+        more => Err(Error::setting(
+            Setting::Motion,
+            format!("{command} takes one clip, got {}", more.len()),
+        )),
+    }
+}
+
+/// The model, the checked batch and what to tell the user, for `pose`/`bake`.
+pub struct Prepared {
+    /// The model.
+    pub model: BodyModel,
+    /// The frames to evaluate.
+    pub batch: Batch,
+    /// Output frame rate, when the frames come from a clip.
+    pub fps: Option<f64>,
+    /// Warnings for the user.
+    pub warnings: Vec<String>,
+}
+
+/// Load the model and prepare the frames of `input` (one clip at most).
+pub fn prepare_input(input: &Inputs, command: &str) -> Result<Prepared> {
+    let clip = one_clip(input, command)?;
+    let model = load_model(input.model.as_deref(), input.dmpl.as_deref())?;
+    let frames = read_frames(input, clip, input.frames.unwrap_or_default())?;
+    let mut warnings = match &frames {
+        Frames::Clip(c) => c.warnings.clone(),
+        _ => Vec::new(),
+    };
+    let p = prepare(&model, input, frames.source())?;
+    warnings.extend(p.warnings);
+    Ok(Prepared {
+        model,
+        batch: p.batch,
+        fps: frames.fps(),
+        warnings,
+    })
+}
+
+/// Read the inputs, evaluate and return the model and frames (no output).
+pub fn pose_frames(input: &Inputs) -> Result<(BodyModel, Posed, Vec<String>)> {
+    let p = prepare_input(input, "pose")?;
+    let posed = evaluate(&p.model, &p.batch);
+    Ok((p.model, posed, p.warnings))
+}
+
+/// Settings of `bodyport pose`.
+#[derive(Debug, Clone, clap::Args)]
+pub struct PoseSettings {
+    #[command(flatten)]
+    #[allow(missing_docs)]
+    pub input: Inputs,
+    /// Output: .npy, .obj, .ply or a folder.
+    #[arg(short, long)]
+    pub output: Output,
+    /// Also write posed joints (F, K, 3) to this .npy.
+    #[arg(long)]
+    pub joints: Option<PathBuf>,
 }
 
 /// What `bodyport pose` did.
@@ -106,98 +194,85 @@ pub struct PoseReport {
     pub warnings: Vec<String>,
 }
 
-enum OutKind {
-    Npy,
-    Obj,
-    Ply,
-    Folder,
-}
-
-fn out_kind(path: &Path) -> Result<OutKind> {
-    let s = path.to_string_lossy();
-    if s.ends_with('/') || path.is_dir() {
-        return Ok(OutKind::Folder);
-    }
-    match model::extension(path).as_str() {
-        "npy" => Ok(OutKind::Npy),
-        "obj" => Ok(OutKind::Obj),
-        "ply" => Ok(OutKind::Ply),
-        "" => Ok(OutKind::Folder),
-        e => Err(Error::Usage(format!(
-            "{}: output must be .npy, .obj, .ply or a folder, not '.{e}'",
-            path.display()
-        ))),
-    }
-}
-
-/// Read the inputs, evaluate and return the model and frames (no output).
-pub fn pose_frames(s: &PoseSettings) -> Result<(BodyModel, Posed, Vec<String>)> {
-    let f = evaluate_input(s)?;
-    Ok((f.model, f.posed, f.warnings))
-}
-
-/// Evaluated frames with what produced them.
-pub struct Evaluated {
-    /// The model.
-    pub model: BodyModel,
-    /// The frames.
-    pub posed: Posed,
-    /// Warnings for the user.
-    pub warnings: Vec<String>,
-    /// Output frame rate, when the frames come from a clip.
-    pub fps: Option<f64>,
-    /// Shape-basis coefficients of the first frame.
-    pub first_coeffs: Vec<f64>,
-}
-
-/// [`pose_frames`] with the frame rate and coefficients kept.
-pub fn evaluate_input(s: &PoseSettings) -> Result<Evaluated> {
-    let model = load_model(s.model.as_deref(), s.dmpl.as_deref())?;
-    let mut input = s.base_input();
-    let mut warnings = Vec::new();
-    if let Some(p) = &s.pose {
-        let mut pa = read_pose_file(p)?;
-        if let Some(r) = s.frames {
-            pa = select_pose_frames(pa, r)?;
-        }
-        if s.fps.is_some() {
-            return Err(Error::Usage(
-                "--fps applies to --motion clips (a pose file has no frame rate)".into(),
+/// `bodyport pose`.
+pub fn pose(s: &PoseSettings) -> Result<PoseReport> {
+    s.output.expect(
+        "pose",
+        &[Format::Npy, Format::Obj, Format::Ply, Format::Folder],
+    )?;
+    if let Some(j) = &s.joints {
+        if model::extension(j) != "npy" {
+            return Err(Error::setting(
+                Setting::Joints,
+                format!("{}: must be a .npy file", j.display()),
             ));
         }
-        input.pose = Some(pa);
-    } else if let Some(m) = &s.motion {
-        let clip = motion::read_clip(m)?;
-        let sampled = motion::sample(&clip, s.frames.unwrap_or_default(), s.fps)?;
-        warnings.extend(sampled.warnings.iter().cloned());
-        input.motion = Some(sampled);
-    } else if s.frames.is_some() || s.fps.is_some() {
-        return Err(Error::Usage(
-            "--frames and --fps need --motion or --pose".into(),
+    }
+    let p = prepare_input(&s.input, "pose")?;
+    write_frames(&p, &s.output, s.joints.as_deref())
+}
+
+/// Write the frames of `p` to a `.npy`, a mesh file or a folder of OBJs.
+fn write_frames(p: &Prepared, out: &Output, joints: Option<&Path>) -> Result<PoseReport> {
+    let model = &p.model;
+    let v = model.n_verts();
+    let k = model.n_joints();
+    let f = p.batch.n_frames;
+    if out.format.single_frame() && f != 1 {
+        return Err(Error::output(
+            &out.path,
+            format!(
+                "{f} frames do not fit one mesh file; write .npy or a folder, or pick one with --frames N"
+            ),
         ));
     }
-    let fps = input.motion.as_ref().map(|m| m.fps);
-    let prepared = prepare(&model, &input)?;
-    warnings.extend(prepared.warnings);
-    let posed = evaluate(&model, &prepared.batch);
-    let first_coeffs = frame_coeffs(&prepared.batch, 0, model.n_shape_total());
-    Ok(Evaluated {
-        model,
-        posed,
-        warnings,
-        fps,
-        first_coeffs,
+    let posed = evaluate(model, &p.batch);
+    let frame = |i: usize| MeshFrame {
+        vertices: &posed.vertices[i * 3 * v..(i + 1) * 3 * v],
+        faces: &model.faces,
+        uvs: model.uvs.as_ref(),
+    };
+    let mut written = Vec::new();
+    match out.format {
+        Format::Npy => {
+            let data: Vec<f32> = posed.vertices.iter().map(|&x| x as f32).collect();
+            model::npy::write_npy_f32(&out.path, &[f, v, 3], &data)?;
+            written.push(out.path.clone());
+        }
+        Format::Obj => {
+            write_obj(&out.path, &frame(0))?;
+            written.push(out.path.clone());
+        }
+        Format::Ply => {
+            write_ply(&out.path, &frame(0))?;
+            written.push(out.path.clone());
+        }
+        _ => written.extend(write_folder(&out.path, f, frame)?),
+    }
+    if let Some(j) = joints {
+        let data: Vec<f32> = posed.joints.iter().map(|&x| x as f32).collect();
+        model::npy::write_npy_f32(j, &[f, k, 3], &data)?;
+        written.push(j.to_path_buf());
+    }
+    Ok(PoseReport {
+        frames: f,
+        vertices: v,
+        written,
+        warnings: p.warnings.clone(),
     })
 }
 
 fn select_pose_frames(p: PoseArray, r: FrameRange) -> Result<PoseArray> {
     let idx = r.indices(p.n_frames);
     if idx.is_empty() {
-        return Err(Error::Usage(format!(
-            "{}: --frames selects no frame of the {} in the pose file",
-            p.source.display(),
-            p.n_frames
-        )));
+        return Err(Error::setting(
+            Setting::Frames,
+            format!(
+                "{r} selects no frame of the {} in {}",
+                p.n_frames,
+                p.source.display()
+            ),
+        ));
     }
     let w = p.n_joints * 3;
     let axis_angle = idx
@@ -208,64 +283,6 @@ fn select_pose_frames(p: PoseArray, r: FrameRange) -> Result<PoseArray> {
         n_frames: idx.len(),
         axis_angle,
         ..p
-    })
-}
-
-/// `bodyport pose`.
-pub fn pose(s: &PoseSettings) -> Result<PoseReport> {
-    let kind = out_kind(&s.output)?;
-    if let Some(j) = &s.joints {
-        if model::extension(j) != "npy" {
-            return Err(Error::Usage(format!(
-                "{}: --joints must be a .npy file",
-                j.display()
-            )));
-        }
-    }
-    let (model, posed, warnings) = pose_frames(s)?;
-    let v = model.n_verts();
-    let k = model.n_joints();
-    let f = posed.n_frames;
-    let frame = |i: usize| MeshFrame {
-        vertices: &posed.vertices[i * 3 * v..(i + 1) * 3 * v],
-        faces: &model.faces,
-        uvs: model.uvs.as_ref(),
-    };
-    let mut written = Vec::new();
-    match kind {
-        OutKind::Npy => {
-            let data: Vec<f32> = posed.vertices.iter().map(|&x| x as f32).collect();
-            model::npy::write_npy_f32(&s.output, &[f, v, 3], &data)?;
-            written.push(s.output.clone());
-        }
-        OutKind::Obj | OutKind::Ply => {
-            if f != 1 {
-                return Err(Error::Usage(format!(
-                    "{}: {f} frames do not fit one mesh file; write .npy or a folder, or pick one with --frames N:N+1",
-                    s.output.display()
-                )));
-            }
-            if matches!(kind, OutKind::Obj) {
-                write_obj(&s.output, &frame(0))?;
-            } else {
-                write_ply(&s.output, &frame(0))?;
-            }
-            written.push(s.output.clone());
-        }
-        OutKind::Folder => {
-            written.extend(write_folder(&s.output, f, frame)?);
-        }
-    }
-    if let Some(j) = &s.joints {
-        let data: Vec<f32> = posed.joints.iter().map(|&x| x as f32).collect();
-        model::npy::write_npy_f32(j, &[f, k, 3], &data)?;
-        written.push(j.clone());
-    }
-    Ok(PoseReport {
-        frames: f,
-        vertices: v,
-        written,
-        warnings,
     })
 }
 
@@ -282,10 +299,7 @@ fn write_folder<'a>(
             .next()
             .is_some();
         if non_empty {
-            return Err(Error::Usage(format!(
-                "{}: output folder exists and is not empty",
-                dir.display()
-            )));
+            return Err(Error::output(dir, "output folder exists and is not empty"));
         }
     }
     let name = dir
@@ -312,25 +326,127 @@ fn write_folder<'a>(
         .collect())
 }
 
+/// File type of each output of a batch export.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum)]
+pub enum BatchFormat {
+    /// Binary glTF.
+    #[default]
+    Glb,
+    /// glTF JSON with an embedded buffer.
+    Gltf,
+    /// UsdSkel text.
+    Usda,
+    /// UsdSkel package.
+    Usdz,
+}
+
+impl BatchFormat {
+    /// The output kind.
+    pub fn format(self) -> Format {
+        match self {
+            BatchFormat::Glb => Format::Glb,
+            BatchFormat::Gltf => Format::Gltf,
+            BatchFormat::Usda => Format::Usda,
+            BatchFormat::Usdz => Format::Usdz,
+        }
+    }
+}
+
 /// Settings of `bodyport export`.
-#[derive(Debug, Clone, Default)]
+#[derive(Debug, Clone, clap::Args)]
 pub struct ExportSettings {
-    /// Model, DMPL, shape, pose and clip inputs, as for `pose` (`frames`
-    /// and `fps` apply to clips; `output` and `joints` are unused).
-    pub input: PoseSettings,
-    /// Further clips, one animation each, after `input.motion`.
-    pub more_motions: Vec<PathBuf>,
-    /// Pose the avatar in this frame of the pose file or clip instead of
-    /// animating it.
+    #[command(flatten)]
+    #[allow(missing_docs)]
+    pub input: Inputs,
+    /// Pose the avatar in this frame of --pose or --motion (after --fps
+    /// resampling) instead of animating it.
+    #[arg(long)]
     pub frame: Option<usize>,
-    /// Joint translation tracks of animations.
+    /// Joint translation tracks: exact (joints follow DMPL/expression, skinning is
+    /// the forward pass) or fixed (rest skeleton; the error is reported).
+    #[arg(long, value_enum, default_value = "exact")]
     pub skeleton: SkeletonMode,
-    /// Avatar options (bind coefficients are filled in from the input).
-    pub avatar: AvatarOptions,
-    /// UVs from an OBJ with the model's vertex order.
-    pub uv_obj: Option<PathBuf>,
-    /// Output `.glb` or `.gltf`.
-    pub output: PathBuf,
+    /// Shape components as morph targets: N, all or none.
+    #[arg(long, default_value = "none")]
+    pub shape_morphs: ShapeMorphs,
+    /// Pose-corrective morph targets: all, none or JOINT,JOINT,...
+    #[arg(long, default_value = "all")]
+    pub correctives: CorrectiveSel,
+    /// Influences per vertex: N or all (more than 4 add JOINTS_1/WEIGHTS_1).
+    #[arg(long, default_value = "all")]
+    pub max_influences: Influences,
+    /// Up axis of the file.
+    #[arg(long, value_enum, default_value = "y")]
+    pub up: Up,
+    /// Length unit of the file.
+    #[arg(long, value_enum, default_value = "m")]
+    pub units: Units,
+    /// Output .glb, .gltf, .usda or .usdz (UsdSkel; the binary .usdc is not
+    /// written: convert with `usdcat body.usda -o body.usdc`); with
+    /// --motion DIR, a folder.
+    #[arg(short, long)]
+    pub output: Output,
+    /// Texture coordinates from an OBJ with the model's vertex order.
+    #[arg(long)]
+    pub uv: Option<PathBuf>,
+    /// Root motion for engines: `ground` adds a ground-level `root` joint carrying the
+    /// horizontal motion (the pelvis keeps the vertical); `unreal` is `ground` in
+    /// centimetres. The skinned result is unchanged.
+    #[arg(long, value_enum, default_value = "none")]
+    pub root_motion: RootMotion,
+    /// Up axis of the content: AMASS clips stand along +Z (`z`), models and
+    /// MakeHuman clips along +Y (`y`). The root node rotates it to --up, and
+    /// root motion splits horizontal from vertical along it.
+    #[arg(long, value_enum, default_value = "y")]
+    pub world_up: Up,
+    /// File type of each output of a batch (--motion DIR).
+    #[arg(long, value_enum, default_value = "glb")]
+    pub format: BatchFormat,
+}
+
+impl ExportSettings {
+    /// Export settings with every option at its default.
+    pub fn new(input: Inputs, output: Output) -> ExportSettings {
+        ExportSettings {
+            input,
+            frame: None,
+            skeleton: SkeletonMode::default(),
+            shape_morphs: ShapeMorphs::default(),
+            correctives: CorrectiveSel::default(),
+            max_influences: Influences::default(),
+            up: Up::Y,
+            units: Units::Metres,
+            output,
+            uv: None,
+            root_motion: RootMotion::None,
+            world_up: Up::Y,
+            format: BatchFormat::Glb,
+        }
+    }
+
+    /// The batch folder, when `--motion` names one.
+    pub fn batch_dir(&self) -> Option<&Path> {
+        match &self.input.motion[..] {
+            [d] if d.is_dir() => Some(d),
+            _ => None,
+        }
+    }
+
+    fn avatar_options(&self, model: &BodyModel) -> Result<AvatarOptions> {
+        let axes = Axes::new(self.up, self.world_up, self.units, self.root_motion);
+        Ok(AvatarOptions {
+            shape_morphs: self.shape_morphs.clone(),
+            correctives: self.correctives.clone(),
+            max_influences: self.max_influences.0,
+            axes,
+            root_motion: axes.root_motion(self.root_motion),
+            uvs: match &self.uv {
+                Some(obj) => Some(crate::model::obj::read_uvs(obj, model)?),
+                None => None,
+            },
+            ..Default::default()
+        })
+    }
 }
 
 /// What `bodyport export` did.
@@ -376,14 +492,6 @@ fn shape_morph_joint_shift(model: &BodyModel, avatar: &crate::rig::Avatar) -> Op
         .reduce(f64::max)
 }
 
-fn single(f: usize) -> FrameRange {
-    FrameRange {
-        start: Some(f),
-        end: Some(f + 1),
-        step: None,
-    }
-}
-
 fn read_pose_file(p: &Path) -> Result<PoseArray> {
     let a = model::npy::read_npy(p)?;
     let data = match a.data {
@@ -396,14 +504,6 @@ fn read_pose_file(p: &Path) -> Result<PoseArray> {
     PoseArray::from_array(p, &a.shape, data)
 }
 
-/// Coefficients of frame `f` of a prepared batch.
-fn frame_coeffs(b: &crate::eval::Batch, f: usize, s: usize) -> Vec<f64> {
-    match &b.coeffs {
-        Coeffs::Constant(c) => c.clone(),
-        Coeffs::PerFrame(c) => c[f * s..(f + 1) * s].to_vec(),
-    }
-}
-
 /// `bodyport export`.
 pub fn export(s: &ExportSettings) -> Result<ExportReport> {
     let model = load_model(s.input.model.as_deref(), s.input.dmpl.as_deref())?;
@@ -414,182 +514,108 @@ pub fn export(s: &ExportSettings) -> Result<ExportReport> {
 pub fn export_with(model: &BodyModel, s: &ExportSettings) -> Result<ExportReport> {
     let t0 = std::time::Instant::now();
     let i = &s.input;
-    let base = i.base_input();
-    let mut warnings = Vec::new();
-    let sdim = model.n_shape_total();
-    let k = model.n_joints();
-    let mut opts = s.avatar.clone();
-
-    let clips: Vec<&PathBuf> = i.motion.iter().chain(&s.more_motions).collect();
+    s.output.expect(
+        "export",
+        &[Format::Glb, Format::Gltf, Format::Usda, Format::Usdz],
+    )?;
+    let clips = &i.motion;
     let animate = s.frame.is_none() && !clips.is_empty();
     if s.frame.is_some() && clips.len() > 1 {
-        return Err(Error::Usage(
-            "--frame poses the avatar in one clip; give one --motion".into(),
+        return Err(Error::setting(
+            Setting::Frame,
+            "poses the avatar in one clip; give one --motion",
         ));
+    }
+    if s.frame.is_some() && i.pose.is_none() && clips.is_empty() {
+        return Err(Error::setting(Setting::Frame, "needs --pose or --motion"));
     }
     if !animate && i.frames.is_some() {
-        return Err(Error::Usage(
-            "--frames selects animation frames: use --frame N to pose in one".into(),
+        return Err(Error::setting(
+            Setting::Frames,
+            "selects animation frames: use --frame N to pose in one",
         ));
     }
-
-    // The prepared batches: one frame for a posed avatar, whole clips for animations.
-    let mut batches = Vec::new();
-    if let Some(p) = &i.pose {
-        let pa = read_pose_file(p)?;
-        let f = s.frame.unwrap_or(0);
-        if f >= pa.n_frames {
-            return Err(Error::Usage(format!(
-                "--frame {f}: {} has {} frame(s)",
-                p.display(),
-                pa.n_frames
-            )));
-        }
-        let input = PoseInput {
-            pose: Some(select_pose_frames(pa, single(f))?),
-            ..base.clone()
-        };
-        batches.push(("pose".to_string(), 0.0, Vec::new(), prepare(model, &input)?));
-    } else if !clips.is_empty() {
-        let range = if animate {
-            i.frames.unwrap_or_default()
-        } else {
-            single(s.frame.unwrap_or(0))
-        };
-        for c in &clips {
-            let clip = motion::read_clip(c)?;
-            let sampled = motion::sample(&clip, range, i.fps)?;
-            warnings.extend(sampled.warnings.iter().cloned());
-            let name = c
-                .file_stem()
-                .map_or("clip".into(), |n| n.to_string_lossy().into_owned());
-            // Animations start at t = 0 whatever frames were selected.
-            let t_first = sampled.times.first().copied().unwrap_or(0.0);
-            let (fps, times) = (
-                sampled.fps,
-                sampled.times.iter().map(|t| t - t_first).collect(),
-            );
-            let input = PoseInput {
-                motion: Some(sampled),
-                ..base.clone()
-            };
-            batches.push((name, fps, times, prepare(model, &input)?));
-        }
-    } else if s.frame.is_some() {
-        return Err(Error::Usage("--frame needs --pose or --motion".into()));
-    } else {
-        batches.push(("rest".to_string(), 0.0, Vec::new(), prepare(model, &base)?));
-    }
-    for b in &mut batches {
-        warnings.append(&mut b.3.warnings);
-    }
-
-    // Bind coefficients: the first frame's shape and expression; DMPL, and
-    // expression that an animation varies, become morph weights instead.
-    let first = &batches[0].3.batch;
-    let mut bind = frame_coeffs(first, 0, sdim);
-    if let Some(r) = model.range(ShapeKind::Dmpl) {
-        bind[r.start..r.start + r.len]
-            .iter_mut()
-            .for_each(|x| *x = 0.0);
-    }
-    let varies = |kind: ShapeKind| {
-        model.range(kind).is_some_and(|r| {
-            batches.iter().any(|(_, _, _, p)| {
-                (0..p.batch.n_frames).any(|f| {
-                    let c = frame_coeffs(&p.batch, f, sdim);
-                    c[r.start..r.start + r.len] != bind[r.start..r.start + r.len]
-                })
-            })
-        })
+    let range = match s.frame {
+        Some(f) => FrameRange {
+            start: Some(f),
+            end: Some(f + 1),
+            step: None,
+        },
+        None => i.frames.unwrap_or_default(),
     };
-    if varies(ShapeKind::Expression) {
-        let r = model
-            .range(ShapeKind::Expression)
-            .expect("checked by varies");
-        bind[r.start..r.start + r.len]
-            .iter_mut()
-            .for_each(|x| *x = 0.0);
-        opts.expression_morphs = true;
-    }
-    if let Some(r) = model.range(ShapeKind::Shape) {
-        let differs = batches.iter().skip(1).any(|(_, _, _, p)| {
-            frame_coeffs(&p.batch, 0, sdim)[r.start..r.start + r.len]
-                != bind[r.start..r.start + r.len]
-        });
-        if differs {
-            warnings.push(
-                "the clips have different betas: the first clip's shape is baked into the avatar"
-                    .into(),
-            );
-        }
-    }
-    opts.bind_coeffs = bind.clone();
-    if let Some(obj) = &s.uv_obj {
-        opts.uvs = Some(crate::model::obj::read_uvs(obj, model)?);
-    }
 
+    // The prepared frames: one for a posed avatar, whole clips for animations.
+    let mut warnings = Vec::new();
+    let mut prepared = Vec::new();
+    let sources: Vec<Option<&PathBuf>> = if clips.is_empty() {
+        vec![None]
+    } else {
+        clips.iter().map(Some).collect()
+    };
+    for c in sources {
+        let frames =
+            read_frames(i, c.map(PathBuf::as_path), range).map_err(|e| match (&e, s.frame) {
+                (
+                    Error::Setting {
+                        setting: Setting::Frames,
+                        ..
+                    },
+                    Some(f),
+                ) => Error::setting(
+                    Setting::Frame,
+                    format!("{f} is not a frame of the input ({e})"),
+                ),
+                _ => e,
+            })?;
+        let (name, fps, times) = match &frames {
+            Frames::Clip(sampled) => {
+                warnings.extend(sampled.warnings.iter().cloned());
+                // Animations start at t = 0 whatever frames were selected.
+                let t_first = sampled.times.first().copied().unwrap_or(0.0);
+                (
+                    c.and_then(|c| c.file_stem())
+                        .map_or("clip".into(), |n| n.to_string_lossy().into_owned()),
+                    sampled.fps,
+                    sampled.times.iter().map(|t| t - t_first).collect(),
+                )
+            }
+            Frames::Pose(_) => ("pose".to_string(), 0.0, Vec::new()),
+            Frames::Rest => ("rest".to_string(), 0.0, Vec::new()),
+        };
+        let mut p = prepare(model, i, frames.source())?;
+        warnings.append(&mut p.warnings);
+        prepared.push((name, fps, times, p.batch));
+    }
+    let takes: Vec<Take> = prepared
+        .iter()
+        .map(|(name, fps, times, batch)| Take {
+            name: name.clone(),
+            fps: *fps,
+            times: times.clone(),
+            batch,
+        })
+        .collect();
     let posed = !animate
         && (i.pose.is_some() || !clips.is_empty() || i.trans.is_some() || i.dmpl_coeffs.is_some());
-    let b0 = &batches[0].3.batch;
-    let c0 = frame_coeffs(b0, 0, sdim);
-    let pose = posed.then(|| FrameInput {
-        rotations: &b0.rotations[..k],
-        trans: b0.trans[0],
-        coeffs: &c0,
-    });
-    let mut avatar = build_avatar(model, &opts, pose)?;
-
-    let mut fixed_err: Option<f64> = None;
-    let mut animations = Vec::new();
-    if animate {
-        let rig = RigFrames::new(model, &avatar, &bind);
-        let mut clips_out = Vec::new();
-        for (name, fps, times, p) in &batches {
-            let b = &p.batch;
-            // Shape differences between clips are baked away: use the bind shape.
-            let frames = (0..b.n_frames)
-                .map(|f| {
-                    let mut c = frame_coeffs(b, f, sdim);
-                    if let Some(r) = model.range(ShapeKind::Shape) {
-                        c[r.start..r.start + r.len]
-                            .copy_from_slice(&bind[r.start..r.start + r.len]);
-                    }
-                    rig.state_with(&b.rotations[f * k..(f + 1) * k], b.trans[f], &c, s.skeleton)
-                })
-                .collect::<Result<Vec<_>>>()?;
-            if s.skeleton == SkeletonMode::Fixed {
-                let exact = evaluate(model, b);
-                let fixed =
-                    crate::eval::evaluate_with_joints(model, b, Some(&avatar.skeleton.bind_joints));
-                let e = exact
-                    .vertices
-                    .iter()
-                    .zip(&fixed.vertices)
-                    .map(|(a, b)| (a - b).abs())
-                    .fold(0.0, f64::max);
-                fixed_err = Some(fixed_err.unwrap_or(0.0).max(e));
-            }
-            animations.push((name.clone(), frames.len()));
-            clips_out.push(AnimClip {
-                name: name.clone(),
-                fps: *fps,
-                times: times.clone(),
-                frames,
-                skeleton: s.skeleton,
-            });
-        }
-        avatar.clips = clips_out;
-    }
-    let report = match model::extension(&s.output).as_str() {
-        "usda" | "usdz" | "usdc" => {
+    let built = assemble(
+        model,
+        s.avatar_options(model)?,
+        &takes,
+        animate,
+        posed,
+        s.skeleton,
+    )?;
+    warnings.extend(built.warnings);
+    let avatar = built.avatar;
+    let report = match s.output.format {
+        Format::Usda | Format::Usdz => {
             if avatar.root_motion.is_some() {
                 warnings.push(
                     "--root-motion applies to glTF; the USD skeleton keeps the model's joints"
                         .into(),
                 );
             }
-            let r = crate::export::usd::write(&avatar, &s.output)?;
+            let r = crate::export::usd::write(&avatar, &s.output.path)?;
             crate::export::gltf::GltfReport {
                 bytes: r.bytes,
                 morph_targets: r.blend_shapes,
@@ -597,14 +623,14 @@ pub fn export_with(model: &BodyModel, s: &ExportSettings) -> Result<ExportReport
                 influences: avatar.skin.influences,
             }
         }
-        _ => crate::export::gltf::write(&avatar, &s.output)?,
+        _ => crate::export::gltf::write(&avatar, &s.output.path)?,
     };
     Ok(ExportReport {
         file: report,
         max_dropped_weight: avatar.skin.max_dropped_weight,
         model_max_influences: avatar.skin.model_max_influences,
-        animations,
-        fixed_skeleton_error: fixed_err,
+        animations: built.animations,
+        fixed_skeleton_error: built.fixed_skeleton_error,
         shape_morph_joint_shift: shape_morph_joint_shift(model, &avatar),
         seconds: t0.elapsed().as_secs_f64(),
         warnings,
@@ -650,24 +676,38 @@ pub fn find_clips(dir: &Path) -> Result<Vec<PathBuf>> {
     Ok(out)
 }
 
-/// Convert every clip under `clips_dir` into `out_dir` (same relative
-/// paths, extension `ext`), in parallel. A bad clip is reported and
-/// skipped; what was written stays. `progress` is called after each clip.
+/// Convert every clip under `--motion DIR` into the output folder (same
+/// relative paths, extension from `--format`), in parallel. A bad clip is
+/// reported and skipped; what was written stays. `progress` is called
+/// after each clip.
 pub fn export_batch(
     s: &ExportSettings,
-    clips_dir: &Path,
-    out_dir: &Path,
-    ext: &str,
     progress: &(dyn Fn(&Path, bool) + Sync),
 ) -> Result<BatchReport> {
     use rayon::prelude::*;
+    let clips_dir = s
+        .batch_dir()
+        .ok_or_else(|| Error::setting(Setting::Motion, "a batch needs --motion DIR"))?;
+    if s.output.format != Format::Folder {
+        return Err(Error::output(
+            &s.output.path,
+            format!(
+                "--motion {} is a folder of clips: -o must name an output folder \
+                 (each clip becomes <folder>/<clip>.{}; --format sets the kind)",
+                clips_dir.display(),
+                s.format.format().extension()
+            ),
+        ));
+    }
+    let out_dir = &s.output.path;
+    let ext = s.format.format().extension();
     let model = load_model(s.input.model.as_deref(), s.input.dmpl.as_deref())?;
     let clips = find_clips(clips_dir)?;
     if clips.is_empty() {
-        return Err(Error::Usage(format!(
-            "{}: no .npz or .smpl clips found",
-            clips_dir.display()
-        )));
+        return Err(Error::setting(
+            Setting::Motion,
+            format!("{}: no .npz or .smpl clips found", clips_dir.display()),
+        ));
     }
     let results: Vec<(PathBuf, std::result::Result<PathBuf, String>)> = clips
         .par_iter()
@@ -675,9 +715,11 @@ pub fn export_batch(
             let rel = clip.strip_prefix(clips_dir).unwrap_or(clip);
             let out = out_dir.join(rel).with_extension(ext);
             let mut one = s.clone();
-            one.input.motion = Some(clip.clone());
-            one.more_motions.clear();
-            one.output = out.clone();
+            one.input.motion = vec![clip.clone()];
+            one.output = Output {
+                path: out.clone(),
+                format: s.format.format(),
+            };
             let r = out
                 .parent()
                 .map_or(Ok(()), |p| {
@@ -716,10 +758,7 @@ pub struct ConvertSettings {
 /// `bodyport convert`: returns the written model's summary.
 pub fn convert(s: &ConvertSettings) -> Result<ModelInfo> {
     if model::extension(&s.output) != "npz" {
-        return Err(Error::Usage(format!(
-            "{}: bodyport model files are .npz",
-            s.output.display()
-        )));
+        return Err(Error::output(&s.output, "bodyport model files are .npz"));
     }
     let m = if s.source.is_dir() {
         let m = crate::model::makehuman::import(&s.source, &s.makehuman)?;
@@ -734,36 +773,116 @@ pub fn convert(s: &ConvertSettings) -> Result<ModelInfo> {
     Ok(ModelInfo::of(&m))
 }
 
-/// Settings of `bodyport bake`.
-#[derive(Debug, Clone, Default)]
+/// Which rest mesh `bake` takes offsets from (and writes as `OUT.rest.obj`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum)]
+pub enum RestBase {
+    /// The clip's shaped rest body (small offsets).
+    #[default]
+    Shaped,
+    /// The model's template.
+    Template,
+}
+
+/// Settings of `bodyport bake`. The texture options apply to `.exr`
+/// outputs only; giving one for another output is an error.
+#[derive(Debug, Clone, clap::Args)]
 pub struct BakeSettings {
-    /// Inputs and output as for `pose` (`.exr` is the vertex-animation texture).
-    pub input: PoseSettings,
-    /// VAT options (fps is filled in from the clip).
-    pub vat: crate::export::vat::VatOptions,
-    /// Offsets relative to the shaped rest body (true) or the template.
-    pub shaped_base: bool,
+    #[command(flatten)]
+    #[allow(missing_docs)]
+    pub input: Inputs,
+    /// Output: .exr (vertex-animation texture), .npy or a folder.
+    #[arg(short, long)]
+    pub output: Output,
+    /// Texel contents: absolute positions, or offsets from the rest body
+    /// [default: positions].
+    #[arg(long, value_enum)]
+    pub mode: Option<crate::export::vat::VatMode>,
+    /// Offsets relative to the clip's shaped body (shaped) or the model
+    /// template [default: shaped].
+    #[arg(long, value_enum)]
+    pub offset_base: Option<RestBase>,
+    /// Texel precision [default: f32].
+    #[arg(long, value_enum)]
+    pub precision: Option<crate::export::vat::VatPrecision>,
+    /// Also write per-frame vertex normals (OUT.normals.exr).
+    #[arg(long)]
+    pub normals: bool,
+    /// Texture width limit; wider frames wrap onto several rows [default: 8192].
+    #[arg(long)]
+    pub max_width: Option<usize>,
+    /// EXR compression [default: none].
+    #[arg(long, value_enum)]
+    pub compression: Option<crate::export::vat::VatCompression>,
+}
+
+impl BakeSettings {
+    /// Bake settings with every texture option at its default.
+    pub fn new(input: Inputs, output: Output) -> BakeSettings {
+        BakeSettings {
+            input,
+            output,
+            mode: None,
+            offset_base: None,
+            precision: None,
+            normals: false,
+            max_width: None,
+            compression: None,
+        }
+    }
+
+    fn texture_options_given(&self) -> bool {
+        self.mode.is_some()
+            || self.offset_base.is_some()
+            || self.precision.is_some()
+            || self.normals
+            || self.max_width.is_some()
+            || self.compression.is_some()
+    }
 }
 
 /// `bodyport bake`: a vertex cache of a clip.
 pub fn bake(s: &BakeSettings) -> Result<PoseReport> {
-    if s.input.motion.is_none() {
-        return Err(Error::Usage("bake needs --motion CLIP".into()));
+    s.output
+        .expect("bake", &[Format::Exr, Format::Npy, Format::Folder])?;
+    if s.input.motion.is_empty() {
+        return Err(Error::setting(
+            Setting::Motion,
+            "bake needs --motion CLIP (use `pose` for a single pose)",
+        ));
     }
-    if model::extension(&s.input.output) != "exr" {
-        return pose(&s.input);
+    if s.output.format != Format::Exr && s.texture_options_given() {
+        return Err(Error::setting(
+            Setting::Vat,
+            format!(
+                "texture options apply to .exr outputs; {} is not one (drop them, or write .exr)",
+                s.output
+            ),
+        ));
     }
-    let e = evaluate_input(&s.input)?;
-    let mut vat = s.vat.clone();
-    vat.fps = e.fps.unwrap_or(0.0);
-    if s.shaped_base {
-        vat.base = crate::export::vat::OffsetBase::shape_of(&e.model, &e.first_coeffs);
+    let p = prepare_input(&s.input, "bake")?;
+    if s.output.format != Format::Exr {
+        return write_frames(&p, &s.output, None);
     }
-    let r = crate::export::vat::write_vat(&e.model, &e.posed, &vat, &s.input.output)?;
+    let posed = evaluate(&p.model, &p.batch);
+    let defaults = crate::export::vat::VatOptions::default();
+    let mut vat = crate::export::vat::VatOptions {
+        fps: p.fps.unwrap_or(0.0),
+        mode: s.mode.unwrap_or_default(),
+        precision: s.precision.unwrap_or_default(),
+        normals: s.normals,
+        max_width: s.max_width.unwrap_or(defaults.max_width),
+        compression: s.compression.unwrap_or_default(),
+        ..defaults
+    };
+    if s.offset_base.unwrap_or_default() == RestBase::Shaped {
+        let first = crate::rig::frame_coeffs(&p.batch, 0, p.model.n_shape_total());
+        vat.base = crate::export::vat::OffsetBase::shape_of(&p.model, &first);
+    }
+    let r = crate::export::vat::write_vat(&p.model, &posed, &vat, &s.output.path)?;
     Ok(PoseReport {
-        frames: e.posed.n_frames,
-        vertices: e.model.n_verts(),
+        frames: posed.n_frames,
+        vertices: p.model.n_verts(),
         written: r.written,
-        warnings: e.warnings,
+        warnings: p.warnings,
     })
 }

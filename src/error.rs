@@ -77,6 +77,105 @@ pub enum Error {
     /// Command-line or API arguments that cannot be honoured.
     #[error("{0}")]
     Usage(String),
+    // -- settings and outputs (stream) --
+    /// A setting that cannot be honoured (with the others, or by the model).
+    #[error("{setting}: {detail}")]
+    Setting {
+        /// The setting concerned.
+        setting: Setting,
+        /// What is wrong and what to do instead.
+        detail: String,
+    },
+    /// An output the command cannot write (wrong kind, too many frames, ...).
+    #[error("{path}: {detail}")]
+    Output {
+        /// The output path as given.
+        path: PathBuf,
+        /// What is wrong and what to do instead.
+        detail: String,
+    },
+}
+
+/// The settings of the commands, by the names users give them (the library's
+/// input structs are the command line's, so a setting's name is its flag).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Setting {
+    /// Shape coefficients β.
+    Betas,
+    /// Expression coefficients ψ.
+    Expression,
+    /// DMPL components file.
+    Dmpl,
+    /// DMPL coefficients.
+    DmplCoeffs,
+    /// Root translation.
+    Trans,
+    /// Pose file.
+    Pose,
+    /// Motion clips.
+    Motion,
+    /// Output frame rate.
+    Fps,
+    /// Output frame selection.
+    Frames,
+    /// The one frame of a posed export.
+    Frame,
+    /// Hand mean convention.
+    HandMean,
+    /// Hand PCA coefficients.
+    HandPca,
+    /// Joints output.
+    Joints,
+    /// Shape morph targets.
+    ShapeMorphs,
+    /// Corrective morph targets.
+    Correctives,
+    /// Influence cap.
+    MaxInfluences,
+    /// Up axis of the file.
+    Up,
+    /// Units of the file.
+    Units,
+    /// Up axis of the content.
+    WorldUp,
+    /// Root motion joint.
+    RootMotion,
+    /// File type of batch outputs.
+    Format,
+    /// The vertex-animation texture options.
+    Vat,
+    /// Texture coordinates file.
+    Uv,
+}
+
+impl std::fmt::Display for Setting {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            Setting::Betas => "--betas",
+            Setting::Expression => "--expression",
+            Setting::Dmpl => "--dmpl",
+            Setting::DmplCoeffs => "--dmpl-coeffs",
+            Setting::Trans => "--trans",
+            Setting::Pose => "--pose",
+            Setting::Motion => "--motion",
+            Setting::Fps => "--fps",
+            Setting::Frames => "--frames",
+            Setting::Frame => "--frame",
+            Setting::HandMean => "--hand-mean",
+            Setting::HandPca => "--left-hand-pca/--right-hand-pca",
+            Setting::Joints => "--joints",
+            Setting::ShapeMorphs => "--shape-morphs",
+            Setting::Correctives => "--correctives",
+            Setting::MaxInfluences => "--max-influences",
+            Setting::Up => "--up",
+            Setting::Units => "--units",
+            Setting::WorldUp => "--world-up",
+            Setting::RootMotion => "--root-motion",
+            Setting::Format => "--format",
+            Setting::Vat => "--mode/--offset-base/--precision/--normals/--max-width/--compression",
+            Setting::Uv => "--uv",
+        })
+    }
 }
 
 impl Error {
@@ -92,6 +191,22 @@ impl Error {
             key: key.into(),
             expected: expected.into(),
             found: found.into(),
+        }
+    }
+
+    /// Shorthand for [`Error::Setting`].
+    pub fn setting(setting: Setting, detail: impl Into<String>) -> Self {
+        Error::Setting {
+            setting,
+            detail: detail.into(),
+        }
+    }
+
+    /// Shorthand for [`Error::Output`].
+    pub fn output(path: impl Into<PathBuf>, detail: impl Into<String>) -> Self {
+        Error::Output {
+            path: path.into(),
+            detail: detail.into(),
         }
     }
 

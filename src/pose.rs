@@ -6,18 +6,20 @@ use std::path::{Path, PathBuf};
 
 use nalgebra::{Matrix3, UnitQuaternion, Vector3};
 
-use crate::error::{Error, Result};
+use crate::error::{Error, Result, Setting};
 use crate::eval::{rodrigues, Batch, Coeffs};
 use crate::model::{BodyModel, Family, ShapeKind};
 use crate::motion::Sampled;
 
 /// Whether to add the model's mean hand pose to the finger joints.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum)]
 pub enum HandMean {
     /// Use rotations as given (AMASS, `.smpl`, smplx `flat_hand_mean=True`).
+    #[value(name = "none")]
     #[default]
     None,
     /// Add the model's `hands_mean` (smplx `flat_hand_mean=False` inputs).
+    #[value(name = "model")]
     Model,
 }
 
@@ -69,26 +71,96 @@ impl PoseArray {
     }
 }
 
-/// Everything the `pose` command (and later the exporters) take as input.
-#[derive(Debug, Clone, Default)]
-pub struct PoseInput {
-    /// Shape β; overrides the clip's.
+/// The inputs shared by `pose`, `bake` and `export`, as the command line
+/// gives them: the one struct from the arguments to [`prepare`].
+#[derive(Debug, Clone, Default, clap::Args)]
+pub struct Inputs {
+    /// Model file (.pkl or .npz); the bundled sample when omitted.
+    pub model: Option<PathBuf>,
+    /// Shape coefficients β, comma-separated (missing ones are 0).
+    #[arg(long, value_delimiter = ',', allow_hyphen_values = true)]
     pub betas: Option<Vec<f64>>,
-    /// Expression ψ; overrides the clip's.
+    /// Expression coefficients ψ (SMPL-X).
+    #[arg(long, value_delimiter = ',', allow_hyphen_values = true)]
     pub expression: Option<Vec<f64>>,
-    /// DMPL coefficients; override the clip's.
-    pub dmpl: Option<Vec<f64>>,
-    /// Translation; overrides the clip's.
-    pub trans: Option<[f64; 3]>,
-    /// Poses from a file.
-    pub pose: Option<PoseArray>,
-    /// A sampled motion clip.
-    pub motion: Option<Sampled>,
-    /// Hand mean convention.
+    /// DMPL components (dmpls.npz with `eigvec`) to append to the model.
+    #[arg(long)]
+    pub dmpl: Option<PathBuf>,
+    /// DMPL coefficients (needs --dmpl).
+    #[arg(long, value_delimiter = ',', allow_hyphen_values = true)]
+    pub dmpl_coeffs: Option<Vec<f64>>,
+    /// Root translation X,Y,Z in metres.
+    #[arg(long, allow_hyphen_values = true)]
+    pub trans: Option<Trans>,
+    /// Axis-angle poses (.npy shaped (3K,), (F, 3K) or (F, K, 3)).
+    #[arg(long, conflicts_with = "motion")]
+    pub pose: Option<PathBuf>,
+    /// Motion clip (AMASS .npz or Meshcapade .smpl); `export` takes several,
+    /// or a folder of clips.
+    #[arg(long)]
+    pub motion: Vec<PathBuf>,
+    /// Output frame rate: resample the clip.
+    #[arg(long, allow_hyphen_values = true)]
+    pub fps: Option<crate::motion::Fps>,
+    /// Output frames A:B[:STEP] (after resampling).
+    #[arg(long)]
+    pub frames: Option<crate::motion::FrameRange>,
+    /// Add the model's mean hand pose (for smplx flat_hand_mean=False inputs).
+    #[arg(long, value_enum, default_value = "none")]
     pub hand_mean: HandMean,
-    /// PCA coefficients of a hand's finger pose (smplx `use_pca`); they
-    /// replace that hand's finger rotations in every frame.
-    pub hand_pca: Vec<(crate::model::HandSide, Vec<f64>)>,
+    /// Left-hand PCA coefficients (smplx use_pca); replace the left fingers' rotations.
+    #[arg(long, value_delimiter = ',', allow_hyphen_values = true)]
+    pub left_hand_pca: Option<Vec<f64>>,
+    /// Right-hand PCA coefficients (MANO: the hand's coefficients).
+    #[arg(long, value_delimiter = ',', allow_hyphen_values = true)]
+    pub right_hand_pca: Option<Vec<f64>>,
+}
+
+impl Inputs {
+    /// The hand PCA coefficients given, per side.
+    fn hand_pca(&self) -> Vec<(crate::model::HandSide, &[f64])> {
+        use crate::model::HandSide;
+        [
+            (HandSide::Left, self.left_hand_pca.as_deref()),
+            (HandSide::Right, self.right_hand_pca.as_deref()),
+        ]
+        .into_iter()
+        .filter_map(|(side, c)| c.map(|c| (side, c)))
+        .collect()
+    }
+}
+
+/// A root translation `X,Y,Z` in metres.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Trans(pub [f64; 3]);
+
+impl std::str::FromStr for Trans {
+    type Err = Error;
+    fn from_str(s: &str) -> Result<Trans> {
+        let v: Vec<f64> = s
+            .split(',')
+            .map(|x| x.trim().parse::<f64>())
+            .collect::<std::result::Result<_, _>>()
+            .map_err(|_| Error::setting(Setting::Trans, format!("'{s}' is not X,Y,Z in metres")))?;
+        match v[..] {
+            [x, y, z] => Ok(Trans([x, y, z])),
+            _ => Err(Error::setting(
+                Setting::Trans,
+                format!("takes X,Y,Z, got {} values", v.len()),
+            )),
+        }
+    }
+}
+
+/// Where the rotations of the frames come from.
+#[derive(Debug, Clone, Copy)]
+pub enum Source<'a> {
+    /// One frame in the rest pose.
+    Rest,
+    /// Poses read from a file.
+    Pose(&'a PoseArray),
+    /// A sampled motion clip.
+    Clip(&'a Sampled),
 }
 
 /// A batch plus what the user should be told about it.
@@ -98,6 +170,16 @@ pub struct Prepared {
     pub batch: Batch,
     /// Warnings (truncated betas, ignored DMPL coefficients, ...).
     pub warnings: Vec<String>,
+}
+
+fn check_setting_finite(setting: Setting, v: &[f64]) -> Result<()> {
+    match v.iter().position(|x| !x.is_finite()) {
+        Some(i) => Err(Error::setting(
+            setting,
+            format!("value {i} is {}; expected finite numbers", v[i]),
+        )),
+        None => Ok(()),
+    }
 }
 
 fn check_finite(path: &Path, key: &str, v: &[f64]) -> Result<()> {
@@ -178,10 +260,15 @@ fn put(
     if values.len() > n {
         let extra_nonzero = values[n..].iter().any(|&x| x != 0.0);
         if strict && extra_nonzero {
-            return Err(Error::Usage(format!(
-                "{what}: {} values given, but the model has {n}",
-                values.len()
-            )));
+            let setting = match kind {
+                ShapeKind::Shape => Setting::Betas,
+                ShapeKind::Expression => Setting::Expression,
+                ShapeKind::Dmpl => Setting::DmplCoeffs,
+            };
+            return Err(Error::setting(
+                setting,
+                format!("{} values given, but the model has {n}", values.len()),
+            ));
         }
         if extra_nonzero {
             warnings.push(format!(
@@ -197,52 +284,55 @@ fn put(
     Ok(())
 }
 
-/// Build the batch for `input` on `model`.
-pub fn prepare(model: &BodyModel, input: &PoseInput) -> Result<Prepared> {
+/// Build the batch for `input` on `model`, with rotations from `source`.
+pub fn prepare(model: &BodyModel, input: &Inputs, source: Source) -> Result<Prepared> {
     let mut warnings = Vec::new();
     let k = model.n_joints();
     let s = model.n_shape_total();
-    let cli = Path::new("command line");
-    for (key, v) in [
-        ("--betas", &input.betas),
-        ("--expression", &input.expression),
-        ("--dmpl-coeffs", &input.dmpl),
+    for (setting, v) in [
+        (Setting::Betas, &input.betas),
+        (Setting::Expression, &input.expression),
+        (Setting::DmplCoeffs, &input.dmpl_coeffs),
     ] {
         if let Some(v) = v {
-            check_finite(cli, key, v)?;
+            check_setting_finite(setting, v)?;
         }
     }
     if let Some(t) = &input.trans {
-        check_finite(cli, "--trans", t)?;
+        check_setting_finite(Setting::Trans, &t.0)?;
     }
-    if input.pose.is_some() && input.motion.is_some() {
-        return Err(Error::Usage(
-            "give either --pose or --motion, not both".into(),
-        ));
-    }
-    if input.dmpl.is_some() && model.range(ShapeKind::Dmpl).is_none() {
-        return Err(Error::Usage(
-            "--dmpl-coeffs needs a model with DMPL components (pass --dmpl DMPL.npz)".into(),
+    if input.dmpl_coeffs.is_some() && model.range(ShapeKind::Dmpl).is_none() {
+        return Err(Error::setting(
+            Setting::DmplCoeffs,
+            "needs a model with DMPL components (pass --dmpl DMPL.npz)",
         ));
     }
     if input.expression.is_some() && model.range(ShapeKind::Expression).is_none() {
-        return Err(Error::Usage(format!(
-            "--expression: this {} model has no expression space",
-            model.family.name()
-        )));
+        return Err(Error::setting(
+            Setting::Expression,
+            format!("this {} model has no expression space", model.family.name()),
+        ));
     }
 
     if input.hand_mean == HandMean::Model && model.hands.is_empty() {
-        return Err(Error::Usage(format!(
-            "--hand-mean model: {} has no hands_mean (AMASS model.npz files have none; their clips need no mean)",
-            model.source().display()
-        )));
+        return Err(Error::setting(
+            Setting::HandMean,
+            format!(
+                "{} has no hands_mean (AMASS model.npz files have none; their clips need no mean)",
+                model.source().display()
+            ),
+        ));
     }
     let mean = hand_mean_offsets(model, input.hand_mean);
-    let pca = hand_pca_rotations(model, &input.hand_pca)?;
+    let pca = hand_pca_rotations(model, &input.hand_pca())?;
+    let (pose, motion) = match source {
+        Source::Rest => (None, None),
+        Source::Pose(p) => (Some(p), None),
+        Source::Clip(m) => (None, Some(m)),
+    };
 
     // Rotations.
-    let (n_frames, rotations) = if let Some(p) = &input.pose {
+    let (n_frames, rotations) = if let Some(p) = pose {
         let map = joint_map(p.n_joints, model, &p.source, "pose", false)?;
         let mut rots = Vec::with_capacity(p.n_frames * k);
         for f in 0..p.n_frames {
@@ -259,7 +349,7 @@ pub fn prepare(model: &BodyModel, input: &PoseInput) -> Result<Prepared> {
             }
         }
         (p.n_frames, rots)
-    } else if let Some(m) = &input.motion {
+    } else if let Some(m) = motion {
         let map = joint_map(m.n_joints, model, &m.source, "poses", true)?;
         let f = m.times.len();
         let mut rots = Vec::with_capacity(f * k);
@@ -294,12 +384,12 @@ pub fn prepare(model: &BodyModel, input: &PoseInput) -> Result<Prepared> {
         (1, rots)
     };
     if n_frames == 0 {
-        return Err(Error::Usage("no frames to evaluate".into()));
+        return Err(Error::setting(Setting::Frames, "no frames to evaluate"));
     }
 
     // Translation.
-    let trans: Vec<[f64; 3]> = match (&input.trans, &input.motion) {
-        (Some(t), _) => vec![*t; n_frames],
+    let trans: Vec<[f64; 3]> = match (&input.trans, motion) {
+        (Some(t), _) => vec![t.0; n_frames],
         (None, Some(m)) => m
             .trans
             .chunks_exact(3)
@@ -314,14 +404,18 @@ pub fn prepare(model: &BodyModel, input: &PoseInput) -> Result<Prepared> {
     let betas = input
         .betas
         .as_deref()
-        .or(input.motion.as_ref().map(|m| m.betas.as_slice()));
+        .or(motion.map(|m| m.betas.as_slice()));
     if let Some(b) = betas {
         put(
             &mut base,
             model,
             ShapeKind::Shape,
             b,
-            "betas",
+            if input.betas.is_some() {
+                "--betas"
+            } else {
+                "clip betas"
+            },
             input.betas.is_some(),
             &mut warnings,
         )?;
@@ -337,7 +431,7 @@ pub fn prepare(model: &BodyModel, input: &PoseInput) -> Result<Prepared> {
             &mut warnings,
         )?;
     }
-    if let Some(d) = &input.dmpl {
+    if let Some(d) = &input.dmpl_coeffs {
         put(
             &mut base,
             model,
@@ -349,9 +443,9 @@ pub fn prepare(model: &BodyModel, input: &PoseInput) -> Result<Prepared> {
         )?;
     }
     let mut per_frame: Vec<(ShapeKind, usize, &[f64], &str)> = Vec::new();
-    if let Some(m) = &input.motion {
+    if let Some(m) = motion {
         if let Some((d, vals)) = &m.dmpls {
-            if input.dmpl.is_none() {
+            if input.dmpl_coeffs.is_none() {
                 if model.range(ShapeKind::Dmpl).is_some() {
                     per_frame.push((ShapeKind::Dmpl, *d, vals, "clip dmpls"));
                 } else if vals.iter().any(|&x| x != 0.0) {
@@ -414,7 +508,7 @@ fn add(r: &mut [f64; 3], h: &Option<[f64; 3]>) {
 /// `coeffs · components[..n]` (smplx `use_pca`).
 fn hand_pca_rotations(
     model: &BodyModel,
-    pca: &[(crate::model::HandSide, Vec<f64>)],
+    pca: &[(crate::model::HandSide, &[f64])],
 ) -> Result<Vec<Option<[f64; 3]>>> {
     let mut out = vec![None; model.n_joints()];
     for (side, coeffs) in pca {
@@ -423,19 +517,25 @@ fn hand_pca_rotations(
             .iter()
             .find(|h| h.side == *side)
             .ok_or_else(|| {
-                Error::Usage(format!(
-                    "--hand-pca: {} has no {side:?} hand PCA (hands_components)",
-                    model.source().display()
-                ))
+                Error::setting(
+                    Setting::HandPca,
+                    format!(
+                        "{} has no {side:?} hand PCA (hands_components)",
+                        model.source().display()
+                    ),
+                )
             })?;
         if coeffs.len() > h.n_components() {
-            return Err(Error::Usage(format!(
-                "--hand-pca: {} coefficients for {} components",
-                coeffs.len(),
-                h.n_components()
-            )));
+            return Err(Error::setting(
+                Setting::HandPca,
+                format!(
+                    "{} coefficients for {} components",
+                    coeffs.len(),
+                    h.n_components()
+                ),
+            ));
         }
-        check_finite(Path::new("command line"), "--hand-pca", coeffs)?;
+        check_setting_finite(Setting::HandPca, coeffs)?;
         let mut full = [0.0; 45];
         for (c, &w) in coeffs.iter().enumerate() {
             for (e, x) in full.iter_mut().enumerate() {

@@ -6,7 +6,7 @@
 use std::f64::consts::PI;
 
 use bodyport::model::{Array, ArrayData, ArrayMap, Entry};
-use bodyport::motion::{sample, Clip, ClipFormat, FrameRange, Sampled};
+use bodyport::motion::{sample, Clip, ClipFormat, Fps, FrameRange, Sampled};
 use bodyport::Error;
 
 const PATH: &str = "/clips/test_clip.npz";
@@ -581,7 +581,7 @@ fn no_output_rate_keeps_every_source_frame_untouched() {
 fn resampling_120_to_30_copies_every_fourth_source_frame() {
     // 17 frames at 120 fps (as AMASS stores the rate) last 16/120 s: 5 frames at 30 fps.
     let clip = Clip::from_arrays(&amass_smplh(17, 120.00004577)).unwrap();
-    let s = sample(&clip, FrameRange::default(), Some(30.0)).unwrap();
+    let s = sample(&clip, FrameRange::default(), Some(Fps::new(30.0).unwrap())).unwrap();
     assert_eq!(s.n_frames(), 5);
     assert_eq!(s.fps, 30.0);
     for i in 0..5 {
@@ -608,7 +608,7 @@ fn resampling_120_to_30_copies_every_fourth_source_frame() {
 fn resampling_120_to_50_slerps_between_neighbouring_frames() {
     // 13 frames at 120 fps last 0.1 s: 6 frames at 50 fps, the last on source frame 12.
     let clip = Clip::from_arrays(&amass_smplh(13, 120.0)).unwrap();
-    let s = sample(&clip, FrameRange::default(), Some(50.0)).unwrap();
+    let s = sample(&clip, FrameRange::default(), Some(Fps::new(50.0).unwrap())).unwrap();
     assert_eq!(s.n_frames(), 6);
     // Output frame 1 is at t = 1/50 s = source position 2.4.
     let (i, s0, w) = (1, 2, 0.4);
@@ -647,7 +647,7 @@ fn slerp_takes_the_shorter_arc() {
         ("mocap_framerate", scalar(1.0)),
     ]);
     let clip = Clip::from_arrays(&m).unwrap();
-    let s = sample(&clip, FrameRange::default(), Some(4.0)).unwrap();
+    let s = sample(&clip, FrameRange::default(), Some(Fps::new(4.0).unwrap())).unwrap();
     assert_eq!(s.n_frames(), 5);
     // Midpoint: 180° about z, i.e. (w, x, y, z) = ±(0, 0, 0, 1).
     assert_same_rotation(
@@ -673,11 +673,15 @@ fn invalid_output_rates_are_rejected() {
     for bad in [0.0, -1.0, f64::NAN, 1e6] {
         assert!(
             matches!(
-                sample(&clip, FrameRange::default(), Some(bad)),
-                Err(Error::Usage(_))
+                Fps::new(bad),
+                Err(Error::Setting {
+                    setting: bodyport::error::Setting::Fps,
+                    ..
+                })
             ),
             "{bad}"
         );
+        let _ = &clip;
     }
 }
 
@@ -701,7 +705,7 @@ fn frame_ranges_parse_like_python_slices() {
     assert_eq!(FrameRange::parse("7").unwrap(), r(Some(7), Some(8), None));
     for bad in ["a:b", "1:2:0", "1:2:3:4", "-1:5", ""] {
         assert!(
-            matches!(FrameRange::parse(bad), Err(Error::Usage(_))),
+            matches!(FrameRange::parse(bad), Err(Error::Setting { .. })),
             "{bad:?}"
         );
     }
@@ -721,7 +725,12 @@ fn frame_ranges_parse_like_python_slices() {
 fn frame_range_selects_output_frames_after_resampling() {
     let clip = Clip::from_arrays(&amass_smplh(17, 120.0)).unwrap();
     // Output frames 1 and 3 at 30 fps are source frames 4 and 12.
-    let s = sample(&clip, FrameRange::parse("1:4:2").unwrap(), Some(30.0)).unwrap();
+    let s = sample(
+        &clip,
+        FrameRange::parse("1:4:2").unwrap(),
+        Some(Fps::new(30.0).unwrap()),
+    )
+    .unwrap();
     assert_eq!(s.n_frames(), 2);
     assert_eq!(s.fps, 15.0, "step 2 halves the rate of the returned frames");
     assert_close(s.times[0], 1.0 / 30.0, 1e-15, "t0");
@@ -734,7 +743,12 @@ fn frame_range_selects_output_frames_after_resampling() {
 #[test]
 fn an_empty_selection_is_an_error() {
     let clip = Clip::from_arrays(&amass_smplh(17, 120.0)).unwrap();
-    let e = sample(&clip, FrameRange::parse("5:").unwrap(), Some(30.0)).unwrap_err();
+    let e = sample(
+        &clip,
+        FrameRange::parse("5:").unwrap(),
+        Some(Fps::new(30.0).unwrap()),
+    )
+    .unwrap_err();
     assert!(
         matches!(&e, Error::Usage(m) if m.contains("selects no frames") && m.contains("5 output frames")),
         "{e}"

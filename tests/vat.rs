@@ -8,7 +8,7 @@ mod common;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-use bodyport::app::{pose_frames, PoseSettings};
+use bodyport::app::{pose_frames, Inputs};
 use bodyport::eval::Posed;
 use bodyport::export::vat::{
     write_vat, OffsetBase, VatCompression, VatMode, VatOptions, VatPrecision,
@@ -85,9 +85,9 @@ fn fixture(trans_scale: f64) -> Fixture {
     w.add_f64("betas", &[BETAS], &betas);
     w.add_f64("mocap_framerate", &[], &[FPS]);
     w.write(&clip).unwrap();
-    let settings = PoseSettings {
+    let settings = Inputs {
         model: Some(model_path.clone()),
-        motion: Some(clip.clone()),
+        motion: vec![clip.clone()],
         ..Default::default()
     };
     let (model, posed, _warnings) = pose_frames(&settings).unwrap();

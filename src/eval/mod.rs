@@ -48,8 +48,54 @@ pub struct Posed {
 }
 
 /// Frames per GEMM: bounds the temporaries to a few tens of MB while
-/// packing the corrective basis only once per 256 frames.
-const CHUNK: usize = 256;
+/// packing the corrective basis only once per 256 frames. Also the default
+/// chunk of the streaming writers.
+pub const CHUNK: usize = 256;
+
+impl Batch {
+    /// Frames `start..start + n` as a batch of their own.
+    pub fn slice(&self, start: usize, n: usize) -> Batch {
+        let k = self.rotations.len() / self.n_frames.max(1);
+        Batch {
+            n_frames: n,
+            rotations: self.rotations[start * k..(start + n) * k].to_vec(),
+            trans: self.trans[start..start + n].to_vec(),
+            coeffs: match &self.coeffs {
+                Coeffs::Constant(c) => Coeffs::Constant(c.clone()),
+                Coeffs::PerFrame(c) => {
+                    let s = c.len() / self.n_frames.max(1);
+                    Coeffs::PerFrame(c[start * s..(start + n) * s].to_vec())
+                }
+            },
+        }
+    }
+}
+
+/// Call `f` with consecutive sub-batches of at most `chunk` frames.
+pub fn for_each_chunk(batch: &Batch, chunk: usize, mut f: impl FnMut(Batch)) {
+    let chunk = chunk.max(1);
+    for start in (0..batch.n_frames).step_by(chunk) {
+        f(batch.slice(start, chunk.min(batch.n_frames - start)));
+    }
+}
+
+/// Evaluate `batch` `chunk` frames at a time, handing each evaluated chunk
+/// (with the index of its first frame) to `sink`; memory stays bounded by
+/// one chunk whatever the clip length. A frame's result does not depend on
+/// the chunk it is in, so any chunk size gives the same numbers.
+pub fn evaluate_chunks(
+    model: &BodyModel,
+    batch: &Batch,
+    chunk: usize,
+    mut sink: impl FnMut(usize, &Posed) -> crate::error::Result<()>,
+) -> crate::error::Result<()> {
+    let chunk = chunk.max(1);
+    for start in (0..batch.n_frames).step_by(chunk) {
+        let part = batch.slice(start, chunk.min(batch.n_frames - start));
+        sink(start, &evaluate(model, &part))?;
+    }
+    Ok(())
+}
 
 /// Evaluate `batch` on `model`. The batch must match the model (K
 /// rotations per frame, S coefficients); callers build it with

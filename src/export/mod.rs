@@ -3,5 +3,8 @@
 
 pub mod gltf;
 pub mod mesh;
+pub mod output;
 pub mod usd;
 pub mod vat;
+
+pub use output::{Format, Output};

@@ -36,7 +36,7 @@ use crate::model::BodyModel;
 pub const SIDECAR_VERSION: u32 = 1;
 
 /// What the main texture stores.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum)]
 pub enum VatMode {
     /// Absolute posed positions.
     #[default]
@@ -46,7 +46,7 @@ pub enum VatMode {
 }
 
 /// Sample type of the textures.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum)]
 pub enum VatPrecision {
     /// 32-bit float: the f32 cast of the evaluated values, exactly.
     #[default]
@@ -56,7 +56,7 @@ pub enum VatPrecision {
 }
 
 /// EXR compression of the textures (both are lossless).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum)]
 pub enum VatCompression {
     /// No compression: the fastest to write and to read.
     #[default]

@@ -18,7 +18,7 @@ use super::npy::NpzWriter;
 use crate::error::Result;
 
 /// Float width of the written arrays.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum)]
 pub enum Precision {
     /// float64: exact; the default for conversions of SMPL files.
     #[default]

@@ -132,11 +132,7 @@ impl Clip {
     /// The same clip with its source rate set by the caller (same rules as
     /// a stored rate, but an implausible value is an error).
     pub fn with_rate(mut self, fps: f64) -> Result<Clip> {
-        self.fps = Some(normalize_rate(fps).ok_or_else(|| {
-            Error::Usage(format!(
-                "source frame rate {fps}: expected a number in (0, {MAX_RATE}]"
-            ))
-        })?);
+        self.fps = Some(normalize_rate(Fps::new(fps)?.get()).unwrap_or(fps));
         Ok(self)
     }
 
@@ -158,6 +154,43 @@ pub fn normalize_rate(raw: f64) -> Option<f64> {
         Some(whole)
     } else {
         Some(raw)
+    }
+}
+
+/// An output frame rate: finite, in (0, [`MAX_RATE`]]. The one place the
+/// rule is checked; every reader of a rate takes this type.
+#[derive(Debug, Clone, Copy, PartialEq, PartialOrd)]
+pub struct Fps(f64);
+
+impl Fps {
+    /// Check `x`.
+    pub fn new(x: f64) -> Result<Fps> {
+        if x.is_finite() && x > 0.0 && x <= MAX_RATE {
+            Ok(Fps(x))
+        } else {
+            Err(Error::setting(
+                crate::error::Setting::Fps,
+                format!("expected frames per second in (0, {MAX_RATE}], got {x}"),
+            ))
+        }
+    }
+
+    /// The rate in frames per second.
+    pub fn get(self) -> f64 {
+        self.0
+    }
+}
+
+impl std::str::FromStr for Fps {
+    type Err = Error;
+    fn from_str(s: &str) -> Result<Fps> {
+        let x: f64 = s.trim().parse().map_err(|_| {
+            Error::setting(
+                crate::error::Setting::Fps,
+                format!("'{s}' is not a number (frames per second, e.g. 30)"),
+            )
+        })?;
+        Fps::new(x)
     }
 }
 
@@ -225,6 +258,6 @@ pub fn read_clip(path: &Path) -> Result<Clip> {
 
 /// Resample `clip` to `fps` (None: keep the source frames, no
 /// interpolation), then keep the output frames `range` selects.
-pub fn sample(clip: &Clip, range: FrameRange, fps: Option<f64>) -> Result<Sampled> {
+pub fn sample(clip: &Clip, range: FrameRange, fps: Option<Fps>) -> Result<Sampled> {
     resample::sample(clip, range, fps)
 }

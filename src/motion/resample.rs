@@ -7,7 +7,7 @@ use nalgebra::{Quaternion, UnitQuaternion, Vector3};
 
 use crate::error::{Error, Result};
 
-use super::{Clip, FrameRange, Sampled, DEFAULT_RATE, MAX_RATE};
+use super::{Clip, Fps, FrameRange, Sampled, DEFAULT_RATE};
 
 /// Source positions this close to a whole frame are that frame, so a
 /// rate that divides the source rate copies frames instead of blending.
@@ -20,10 +20,13 @@ impl FrameRange {
     /// single frame number `A` (meaning `A:A+1`).
     pub fn parse(text: &str) -> Result<FrameRange> {
         let bad = |why: &str| {
-            Error::Usage(format!(
-                "frame range '{text}': {why} (expected A:B[:STEP] with non-negative integers, \
-                 e.g. 0:300 or ::2)"
-            ))
+            Error::setting(
+                crate::error::Setting::Frames,
+                format!(
+                    "'{text}': {why} (expected A:B[:STEP] with non-negative integers, \
+                     e.g. 0:300 or ::2)"
+                ),
+            )
         };
         let num = |s: &str| -> Result<Option<usize>> {
             let s = s.trim();
@@ -74,6 +77,13 @@ impl FrameRange {
     pub fn indices(&self, n: usize) -> Vec<usize> {
         let (start, end, step) = self.resolve(n);
         (start..end).step_by(step).collect()
+    }
+}
+
+impl std::str::FromStr for FrameRange {
+    type Err = Error;
+    fn from_str(s: &str) -> Result<FrameRange> {
+        FrameRange::parse(s)
     }
 }
 
@@ -171,7 +181,8 @@ fn check_clip(clip: &Clip) -> Result<()> {
     }
 }
 
-pub(super) fn sample(clip: &Clip, range: FrameRange, fps: Option<f64>) -> Result<Sampled> {
+pub(super) fn sample(clip: &Clip, range: FrameRange, fps: Option<Fps>) -> Result<Sampled> {
+    let fps = fps.map(Fps::get);
     check_clip(clip)?;
     let mut warnings = clip.warnings.clone();
     let (t, j) = (clip.n_frames, clip.n_joints);
@@ -185,15 +196,7 @@ pub(super) fn sample(clip: &Clip, range: FrameRange, fps: Option<f64>) -> Result
             r
         }
     };
-    let out_rate = match fps {
-        None => src,
-        Some(n) if n.is_finite() && n > 0.0 && n <= MAX_RATE => n,
-        Some(n) => {
-            return Err(Error::Usage(format!(
-                "output frame rate {n}: expected a number in (0, {MAX_RATE}]"
-            )))
-        }
-    };
+    let out_rate = fps.unwrap_or(src);
     // Output frames i with i / N ≤ (T − 1) / src: the clip's duration.
     let n_out = match fps {
         None => t,

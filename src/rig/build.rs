@@ -9,7 +9,7 @@ use nalgebra::{Matrix3, Rotation3, UnitQuaternion, Vector3};
 use super::{
     Avatar, AvatarMesh, Axes, FrameState, JointPose, Morph, MorphKind, Skeleton, SkeletonMode, Skin,
 };
-use crate::error::{Error, Result};
+use crate::error::{Error, Result, Setting};
 use crate::eval::kernels;
 use crate::model::{BodyModel, ShapeKind, Uvs};
 
@@ -25,6 +25,22 @@ pub enum ShapeMorphs {
     All,
 }
 
+impl std::str::FromStr for ShapeMorphs {
+    type Err = Error;
+    fn from_str(s: &str) -> Result<ShapeMorphs> {
+        match s {
+            "none" => Ok(ShapeMorphs::None),
+            "all" => Ok(ShapeMorphs::All),
+            n => n.parse().map(ShapeMorphs::First).map_err(|_| {
+                Error::setting(
+                    Setting::ShapeMorphs,
+                    format!("takes N, all or none, got {n:?}"),
+                )
+            }),
+        }
+    }
+}
+
 /// Which joints' pose correctives become morph targets.
 #[derive(Debug, Clone, PartialEq, Eq, Default)]
 pub enum CorrectiveSel {
@@ -35,6 +51,17 @@ pub enum CorrectiveSel {
     None,
     /// These joints, by name.
     Joints(Vec<String>),
+}
+
+impl std::str::FromStr for CorrectiveSel {
+    type Err = Error;
+    fn from_str(s: &str) -> Result<CorrectiveSel> {
+        Ok(match s {
+            "all" => CorrectiveSel::All,
+            "none" => CorrectiveSel::None,
+            list => CorrectiveSel::Joints(list.split(',').map(|s| s.trim().to_string()).collect()),
+        })
+    }
 }
 
 /// How to build the avatar.
@@ -79,19 +106,24 @@ pub fn build_avatar(
     let k = model.n_joints();
     let s_total = model.n_shape_total();
     if opts.bind_coeffs.len() != s_total {
-        return Err(Error::Usage(format!(
-            "bind coefficients: {} given for {s_total} shape-basis components",
-            opts.bind_coeffs.len()
-        )));
+        return Err(Error::Unsupported {
+            path: model.source().to_path_buf(),
+            detail: format!(
+                "bind coefficients: {} given for {s_total} shape-basis components",
+                opts.bind_coeffs.len()
+            ),
+        });
     }
     if let Some(r) = model.range(ShapeKind::Dmpl) {
         if opts.bind_coeffs[r.start..r.start + r.len]
             .iter()
             .any(|&x| x != 0.0)
         {
-            return Err(Error::Usage(
-                "DMPL coefficients are morph weights, never baked into the bind pose".into(),
-            ));
+            return Err(Error::Unsupported {
+                path: model.source().to_path_buf(),
+                detail: "DMPL coefficients are morph weights, never baked into the bind pose"
+                    .into(),
+            });
         }
     }
     if k > u16::MAX as usize {
@@ -228,9 +260,12 @@ impl<'a> RigFrames<'a> {
         let k = self.model.n_joints();
         for (i, (&c, &b)) in coeffs.iter().zip(&self.bind_coeffs).enumerate() {
             if c != b && !self.carried[i] {
-                return Err(Error::Usage(format!(
-                    "shape-basis component {i} changes ({b} in the bind pose, {c} in the frame) but is not exported as a morph target"
-                )));
+                return Err(Error::Unsupported {
+                    path: self.model.source().to_path_buf(),
+                    detail: format!(
+                        "shape-basis component {i} changes ({b} in the bind pose, {c} in the frame) but is not exported as a morph target"
+                    ),
+                });
             }
         }
         let mut joints = self.bind_joints.clone();
@@ -306,11 +341,14 @@ fn build_mesh(model: &BodyModel, shaped: &[f64], uvs: Option<&Uvs>) -> Result<Av
     let mut vertex_uv: Vec<u32> = Vec::new();
     if let Some(uv) = uvs {
         if uv.ft.len() != model.faces.len() {
-            return Err(Error::Usage(format!(
-                "UVs have {} faces, the model {}",
-                uv.ft.len(),
-                model.faces.len()
-            )));
+            return Err(Error::setting(
+                Setting::Uv,
+                format!(
+                    "UVs have {} faces, the model {}",
+                    uv.ft.len(),
+                    model.faces.len()
+                ),
+            ));
         }
         vertex_uv = vec![0; v];
         for (f, t) in model.faces.iter().zip(&uv.ft) {
@@ -403,7 +441,7 @@ fn build_skin(model: &BodyModel, source: &[u32], cap: Option<usize>) -> Result<S
     let v = model.n_verts();
     let model_max = (0..v).map(|r| model.weights.row_len(r)).max().unwrap_or(1);
     let n = match cap {
-        Some(0) => return Err(Error::Usage("--max-influences must be at least 1".into())),
+        Some(0) => return Err(Error::setting(Setting::MaxInfluences, "must be at least 1")),
         Some(c) => c.min(model_max),
         None => model_max,
     };
@@ -465,10 +503,10 @@ fn build_morphs(model: &BodyModel, opts: &AvatarOptions, source: &[u32]) -> Resu
             ShapeMorphs::All => r.len,
             ShapeMorphs::First(n) if n <= r.len => n,
             ShapeMorphs::First(n) => {
-                return Err(Error::Usage(format!(
-                    "--shape-morphs {n}: the model has {} shape components",
-                    r.len
-                )))
+                return Err(Error::setting(
+                    Setting::ShapeMorphs,
+                    format!("{n}: the model has {} shape components", r.len),
+                ))
             }
         };
         for c in 0..n {
@@ -479,8 +517,9 @@ fn build_morphs(model: &BodyModel, opts: &AvatarOptions, source: &[u32]) -> Resu
             });
         }
     } else if !matches!(opts.shape_morphs, ShapeMorphs::None) {
-        return Err(Error::Usage(
-            "--shape-morphs: the model has no shape components".into(),
+        return Err(Error::setting(
+            Setting::ShapeMorphs,
+            "the model has no shape components",
         ));
     }
     if opts.expression_morphs {
@@ -501,14 +540,15 @@ fn build_morphs(model: &BodyModel, opts: &AvatarOptions, source: &[u32]) -> Resu
         CorrectiveSel::Joints(names) => names
             .iter()
             .map(|n| match model.joint_names.iter().position(|m| m == n) {
-                Some(0) => Err(Error::Usage(format!(
-                    "--correctives: '{n}' is the root joint, which has no correctives"
-                ))),
+                Some(0) => Err(Error::setting(
+                    Setting::Correctives,
+                    format!("'{n}' is the root joint, which has no correctives"),
+                )),
                 Some(j) => Ok(j),
-                None => Err(Error::Usage(format!(
-                    "--correctives: no joint named '{n}' (joints: {})",
-                    model.joint_names.join(", ")
-                ))),
+                None => Err(Error::setting(
+                    Setting::Correctives,
+                    unknown_joint(n, &model.joint_names),
+                )),
             })
             .collect::<Result<_>>()?,
     };
@@ -535,4 +575,54 @@ fn build_morphs(model: &BodyModel, opts: &AvatarOptions, source: &[u32]) -> Resu
         }
     }
     Ok(morphs)
+}
+
+/// "no joint named X", with the nearest names first.
+pub(crate) fn unknown_joint(name: &str, joints: &[String]) -> String {
+    let q = name.to_lowercase();
+    // Rank by the name parts found in the query, then by edit distance.
+    let mut scored: Vec<(std::cmp::Reverse<usize>, usize, &String)> = joints
+        .iter()
+        .map(|j| {
+            let l = j.to_lowercase();
+            let parts = l
+                .split(['_', '-', '.', ' '])
+                .filter(|p| p.len() >= 3 && q.contains(*p))
+                .count();
+            let d = edit_distance(&q, &l).min(edit_distance(&q, &l.replace('_', "")));
+            (std::cmp::Reverse(parts), d, j)
+        })
+        .collect();
+    scored.sort();
+    let near: Vec<&str> = scored
+        .iter()
+        .filter(|(p, d, _)| p.0 > 0 || *d <= q.len().max(3) / 2 + 1)
+        .take(3)
+        .map(|(_, _, j)| j.as_str())
+        .collect();
+    let hint = if near.is_empty() {
+        String::new()
+    } else {
+        format!("; did you mean {}?", near.join(", "))
+    };
+    format!(
+        "no joint named '{name}'{hint} (joints: {})",
+        joints.join(", ")
+    )
+}
+
+/// Levenshtein distance over characters.
+fn edit_distance(a: &str, b: &str) -> usize {
+    let b: Vec<char> = b.chars().collect();
+    let mut prev: Vec<usize> = (0..=b.len()).collect();
+    for (i, ca) in a.chars().enumerate() {
+        let mut cur = vec![i + 1; b.len() + 1];
+        for (j, &cb) in b.iter().enumerate() {
+            cur[j + 1] = (prev[j] + usize::from(ca != cb))
+                .min(prev[j + 1] + 1)
+                .min(cur[j] + 1);
+        }
+        prev = cur;
+    }
+    prev[b.len()]
 }

@@ -7,6 +7,7 @@
 //! the joint hierarchy, so joint rest rotations stay identity and the
 //! corrective features (R − I of each joint's local rotation) stay valid.
 
+mod assemble;
 mod build;
 pub mod driver;
 
@@ -15,12 +16,13 @@ use serde::Serialize;
 
 use crate::model::Family;
 
+pub use assemble::{assemble, frame_coeffs, Assembled, Influences, RootMotion, Take};
 pub use build::{
     build_avatar, frame_state, AvatarOptions, CorrectiveSel, FrameInput, RigFrames, ShapeMorphs,
 };
 
 /// Up axis of the written file.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, clap::ValueEnum)]
 #[serde(rename_all = "lowercase")]
 pub enum Up {
     /// Y up (glTF's and the model's own).
@@ -31,14 +33,16 @@ pub enum Up {
 }
 
 /// Length unit of the written file.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, clap::ValueEnum)]
 pub enum Units {
     /// Metres (the model's own).
     #[default]
     #[serde(rename = "m")]
+    #[value(name = "m")]
     Metres,
     /// Centimetres (scale 100).
     #[serde(rename = "cm")]
+    #[value(name = "cm")]
     Centimetres,
 }
 
@@ -242,7 +246,7 @@ pub fn split_root_motion(t: Vector3<f64>, up: Vector3<f64>) -> (Vector3<f64>, Ve
 }
 
 /// How joint translations are animated.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum)]
 pub enum SkeletonMode {
     /// Every joint whose translation changes gets a track, so the skinned
     /// result is exactly the forward pass even when DMPL or expression
