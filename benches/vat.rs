@@ -10,8 +10,9 @@
 
 use std::time::Instant;
 
+use bodyport::app::write_vat;
 use bodyport::eval::{evaluate, rodrigues, Batch, Coeffs};
-use bodyport::export::vat::{write_vat, VatCompression, VatMode, VatOptions, VatPrecision};
+use bodyport::export::vat::{VatCompression, VatMode, VatOptions, VatPrecision};
 
 mod common;
 use common::{model_from_args, Rng};
@@ -47,10 +48,7 @@ fn main() {
         .build()
         .expect("one-thread pool");
 
-    let base = VatOptions {
-        fps: 30.0,
-        ..VatOptions::default()
-    };
+    let base = VatOptions::default();
     let cases = [
         ("positions f32", base.clone()),
         (
@@ -95,7 +93,7 @@ fn main() {
             .map(|_| {
                 let (t, c) = (Instant::now(), cpu_seconds());
                 let r = pool
-                    .install(|| write_vat(&model, &posed, &opts, &out))
+                    .install(|| write_vat(&model, &posed, Some(30.0), &opts, &out))
                     .expect("write_vat");
                 bytes = r.texture_bytes;
                 let cpu = c.zip(cpu_seconds()).map(|(a, b)| b - a);

@@ -4,8 +4,12 @@
 use std::path::{Path, PathBuf};
 
 use crate::error::{Error, Result, Setting};
-use crate::eval::{evaluate, Batch, Posed};
+use crate::eval::{evaluate, Batch, Posed, CHUNK};
+use crate::export::frames::{
+    self, Chunk, FrameSource, Frames as FramesIr, MeshUvs, NpyField, Sink,
+};
 use crate::export::mesh::{write_obj, write_ply, MeshFrame};
+use crate::export::vat::{OffsetBase, VatOptions, VatReport};
 use crate::export::{Format, Output};
 use crate::model::ShapeKind;
 use crate::model::{self, BodyModel, ModelInfo};
@@ -196,6 +200,11 @@ pub struct PoseReport {
 
 /// `bodyport pose`.
 pub fn pose(s: &PoseSettings) -> Result<PoseReport> {
+    pose_chunked(s, CHUNK)
+}
+
+/// [`pose`], evaluating and writing `chunk` frames at a time.
+pub fn pose_chunked(s: &PoseSettings, chunk: usize) -> Result<PoseReport> {
     s.output.expect(
         "pose",
         &[Format::Npy, Format::Obj, Format::Ply, Format::Folder],
@@ -209,14 +218,94 @@ pub fn pose(s: &PoseSettings) -> Result<PoseReport> {
         }
     }
     let p = prepare_input(&s.input, "pose")?;
-    write_frames(&p, &s.output, s.joints.as_deref())
+    write_frames(&p, &s.output, s.joints.as_deref(), chunk)
 }
 
-/// Write the frames of `p` to a `.npy`, a mesh file or a folder of OBJs.
-fn write_frames(p: &Prepared, out: &Output, joints: Option<&Path>) -> Result<PoseReport> {
+/// Frames evaluated chunk by chunk from a prepared batch (normals by the
+/// one normals kernel when a writer asks).
+struct Evaluator<'a> {
+    model: &'a BodyModel,
+    batch: &'a Batch,
+    chunk: usize,
+}
+
+impl FrameSource for Evaluator<'_> {
+    fn run(&self, normals: bool, sink: &mut Sink) -> Result<()> {
+        crate::eval::evaluate_chunks(self.model, self.batch, self.chunk, |first, posed| {
+            emit(self.model, first, posed, normals, sink)
+        })
+    }
+}
+
+/// Frames already evaluated, handed out as one chunk.
+struct InMemory<'a> {
+    model: &'a BodyModel,
+    posed: &'a Posed,
+}
+
+impl FrameSource for InMemory<'_> {
+    fn run(&self, normals: bool, sink: &mut Sink) -> Result<()> {
+        emit(self.model, 0, self.posed, normals, sink)
+    }
+}
+
+fn emit(
+    model: &BodyModel,
+    first: usize,
+    posed: &Posed,
+    normals: bool,
+    sink: &mut Sink,
+) -> Result<()> {
+    use rayon::prelude::*;
+    let n3 = 3 * model.n_verts();
+    let nrm = normals.then(|| {
+        let mut out = vec![0.0; posed.vertices.len()];
+        out.par_chunks_exact_mut(n3)
+            .zip(posed.vertices.par_chunks_exact(n3))
+            .for_each(|(n, p)| crate::eval::kernels::vertex_normals(p, &model.faces, n));
+        out
+    });
+    sink(&Chunk {
+        first,
+        n: posed.n_frames,
+        vertices: &posed.vertices,
+        joints: &posed.joints,
+        normals: nrm.as_deref(),
+    })
+}
+
+/// The frames IR of `model`'s topology with rest mesh `rest`.
+fn frames_ir<'a>(
+    model: &'a BodyModel,
+    rest: &'a [f64],
+    n_frames: usize,
+    fps: Option<f64>,
+    source: &'a dyn FrameSource,
+) -> FramesIr<'a> {
+    FramesIr {
+        rest,
+        faces: &model.faces,
+        uvs: model.uvs.as_ref().map(|u| MeshUvs {
+            vt: &u.vt,
+            ft: &u.ft,
+        }),
+        n_joints: model.n_joints(),
+        n_frames,
+        fps,
+        source,
+    }
+}
+
+/// Write the frames of `p` to a `.npy`, a mesh file or a folder of OBJs,
+/// `chunk` frames at a time.
+fn write_frames(
+    p: &Prepared,
+    out: &Output,
+    joints: Option<&Path>,
+    chunk: usize,
+) -> Result<PoseReport> {
     let model = &p.model;
     let v = model.n_verts();
-    let k = model.n_joints();
     let f = p.batch.n_frames;
     if out.format.single_frame() && f != 1 {
         return Err(Error::output(
@@ -226,32 +315,42 @@ fn write_frames(p: &Prepared, out: &Output, joints: Option<&Path>) -> Result<Pos
             ),
         ));
     }
-    let posed = evaluate(model, &p.batch);
-    let frame = |i: usize| MeshFrame {
-        vertices: &posed.vertices[i * 3 * v..(i + 1) * 3 * v],
-        faces: &model.faces,
-        uvs: model.uvs.as_ref(),
+    let source = Evaluator {
+        model,
+        batch: &p.batch,
+        chunk,
     };
+    let ir = frames_ir(model, &model.v_template, f, p.fps, &source);
     let mut written = Vec::new();
     match out.format {
         Format::Npy => {
-            let data: Vec<f32> = posed.vertices.iter().map(|&x| x as f32).collect();
-            model::npy::write_npy_f32(&out.path, &[f, v, 3], &data)?;
+            frames::write_npy(&ir, NpyField::Vertices, &out.path)?;
             written.push(out.path.clone());
         }
-        Format::Obj => {
-            write_obj(&out.path, &frame(0))?;
+        Format::Obj | Format::Ply => {
+            let posed = evaluate(model, &p.batch);
+            if let Some((_, x)) = frames::non_f32(&posed.vertices, 3 * v, 0) {
+                return Err(Error::output(
+                    &out.path,
+                    format!("a coordinate is {x}, which a float32 file cannot store"),
+                ));
+            }
+            let mesh = MeshFrame {
+                vertices: &posed.vertices,
+                faces: &model.faces,
+                uvs: ir.uvs,
+            };
+            if out.format == Format::Obj {
+                write_obj(&out.path, &mesh)?;
+            } else {
+                write_ply(&out.path, &mesh)?;
+            }
             written.push(out.path.clone());
         }
-        Format::Ply => {
-            write_ply(&out.path, &frame(0))?;
-            written.push(out.path.clone());
-        }
-        _ => written.extend(write_folder(&out.path, f, frame)?),
+        _ => written.extend(frames::write_obj_folder(&ir, &out.path)?),
     }
     if let Some(j) = joints {
-        let data: Vec<f32> = posed.joints.iter().map(|&x| x as f32).collect();
-        model::npy::write_npy_f32(j, &[f, k, 3], &data)?;
+        frames::write_npy(&ir, NpyField::Joints, j)?;
         written.push(j.to_path_buf());
     }
     Ok(PoseReport {
@@ -284,46 +383,6 @@ fn select_pose_frames(p: PoseArray, r: FrameRange) -> Result<PoseArray> {
         axis_angle,
         ..p
     })
-}
-
-/// One OBJ per frame, written into a temporary folder that is renamed into
-/// place at the end, so a failure leaves nothing behind.
-fn write_folder<'a>(
-    dir: &Path,
-    n: usize,
-    frame: impl Fn(usize) -> MeshFrame<'a>,
-) -> Result<Vec<PathBuf>> {
-    if dir.exists() {
-        let non_empty = std::fs::read_dir(dir)
-            .map_err(|e| Error::io(dir, e))?
-            .next()
-            .is_some();
-        if non_empty {
-            return Err(Error::output(dir, "output folder exists and is not empty"));
-        }
-    }
-    let name = dir
-        .file_name()
-        .map(|s| s.to_string_lossy().into_owned())
-        .unwrap_or_else(|| "frames".into());
-    let tmp = dir.with_file_name(format!(".{name}.tmp-{}", std::process::id()));
-    std::fs::create_dir_all(&tmp).map_err(|e| Error::io(&tmp, e))?;
-    let result = (|| {
-        for i in 0..n {
-            write_obj(&tmp.join(format!("frame_{i:05}.obj")), &frame(i))?;
-        }
-        if dir.exists() {
-            std::fs::remove_dir(dir).map_err(|e| Error::io(dir, e))?;
-        }
-        std::fs::rename(&tmp, dir).map_err(|e| Error::io(dir, e))
-    })();
-    if result.is_err() {
-        let _ = std::fs::remove_dir_all(&tmp);
-    }
-    result?;
-    Ok((0..n)
-        .map(|i| dir.join(format!("frame_{i:05}.obj")))
-        .collect())
 }
 
 /// File type of each output of a batch export.
@@ -615,7 +674,7 @@ pub fn export_with(model: &BodyModel, s: &ExportSettings) -> Result<ExportReport
                         .into(),
                 );
             }
-            let r = crate::export::usd::write(&avatar, &s.output.path)?;
+            let r = crate::export::usd::write(&avatar, &s.output)?;
             crate::export::gltf::GltfReport {
                 bytes: r.bytes,
                 morph_targets: r.blend_shapes,
@@ -623,7 +682,7 @@ pub fn export_with(model: &BodyModel, s: &ExportSettings) -> Result<ExportReport
                 influences: avatar.skin.influences,
             }
         }
-        _ => crate::export::gltf::write(&avatar, &s.output.path)?,
+        _ => crate::export::gltf::write(&avatar, &s.output)?,
     };
     Ok(ExportReport {
         file: report,
@@ -842,6 +901,11 @@ impl BakeSettings {
 
 /// `bodyport bake`: a vertex cache of a clip.
 pub fn bake(s: &BakeSettings) -> Result<PoseReport> {
+    bake_chunked(s, CHUNK)
+}
+
+/// [`bake`], evaluating and writing `chunk` frames at a time.
+pub fn bake_chunked(s: &BakeSettings, chunk: usize) -> Result<PoseReport> {
     s.output
         .expect("bake", &[Format::Exr, Format::Npy, Format::Folder])?;
     if s.input.motion.is_empty() {
@@ -861,28 +925,86 @@ pub fn bake(s: &BakeSettings) -> Result<PoseReport> {
     }
     let p = prepare_input(&s.input, "bake")?;
     if s.output.format != Format::Exr {
-        return write_frames(&p, &s.output, None);
+        return write_frames(&p, &s.output, None, chunk);
     }
-    let posed = evaluate(&p.model, &p.batch);
-    let defaults = crate::export::vat::VatOptions::default();
-    let mut vat = crate::export::vat::VatOptions {
-        fps: p.fps.unwrap_or(0.0),
+    let defaults = VatOptions::default();
+    let vat = VatOptions {
         mode: s.mode.unwrap_or_default(),
         precision: s.precision.unwrap_or_default(),
         normals: s.normals,
         max_width: s.max_width.unwrap_or(defaults.max_width),
         compression: s.compression.unwrap_or_default(),
-        ..defaults
+        base: match s.offset_base.unwrap_or_default() {
+            RestBase::Shaped => offset_base_of(
+                &p.model,
+                &crate::rig::frame_coeffs(&p.batch, 0, p.model.n_shape_total()),
+            ),
+            RestBase::Template => OffsetBase::Template,
+        },
     };
-    if s.offset_base.unwrap_or_default() == RestBase::Shaped {
-        let first = crate::rig::frame_coeffs(&p.batch, 0, p.model.n_shape_total());
-        vat.base = crate::export::vat::OffsetBase::shape_of(&p.model, &first);
-    }
-    let r = crate::export::vat::write_vat(&p.model, &posed, &vat, &s.output.path)?;
+    let rest = rest_mesh(&p.model, &vat.base)?;
+    let source = Evaluator {
+        model: &p.model,
+        batch: &p.batch,
+        chunk,
+    };
+    let ir = frames_ir(&p.model, &rest, p.batch.n_frames, p.fps, &source);
+    let r = crate::export::vat::write_vat(&ir, &vat, &s.output.path)?;
     Ok(PoseReport {
-        frames: posed.n_frames,
+        frames: p.batch.n_frames,
         vertices: p.model.n_verts(),
         written: r.written,
         warnings: p.warnings,
     })
+}
+
+/// The offset base of per-frame coefficients `coeffs` (length S): only the
+/// β range is kept, since expression and DMPL coefficients are motion that
+/// the texture stores.
+pub fn offset_base_of(model: &BodyModel, coeffs: &[f64]) -> OffsetBase {
+    let mut c = vec![0.0; model.n_shape_total()];
+    if let Some(r) = model.range(ShapeKind::Shape) {
+        let end = (r.start + r.len).min(coeffs.len()).min(c.len());
+        if r.start < end {
+            c[r.start..end].copy_from_slice(&coeffs[r.start..end]);
+        }
+    }
+    OffsetBase::Shaped(c)
+}
+
+/// The rest mesh (V, 3) that `base` names.
+pub fn rest_mesh(model: &BodyModel, base: &OffsetBase) -> Result<Vec<f64>> {
+    match base {
+        OffsetBase::Template => Ok(model.v_template.clone()),
+        OffsetBase::Shaped(c) => {
+            if c.len() != model.n_shape_total() || c.iter().any(|x| !x.is_finite()) {
+                return Err(Error::Unsupported {
+                    path: model.source().to_path_buf(),
+                    detail: format!(
+                        "the offset base needs {} finite shape coefficients, found {}",
+                        model.n_shape_total(),
+                        c.len()
+                    ),
+                });
+            }
+            let mut out = vec![0.0; model.v_template.len()];
+            crate::eval::kernels::blend(&model.v_template, &model.shapedirs, c, &mut out);
+            Ok(out)
+        }
+    }
+}
+
+/// Write already evaluated frames of `model` as a vertex-animation texture
+/// (the rest mesh is the one `opts.base` names).
+pub fn write_vat(
+    model: &BodyModel,
+    posed: &Posed,
+    fps: Option<f64>,
+    opts: &VatOptions,
+    path: &Path,
+) -> Result<VatReport> {
+    let rest = rest_mesh(model, &opts.base)?;
+    let source = InMemory { model, posed };
+    let ir = frames_ir(model, &rest, posed.n_frames, fps, &source);
+    crate::export::vat::write_vat(&ir, opts, path)
 }

@@ -8,11 +8,9 @@ mod common;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-use bodyport::app::{pose_frames, Inputs};
+use bodyport::app::{offset_base_of, pose_frames, write_vat, Inputs};
 use bodyport::eval::Posed;
-use bodyport::export::vat::{
-    write_vat, OffsetBase, VatCompression, VatMode, VatOptions, VatPrecision,
-};
+use bodyport::export::vat::{OffsetBase, VatCompression, VatMode, VatOptions, VatPrecision};
 use bodyport::model::npy::{read_npy, NpzWriter};
 use bodyport::model::{ArrayData, BodyModel, ModelParts};
 use common::{bin, synth_parts, Rng};
@@ -103,10 +101,7 @@ fn fixture(trans_scale: f64) -> Fixture {
 }
 
 fn opts() -> VatOptions {
-    VatOptions {
-        fps: FPS,
-        ..VatOptions::default()
-    }
+    VatOptions::default()
 }
 
 fn sidecar(exr: &Path) -> serde_json::Value {
@@ -217,7 +212,7 @@ fn f32_bits(v: &[f64]) -> Vec<u32> {
 fn float32_positions_equal_bodyport_pose_bit_for_bit() {
     let fx = fixture(1.0);
     let out = fx.dir.path().join("walk.exr");
-    let report = write_vat(&fx.model, &fx.posed, &opts(), &out).unwrap();
+    let report = write_vat(&fx.model, &fx.posed, Some(FPS), &opts(), &out).unwrap();
     assert_eq!((report.width, report.height), (VERTS, FRAMES));
     let (pos, _) = reconstruct(&out, &out);
     assert_eq!(f32_bits(&pos), f32_bits(&fx.posed.vertices));
@@ -246,7 +241,7 @@ fn float32_positions_equal_bodyport_pose_bit_for_bit() {
 fn sidecar_describes_the_texture() {
     let fx = fixture(1.0);
     let out = fx.dir.path().join("walk.exr");
-    let report = write_vat(&fx.model, &fx.posed, &opts(), &out).unwrap();
+    let report = write_vat(&fx.model, &fx.posed, Some(FPS), &opts(), &out).unwrap();
     let j = sidecar(&out);
     assert_eq!(j["format"], "bodyport-vat");
     assert_eq!(j["version"], 1);
@@ -295,7 +290,7 @@ fn float16_positions_are_within_half_precision() {
         precision: VatPrecision::F16,
         ..opts()
     };
-    let report = write_vat(&fx.model, &fx.posed, &o, &out).unwrap();
+    let report = write_vat(&fx.model, &fx.posed, Some(FPS), &o, &out).unwrap();
     let (pos, _) = reconstruct(&out, &out);
     // Round to nearest in float16 (11 significant bits): |err| <= 2^-11 |x|,
     // or half the subnormal spacing 2^-25 near zero.
@@ -315,11 +310,17 @@ fn float16_positions_are_within_half_precision() {
     let full = write_vat(
         &fx.model,
         &fx.posed,
+        Some(FPS),
         &opts(),
         &fx.dir.path().join("full.exr"),
     )
     .unwrap();
-    assert!(report.texture_bytes < full.texture_bytes * 6 / 10);
+    assert!(
+        report.texture_bytes < full.texture_bytes * 6 / 10,
+        "{} vs {}",
+        report.texture_bytes,
+        full.texture_bytes
+    );
 }
 
 #[test]
@@ -331,7 +332,7 @@ fn wrapped_rows_reconstruct_the_same_positions() {
             max_width: width,
             ..opts()
         };
-        let r = write_vat(&fx.model, &fx.posed, &o, &out).unwrap();
+        let r = write_vat(&fx.model, &fx.posed, Some(FPS), &o, &out).unwrap();
         assert_eq!((r.width, r.rows_per_frame), (width, rows));
         assert_eq!(r.height, FRAMES * rows);
         let (pos, _) = reconstruct(&out, &out);
@@ -347,7 +348,7 @@ fn wrapped_rows_reconstruct_the_same_positions() {
 fn offsets_are_taken_from_the_written_rest_mesh() {
     let fx = fixture(1.0);
     // The model has only β components, so the clip's betas are its shape.
-    let shaped = OffsetBase::shape_of(&fx.model, &fx.betas);
+    let shaped = offset_base_of(&fx.model, &fx.betas);
     assert_eq!(shaped, OffsetBase::Shaped(fx.betas.clone()));
     for base in [OffsetBase::Template, shaped] {
         let out = fx.dir.path().join("off.exr");
@@ -357,7 +358,7 @@ fn offsets_are_taken_from_the_written_rest_mesh() {
             max_width: 7,
             ..opts()
         };
-        write_vat(&fx.model, &fx.posed, &o, &out).unwrap();
+        write_vat(&fx.model, &fx.posed, Some(FPS), &o, &out).unwrap();
         let j = sidecar(&out);
         assert_eq!(j["mode"], "offsets");
         let rest = read_obj_vertices(&out.with_file_name("off.rest.obj"));
@@ -419,7 +420,7 @@ fn normals_are_unit_area_weighted_and_in_their_own_texture() {
             mode,
             ..opts()
         };
-        let report = write_vat(&fx.model, &fx.posed, &o, &out).unwrap();
+        let report = write_vat(&fx.model, &fx.posed, Some(FPS), &o, &out).unwrap();
         let npath = out.with_file_name("n.normals.exr");
         assert!(report.written.contains(&npath));
         assert_eq!(sidecar(&out)["normals_texture"], "n.normals.exr");
@@ -479,7 +480,7 @@ fn same_input_gives_the_same_bytes() {
         let files = |dir: &str| {
             let d = fx.dir.path().join(dir);
             std::fs::create_dir_all(&d).unwrap();
-            let r = write_vat(&fx.model, &fx.posed, &o, &d.join("a.exr")).unwrap();
+            let r = write_vat(&fx.model, &fx.posed, Some(FPS), &o, &d.join("a.exr")).unwrap();
             r.written
                 .iter()
                 .map(|p| std::fs::read(p).unwrap())
@@ -518,7 +519,7 @@ fn a_failed_write_leaves_no_file_behind() {
     };
     // Missing folder: nothing can be created.
     let out = fx.dir.path().join("missing").join("a.exr");
-    assert!(write_vat(&fx.model, &fx.posed, &o, &out).is_err());
+    assert!(write_vat(&fx.model, &fx.posed, Some(FPS), &o, &out).is_err());
     assert!(leftovers(fx.dir.path()).is_empty());
 
     // The sidecar's name is taken by a folder: the last rename fails, and
@@ -526,7 +527,7 @@ fn a_failed_write_leaves_no_file_behind() {
     let out = fx.dir.path().join("b.exr");
     std::fs::create_dir(fx.dir.path().join("b.json")).unwrap();
     std::fs::write(fx.dir.path().join("b.json").join("keep"), b"x").unwrap();
-    let e = write_vat(&fx.model, &fx.posed, &o, &out).unwrap_err();
+    let e = write_vat(&fx.model, &fx.posed, Some(FPS), &o, &out).unwrap_err();
     assert!(e.to_string().contains("b.json"), "{e}");
     assert_eq!(leftovers(fx.dir.path()), ["b.json"]);
 }
@@ -541,11 +542,11 @@ fn values_too_large_for_float16_are_refused() {
         precision: VatPrecision::F16,
         ..opts()
     };
-    let e = write_vat(&fx.model, &posed, &o, &out).unwrap_err();
+    let e = write_vat(&fx.model, &posed, Some(FPS), &o, &out).unwrap_err();
     assert!(e.to_string().contains("float16"), "{e}");
     assert!(leftovers(fx.dir.path()).is_empty());
     // float32 holds it.
-    write_vat(&fx.model, &posed, &opts(), &out).unwrap();
+    write_vat(&fx.model, &posed, Some(FPS), &opts(), &out).unwrap();
 }
 
 #[test]
@@ -564,14 +565,6 @@ fn bad_options_are_usage_errors() {
         ),
         (
             VatOptions {
-                fps: f64::NAN,
-                ..opts()
-            },
-            dir.join("a.exr"),
-            "frame rate",
-        ),
-        (
-            VatOptions {
                 mode: VatMode::Offsets,
                 base: OffsetBase::Shaped(vec![0.0; 3]),
                 ..opts()
@@ -581,7 +574,7 @@ fn bad_options_are_usage_errors() {
         ),
     ];
     for (o, path, needle) in cases {
-        let e = write_vat(&fx.model, &fx.posed, &o, &path).unwrap_err();
+        let e = write_vat(&fx.model, &fx.posed, Some(FPS), &o, &path).unwrap_err();
         assert!(e.to_string().contains(needle), "{e}");
     }
     let empty = Posed {
@@ -589,7 +582,7 @@ fn bad_options_are_usage_errors() {
         vertices: vec![],
         joints: vec![],
     };
-    let e = write_vat(&fx.model, &empty, &opts(), &dir.join("a.exr")).unwrap_err();
+    let e = write_vat(&fx.model, &empty, Some(FPS), &opts(), &dir.join("a.exr")).unwrap_err();
     assert!(e.to_string().contains("nothing to bake"), "{e}");
     assert!(leftovers(dir).is_empty());
 }

@@ -257,3 +257,39 @@ pub fn skin_lbs(
         }
     }
 }
+
+/// Unit vertex normals (V, 3) of the points `p` (V, 3): each vertex sums
+/// the cross products of its faces (area-weighted face normals) and
+/// normalises the sum. The one rule for a vertex on no face or only on
+/// degenerate faces (a zero or non-finite sum): its normal is +Y, so every
+/// normal is unit length (glTF requires it). Face indices must be < V.
+pub fn vertex_normals(p: &[f64], faces: &[[u32; 3]], n: &mut [f64]) {
+    // Whole points, so each face costs three bounds checks, not nine.
+    let pts: Vec<[f64; 3]> = p.chunks_exact(3).map(|q| [q[0], q[1], q[2]]).collect();
+    let mut acc = vec![[0.0f64; 3]; pts.len()];
+    for t in faces {
+        let [a, b, c] = t.map(|i| i as usize);
+        let (pa, pb, pc) = (pts[a], pts[b], pts[c]);
+        let e1 = [pb[0] - pa[0], pb[1] - pa[1], pb[2] - pa[2]];
+        let e2 = [pc[0] - pa[0], pc[1] - pa[1], pc[2] - pa[2]];
+        let x = [
+            e1[1] * e2[2] - e1[2] * e2[1],
+            e1[2] * e2[0] - e1[0] * e2[2],
+            e1[0] * e2[1] - e1[1] * e2[0],
+        ];
+        for i in [a, b, c] {
+            let q = &mut acc[i];
+            q[0] += x[0];
+            q[1] += x[1];
+            q[2] += x[2];
+        }
+    }
+    for (out, q) in n.chunks_exact_mut(3).zip(&acc) {
+        let l = (q[0] * q[0] + q[1] * q[1] + q[2] * q[2]).sqrt();
+        if l > 0.0 && l.is_finite() {
+            out.iter_mut().zip(q).for_each(|(o, x)| *o = x / l);
+        } else {
+            out.copy_from_slice(&[0.0, 1.0, 0.0]);
+        }
+    }
+}

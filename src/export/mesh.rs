@@ -1,5 +1,5 @@
-//! Plain mesh outputs of evaluated frames: `.obj`, `.ply` and a folder of
-//! OBJ frames. (`.npy` vertex arrays are written by [`crate::model::npy`].)
+//! Plain mesh outputs of one evaluated frame: `.obj`, `.ply` (folders of
+//! OBJ frames and `.npy` arrays: [`super::frames`]).
 //! Coordinates are written as given (the model's own axes, metres), with
 //! the shortest decimal form that reads back to the same f32, so files are
 //! byte-identical across runs.
@@ -7,9 +7,9 @@
 use std::io::Write;
 use std::path::Path;
 
+use super::frames::MeshUvs;
 use crate::error::Result;
 use crate::io::{werr, write_atomic};
-use crate::model::Uvs;
 
 /// One mesh frame to write.
 #[derive(Debug, Clone, Copy)]
@@ -19,7 +19,7 @@ pub struct MeshFrame<'a> {
     /// Triangles.
     pub faces: &'a [[u32; 3]],
     /// Texture coordinates, if any.
-    pub uvs: Option<&'a Uvs>,
+    pub uvs: Option<MeshUvs<'a>>,
 }
 
 /// Write a Wavefront OBJ (with `vt` and `f v/vt` when UVs exist).
@@ -32,10 +32,10 @@ pub fn write_obj(path: &Path, m: &MeshFrame) -> Result<()> {
         }
         match m.uvs {
             Some(uv) => {
-                for t in &uv.vt {
+                for t in uv.vt {
                     writeln!(w, "vt {} {}", t[0] as f32, t[1] as f32).map_err(&e)?;
                 }
-                for (f, t) in m.faces.iter().zip(&uv.ft) {
+                for (f, t) in m.faces.iter().zip(uv.ft) {
                     writeln!(
                         w,
                         "f {}/{} {}/{} {}/{}",

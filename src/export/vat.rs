@@ -16,21 +16,22 @@
 //! are staged under temporary names and renamed into place together, the
 //! sidecar last, so a failure leaves none of them behind.
 
-use std::io::{Cursor, Write};
+use std::io::Write;
 use std::path::{Path, PathBuf};
 
+use exr::block::writer::ChunksWriter;
+use exr::block::{BlockIndex, UncompressedBlock};
+use exr::meta::Headers;
 use exr::prelude::{
     f16, AnyChannel, AnyChannels, Blocks, Compression, Encoding, FlatSamples, Image, Layer,
-    LayerAttributes, LineOrder, SmallVec, WritableImage,
+    LayerAttributes, LineOrder, SmallVec, Vec2, WritableImage,
 };
-use rayon::prelude::*;
 use serde::Serialize;
 
 use crate::error::{Error, Result};
-use crate::eval::{kernels, Posed};
+use crate::export::frames::Frames;
 use crate::export::mesh::{write_obj, MeshFrame};
-use crate::io::{werr, write_atomic};
-use crate::model::BodyModel;
+use crate::io::write_atomic;
 
 /// Version of the sidecar layout; bump on any incompatible change.
 pub const SIDECAR_VERSION: u32 = 1;
@@ -65,39 +66,21 @@ pub enum VatCompression {
     Zip,
 }
 
-/// The rest mesh that offsets are taken from (and that `OUT.rest.obj` holds).
+/// What the rest mesh of the frames is (for the sidecar): offsets are
+/// taken from it and `OUT.rest.obj` holds it.
 #[derive(Debug, Clone, PartialEq, Default)]
 pub enum OffsetBase {
     /// The model's `v_template`: no shape applied.
     #[default]
     Template,
     /// The shaped rest mesh `v_template + shapedirs · c` for these
-    /// coefficients (length = the model's total shape components, in the
-    /// order of its shape ranges: β, ψ, DMPL).
+    /// coefficients (in the order of the model's shape ranges: β, ψ, DMPL).
     Shaped(Vec<f64>),
 }
 
-impl OffsetBase {
-    /// The shaped rest mesh of per-frame coefficients `coeffs` (length S):
-    /// only the β range is kept, since expression and DMPL coefficients
-    /// are motion that the texture stores.
-    pub fn shape_of(model: &BodyModel, coeffs: &[f64]) -> OffsetBase {
-        let mut c = vec![0.0; model.n_shape_total()];
-        if let Some(r) = model.range(crate::model::ShapeKind::Shape) {
-            let end = (r.start + r.len).min(coeffs.len()).min(c.len());
-            if r.start < end {
-                c[r.start..end].copy_from_slice(&coeffs[r.start..end]);
-            }
-        }
-        OffsetBase::Shaped(c)
-    }
-}
-
-/// Options of a vertex-animation texture.
+/// Options of a vertex-animation texture (the frame rate comes from the frames).
 #[derive(Debug, Clone)]
 pub struct VatOptions {
-    /// Output frame rate written to the sidecar; 0 when unknown (written as null).
-    pub fps: f64,
     /// Positions or offsets from the rest mesh.
     pub mode: VatMode,
     /// Sample type of the textures.
@@ -108,14 +91,13 @@ pub struct VatOptions {
     pub max_width: usize,
     /// EXR compression.
     pub compression: VatCompression,
-    /// The rest mesh written as `OUT.rest.obj` and used as the offset base.
+    /// What the frames' rest mesh is, for the sidecar.
     pub base: OffsetBase,
 }
 
 impl Default for VatOptions {
     fn default() -> Self {
         VatOptions {
-            fps: 0.0,
             mode: VatMode::Positions,
             precision: VatPrecision::F32,
             normals: false,
@@ -231,79 +213,399 @@ pub fn companion_paths(path: &Path) -> (PathBuf, PathBuf, PathBuf) {
     )
 }
 
-/// Write `posed` frames of `model` as an EXR vertex-animation texture plus
-/// rest mesh, optional normals texture and sidecar (see the module doc).
-pub fn write_vat(
-    model: &BodyModel,
-    posed: &Posed,
-    opts: &VatOptions,
-    path: &Path,
-) -> Result<VatReport> {
-    let v = model.n_verts();
-    let f = posed.n_frames;
-    check(model, posed, opts, path)?;
+/// Write `frames` as an EXR vertex-animation texture plus rest mesh,
+/// optional normals texture and sidecar (see the module doc). The frames
+/// are packed into scan-line blocks as they arrive; only one block per
+/// texture is held.
+pub fn write_vat(frames: &Frames, opts: &VatOptions, path: &Path) -> Result<VatReport> {
+    let v = frames.n_verts();
+    let f = frames.n_frames;
+    check(frames, opts, path)?;
     let width = v.min(opts.max_width);
     let rows = v.div_ceil(width);
     let height = f * rows;
     if height > i32::MAX as usize {
-        return Err(Error::Usage(format!(
-            "{}: {f} frames of {rows} rows are taller than an EXR can be",
-            path.display()
-        )));
+        return Err(Error::Unsupported {
+            path: path.to_path_buf(),
+            detail: format!("{f} frames of {rows} rows are taller than an EXR can be"),
+        });
     }
-    let base = rest_mesh(model, &opts.base)?;
     // The base as the rest OBJ stores it, so a reader's f32 base plus the
     // stored offset is the position.
-    let base_f32: Vec<f64> = base.iter().map(|&x| x as f32 as f64).collect();
+    let base_f32: Vec<f64> = frames.rest.iter().map(|&x| x as f32 as f64).collect();
     let offset_base = match opts.mode {
         VatMode::Positions => None,
         VatMode::Offsets => Some(&base_f32[..]),
     };
+    let (normals_path, rest_path, sidecar_path) = companion_paths(path);
+    let layout = Layout2 {
+        v,
+        width,
+        rows,
+        height,
+        precision: opts.precision,
+        compression: opts.compression,
+    };
 
-    let n3 = 3 * v;
-    let positions = |fi: usize, out: &mut [f64]| {
-        let src = &posed.vertices[fi * n3..(fi + 1) * n3];
-        match offset_base {
-            None => out.copy_from_slice(src),
-            Some(b) => {
-                for ((o, p), b) in out.iter_mut().zip(src).zip(b) {
-                    *o = p - b;
+    // Stage every file, then rename them all into place, the sidecar last.
+    let mut staged: Vec<(PathBuf, PathBuf)> = Vec::new();
+    let mut renamed = 0;
+    let mut report = None;
+    let result = (|| {
+        let tex_tmp = staging_path(path);
+        staged.push((tex_tmp.clone(), path.to_path_buf()));
+        let norm_tmp = opts.normals.then(|| staging_path(&normals_path));
+        if let Some(t) = &norm_tmp {
+            staged.push((t.clone(), normals_path.clone()));
+        }
+        let (tex, norm) = stream_textures(
+            frames,
+            &layout,
+            offset_base,
+            &tex_tmp,
+            norm_tmp.as_deref(),
+            path,
+            &normals_path,
+        )?;
+        let tmp = staging_path(&rest_path);
+        staged.push((tmp.clone(), rest_path.clone()));
+        write_obj(
+            &tmp,
+            &MeshFrame {
+                vertices: frames.rest,
+                faces: frames.faces,
+                uvs: frames.uvs,
+            },
+        )?;
+        let json = sidecar_json(
+            frames,
+            opts,
+            &layout,
+            path,
+            &tex,
+            norm.as_ref(),
+            &normals_path,
+            &rest_path,
+        )?;
+        let tmp = staging_path(&sidecar_path);
+        staged.push((tmp.clone(), sidecar_path.clone()));
+        write_atomic(&tmp, |w| {
+            w.write_all(&json).map_err(|e| Error::io(&sidecar_path, e))
+        })?;
+        for (tmp, target) in &staged {
+            std::fs::rename(tmp, target).map_err(|e| Error::io(target, e))?;
+            renamed += 1;
+        }
+        report = Some(tex);
+        Ok(())
+    })();
+    if result.is_err() {
+        // A set without its sidecar (or the reverse) would be misread: take
+        // back the files already renamed, and drop the staged ones.
+        for (i, (tmp, target)) in staged.iter().enumerate() {
+            let _ = std::fs::remove_file(if i < renamed { target } else { tmp });
+        }
+    }
+    result?;
+    let tex = report.expect("set when the result is Ok");
+    Ok(VatReport {
+        written: staged.into_iter().map(|(_, t)| t).collect(),
+        frames: f,
+        vertices: v,
+        width,
+        height,
+        rows_per_frame: rows,
+        texture_bytes: tex.bytes,
+        max_error: tex.max_error,
+    })
+}
+
+/// Texture geometry and encoding.
+struct Layout2 {
+    v: usize,
+    width: usize,
+    rows: usize,
+    height: usize,
+    precision: VatPrecision,
+    compression: VatCompression,
+}
+
+impl Layout2 {
+    fn exr_compression(&self) -> Compression {
+        match self.compression {
+            VatCompression::None => Compression::Uncompressed,
+            VatCompression::Zip => Compression::ZIP16,
+        }
+    }
+
+    /// The headers the `exr` crate gives an RGB layer of this size and
+    /// encoding (inferred from an empty image, so they are the crate's own).
+    fn headers(&self) -> Headers {
+        let empty = || match self.precision {
+            VatPrecision::F32 => FlatSamples::F32(Vec::new()),
+            VatPrecision::F16 => FlatSamples::F16(Vec::new()),
+        };
+        let mut list = SmallVec::new();
+        for name in ["R", "G", "B"] {
+            list.push(AnyChannel::new(name, empty()));
+        }
+        let encoding = Encoding {
+            compression: self.exr_compression(),
+            blocks: Blocks::ScanLines,
+            line_order: LineOrder::Increasing,
+        };
+        let layer = Layer::new(
+            (self.width, self.height),
+            LayerAttributes::default(),
+            encoding,
+            AnyChannels::sort(list),
+        );
+        Image::from_layer(layer).write().infer_meta_data()
+    }
+}
+
+/// What one texture stored.
+#[derive(Debug, Clone)]
+struct Written {
+    bounds: Bounds,
+    max_error: f64,
+    bytes: usize,
+}
+
+/// Scan lines of one texture, collected into blocks and handed to the EXR
+/// chunk writer as each block fills.
+struct Packer<'a> {
+    layout: &'a Layout2,
+    lines_per_block: usize,
+    block: Vec<u8>,
+    lines: usize,
+    next_y: usize,
+    lo: [f64; 3],
+    hi: [f64; 3],
+    err: f64,
+    path: &'a Path,
+    what: &'static str,
+}
+
+impl<'a> Packer<'a> {
+    fn new(layout: &'a Layout2, path: &'a Path, what: &'static str) -> Packer<'a> {
+        Packer {
+            layout,
+            lines_per_block: layout.exr_compression().scan_lines_per_block(),
+            block: Vec::new(),
+            lines: 0,
+            next_y: 0,
+            lo: [f64::INFINITY; 3],
+            hi: [f64::NEG_INFINITY; 3],
+            err: 0.0,
+            path,
+            what,
+        }
+    }
+
+    /// Append frame `fi` ((V, 3) `values`, minus `base` when given).
+    fn push_frame(
+        &mut self,
+        fi: usize,
+        values: &[f64],
+        base: Option<&[f64]>,
+        emit: &mut dyn FnMut(usize, UncompressedBlock) -> Result<()>,
+    ) -> Result<()> {
+        let l = self.layout;
+        for r in 0..l.rows {
+            // Channels in the header's (sorted) order: B, G, R.
+            for c in [2, 1, 0] {
+                for x in 0..l.width {
+                    let vi = r * l.width + x;
+                    let value = if vi < l.v {
+                        let raw = values[3 * vi + c];
+                        let x = match base {
+                            Some(b) => raw - b[3 * vi + c],
+                            None => raw,
+                        };
+                        Some(x)
+                    } else {
+                        None
+                    };
+                    let stored = match l.precision {
+                        VatPrecision::F32 => {
+                            let s = value.map_or(0.0, |x| x as f32);
+                            self.block.extend_from_slice(&s.to_ne_bytes());
+                            s as f64
+                        }
+                        VatPrecision::F16 => {
+                            // Straight from f64: rounding through f32 first could round twice.
+                            let s = value.map_or(f16::ZERO, f16::from_f64);
+                            self.block.extend_from_slice(&s.to_ne_bytes());
+                            s.to_f64()
+                        }
+                    };
+                    if let Some(x) = value {
+                        if !stored.is_finite() {
+                            return Err(self.unstorable(fi, x));
+                        }
+                        self.lo[c] = self.lo[c].min(stored);
+                        self.hi[c] = self.hi[c].max(stored);
+                        self.err = self.err.max((stored - x).abs());
+                    }
                 }
             }
+            self.lines += 1;
+            if self.lines == self.lines_per_block || self.next_y + self.lines == l.height {
+                let y0 = self.next_y;
+                let block = UncompressedBlock {
+                    index: BlockIndex {
+                        layer: 0,
+                        pixel_position: Vec2(0, y0),
+                        pixel_size: Vec2(l.width, self.lines),
+                        level: Vec2(0, 0),
+                    },
+                    data: std::mem::take(&mut self.block),
+                };
+                emit(y0 / self.lines_per_block, block)?;
+                self.next_y += self.lines;
+                self.lines = 0;
+            }
         }
-    };
-    let frame_px = width * rows;
-    let packed = pack(&positions, v, f, frame_px, opts.precision, path, "vertices")?;
-    let max_error = packed.max_error;
-    let texture = encode_exr(packed.channels, width, height, opts.compression, path)?;
+        Ok(())
+    }
 
-    let (normals_path, rest_path, sidecar_path) = companion_paths(path);
-    let normals = if opts.normals {
-        let normals = |fi: usize, out: &mut [f64]| {
-            frame_normals(&posed.vertices[fi * n3..(fi + 1) * n3], &model.faces, out)
-        };
-        let packed = pack(
-            &normals,
-            v,
-            f,
-            frame_px,
-            opts.precision,
-            &normals_path,
-            "normals",
-        )?;
-        let bounds = packed.bounds.clone();
-        let bytes = encode_exr(
-            packed.channels,
-            width,
-            height,
-            opts.compression,
-            &normals_path,
-        )?;
-        Some((bytes, bounds))
-    } else {
-        None
-    };
+    fn unstorable(&self, fi: usize, x: f64) -> Error {
+        Error::Unsupported {
+            path: self.path.to_path_buf(),
+            detail: match self.layout.precision {
+                VatPrecision::F16 if x.is_finite() => format!(
+                    "{} of frame {fi}: the value {x} does not fit the texture's sample type \
+                     (float16 holds at most 65504; use float32)",
+                    self.what
+                ),
+                _ => format!(
+                    "{} of frame {fi}: the value {x} cannot be stored in a float texture; \
+                     nothing was written",
+                    self.what
+                ),
+            },
+        }
+    }
 
+    fn bounds(&self) -> Bounds {
+        Bounds {
+            min: self.lo,
+            max: self.hi,
+        }
+    }
+}
+
+/// An error of ours carried through the `exr` crate's closures.
+fn exr_err(slot: &mut Option<Error>, e: Error) -> exr::error::Error {
+    *slot = Some(e);
+    exr::error::Error::Aborted
+}
+
+/// Write the positions texture to `tex_tmp` and, when `norm_tmp` is given,
+/// the normals texture, consuming the frame source once.
+#[allow(clippy::too_many_arguments)]
+fn stream_textures(
+    frames: &Frames,
+    layout: &Layout2,
+    offset_base: Option<&[f64]>,
+    tex_tmp: &Path,
+    norm_tmp: Option<&Path>,
+    path: &Path,
+    normals_path: &Path,
+) -> Result<(Written, Option<Written>)> {
+    let headers = layout.headers();
+    let mut ours: Option<Error> = None;
+    let mut tex = Packer::new(layout, path, "vertices");
+    let mut norm = Packer::new(layout, normals_path, "normals");
+    let v = layout.v;
+    let encoder = |e: exr::error::Error, target: &Path| Error::Unsupported {
+        path: target.to_path_buf(),
+        detail: format!("the EXR encoder refused the texture: {e}"),
+    };
+    // Runs the source into one or two chunk writers.
+    let mut run = |w1: &mut dyn FnMut(usize, UncompressedBlock) -> Result<()>,
+                   mut w2: Option<&mut dyn FnMut(usize, UncompressedBlock) -> Result<()>>|
+     -> Result<()> {
+        frames.source.run(w2.is_some(), &mut |c| {
+            for i in 0..c.n {
+                let vals = &c.vertices[i * 3 * v..(i + 1) * 3 * v];
+                tex.push_frame(c.first + i, vals, offset_base, w1)?;
+                if let (Some(w2), Some(n)) = (w2.as_deref_mut(), c.normals) {
+                    norm.push_frame(c.first + i, &n[i * 3 * v..(i + 1) * 3 * v], None, w2)?;
+                }
+            }
+            Ok(())
+        })
+    };
+    write_atomic(tex_tmp, |f1| {
+        let r = exr::block::write(&mut *f1, headers.clone(), true, |meta1, cw1| {
+            let mut put1 = |i: usize, b: UncompressedBlock| -> Result<()> {
+                let chunk = b
+                    .compress_to_chunk(&meta1.headers)
+                    .map_err(|e| encoder(e, path))?;
+                cw1.write_chunk(i, chunk).map_err(|e| encoder(e, path))
+            };
+            match norm_tmp {
+                None => run(&mut put1, None).map_err(|e| exr_err(&mut ours, e)),
+                Some(nt) => write_atomic(nt, |f2| {
+                    let r = exr::block::write(&mut *f2, headers.clone(), true, |meta2, cw2| {
+                        let mut put2 = |i: usize, b: UncompressedBlock| -> Result<()> {
+                            let chunk = b
+                                .compress_to_chunk(&meta2.headers)
+                                .map_err(|e| encoder(e, normals_path))?;
+                            cw2.write_chunk(i, chunk)
+                                .map_err(|e| encoder(e, normals_path))
+                        };
+                        run(&mut put1, Some(&mut put2)).map_err(|e| exr_err(&mut ours, e))
+                    });
+                    match (r, ours.take()) {
+                        (_, Some(e)) => Err(e),
+                        (Err(e), None) => Err(encoder(e, normals_path)),
+                        (Ok(()), None) => Ok(()),
+                    }
+                })
+                .map_err(|e| exr_err(&mut ours, e)),
+            }
+        });
+        match (r, ours.take()) {
+            (_, Some(e)) => Err(e),
+            (Err(e), None) => Err(encoder(e, path)),
+            (Ok(()), None) => Ok(()),
+        }
+    })?;
+    let size = |p: &Path| {
+        std::fs::metadata(p)
+            .map(|m| m.len() as usize)
+            .map_err(|e| Error::io(p, e))
+    };
+    let t = Written {
+        bounds: tex.bounds(),
+        max_error: tex.err,
+        bytes: size(tex_tmp)?,
+    };
+    let n = match norm_tmp {
+        Some(p) => Some(Written {
+            bounds: norm.bounds(),
+            max_error: norm.err,
+            bytes: size(p)?,
+        }),
+        None => None,
+    };
+    Ok((t, n))
+}
+
+#[allow(clippy::too_many_arguments)]
+fn sidecar_json(
+    frames: &Frames,
+    opts: &VatOptions,
+    layout: &Layout2,
+    path: &Path,
+    tex: &Written,
+    normals: Option<&Written>,
+    normals_path: &Path,
+    rest_path: &Path,
+) -> Result<Vec<u8>> {
     let name = |p: &Path| {
         p.file_name()
             .map(|n| n.to_string_lossy().into_owned())
@@ -314,14 +616,14 @@ pub fn write_vat(
         version: SIDECAR_VERSION,
         generator: format!("bodyport {}", env!("CARGO_PKG_VERSION")),
         texture: name(path),
-        normals_texture: normals.as_ref().map(|_| name(&normals_path)),
-        rest_mesh: name(&rest_path),
-        frame_count: f,
-        fps: (opts.fps > 0.0).then_some(opts.fps),
-        vertex_count: v,
-        width,
-        height,
-        rows_per_frame: rows,
+        normals_texture: normals.map(|_| name(normals_path)),
+        rest_mesh: name(rest_path),
+        frame_count: frames.n_frames,
+        fps: frames.fps.filter(|&r| r > 0.0),
+        vertex_count: layout.v,
+        width: layout.width,
+        height: layout.height,
+        rows_per_frame: layout.rows,
         layout: Layout {
             origin: "y = 0 is the first scan line of the EXR data window (the top row)",
             pixel_of_vertex: "x = vertex % width, y = frame * rows_per_frame + vertex / width",
@@ -349,7 +651,7 @@ pub fn write_vat(
                 OffsetBase::Template => None,
                 OffsetBase::Shaped(c) => Some(c.clone()),
             },
-            mesh: name(&rest_path),
+            mesh: name(rest_path),
             reconstruct: match opts.mode {
                 VatMode::Positions => {
                     "position = texel (the rest mesh gives topology and vertex order)"
@@ -367,347 +669,45 @@ pub fn write_vat(
             VatCompression::None => "none",
             VatCompression::Zip => "zip",
         },
-        bounds: packed.bounds,
-        max_error,
+        bounds: tex.bounds.clone(),
+        max_error: tex.max_error,
         units: "metres",
         axes: "the model file's axes, unchanged (SMPL-family files are +Y up)",
-        normals: normals.as_ref().map(|(_, b)| Normals {
-            kind: "per-frame vertex normals: area-weighted sum of face normals, unit length; \
-                   0 for vertices on no face or only on degenerate faces",
-            bounds: b.clone(),
+        normals: normals.map(|n| Normals {
+            kind: crate::export::frames::NORMALS_RULE,
+            bounds: n.bounds.clone(),
         }),
     };
     let mut json = serde_json::to_vec_pretty(&sidecar)
-        .map_err(|e| Error::io(&sidecar_path, std::io::Error::other(e)))?;
+        .map_err(|e| Error::io(path, std::io::Error::other(e)))?;
     json.push(b'\n');
-
-    // Stage every file, then rename them all into place, the sidecar last.
-    let mut staged: Vec<(PathBuf, PathBuf)> = Vec::new();
-    let mut renamed = 0;
-    let result = (|| {
-        let stage = |target: &Path, staged: &mut Vec<(PathBuf, PathBuf)>| {
-            let tmp = staging_path(target);
-            staged.push((tmp.clone(), target.to_path_buf()));
-            tmp
-        };
-        let tmp = stage(path, &mut staged);
-        write_bytes(&tmp, &texture)?;
-        if let Some((bytes, _)) = &normals {
-            let tmp = stage(&normals_path, &mut staged);
-            write_bytes(&tmp, bytes)?;
-        }
-        let tmp = stage(&rest_path, &mut staged);
-        write_obj(
-            &tmp,
-            &MeshFrame {
-                vertices: &base,
-                faces: &model.faces,
-                uvs: model.uvs.as_ref(),
-            },
-        )?;
-        let tmp = stage(&sidecar_path, &mut staged);
-        write_bytes(&tmp, &json)?;
-        for (tmp, target) in &staged {
-            std::fs::rename(tmp, target).map_err(|e| Error::io(target, e))?;
-            renamed += 1;
-        }
-        Ok(())
-    })();
-    if result.is_err() {
-        // A set without its sidecar (or the reverse) would be misread: take
-        // back the files already renamed, and drop the staged ones.
-        for (i, (tmp, target)) in staged.iter().enumerate() {
-            let _ = std::fs::remove_file(if i < renamed { target } else { tmp });
-        }
-    }
-    result?;
-    Ok(VatReport {
-        written: staged.into_iter().map(|(_, t)| t).collect(),
-        frames: f,
-        vertices: v,
-        width,
-        height,
-        rows_per_frame: rows,
-        texture_bytes: texture.len(),
-        max_error,
-    })
+    Ok(json)
 }
 
-fn check(model: &BodyModel, posed: &Posed, opts: &VatOptions, path: &Path) -> Result<()> {
-    let v = model.n_verts();
-    let f = posed.n_frames;
-    let usage = |msg: String| Err(Error::Usage(format!("{}: {msg}", path.display())));
-    if crate::model::extension(path) != "exr" {
-        return usage("a vertex-animation texture must be an .exr file".into());
+fn check(frames: &Frames, opts: &VatOptions, path: &Path) -> Result<()> {
+    let v = frames.n_verts();
+    let f = frames.n_frames;
+    let refuse = |msg: String| Err(Error::output(path, msg));
+    if path
+        .extension()
+        .is_none_or(|e| !e.eq_ignore_ascii_case("exr"))
+    {
+        return refuse("a vertex-animation texture must be an .exr file".into());
     }
     if f == 0 || v == 0 {
-        return usage(format!(
+        return refuse(format!(
             "nothing to bake ({f} frames of {v} vertices); a VAT needs at least one of each"
         ));
     }
-    if posed.vertices.len() != f * v * 3 {
-        return usage(format!(
-            "{} vertex coordinates do not make {f} frames of the model's {v} vertices",
-            posed.vertices.len()
-        ));
-    }
     if opts.max_width == 0 {
-        return usage("the texture's maximum width must be at least 1 pixel".into());
+        return refuse("the texture's maximum width must be at least 1 pixel".into());
     }
-    if !(opts.fps.is_finite() && opts.fps >= 0.0) {
-        return usage(format!(
-            "frame rate {} is not a positive number (0 = unknown)",
-            opts.fps
-        ));
+    if let Some(r) = frames.fps {
+        if !(r.is_finite() && r >= 0.0) {
+            return refuse(format!("frame rate {r} is not a positive number"));
+        }
     }
     Ok(())
-}
-
-/// The rest mesh (V, 3) that `base` names.
-fn rest_mesh(model: &BodyModel, base: &OffsetBase) -> Result<Vec<f64>> {
-    match base {
-        OffsetBase::Template => Ok(model.v_template.clone()),
-        OffsetBase::Shaped(c) => {
-            if c.len() != model.n_shape_total() || c.iter().any(|x| !x.is_finite()) {
-                return Err(Error::Usage(format!(
-                    "{}: the offset base needs {2} finite shape coefficients, found {1}",
-                    model.source().display(),
-                    c.len(),
-                    model.n_shape_total()
-                )));
-            }
-            let mut out = vec![0.0; model.v_template.len()];
-            kernels::blend(&model.v_template, &model.shapedirs, c, &mut out);
-            Ok(out)
-        }
-    }
-}
-
-/// Channel planes of one texture, with the bounds of what they store.
-struct Packed {
-    channels: [FlatSamples; 3],
-    bounds: Bounds,
-    max_error: f64,
-}
-
-/// A texture sample type.
-trait Sample: Copy + Default + Send + Sync {
-    fn round(x: f64) -> Self;
-    fn value(self) -> f64;
-    fn planes(r: Vec<Self>, g: Vec<Self>, b: Vec<Self>) -> [FlatSamples; 3];
-}
-
-impl Sample for f32 {
-    fn round(x: f64) -> f32 {
-        x as f32
-    }
-    fn value(self) -> f64 {
-        self as f64
-    }
-    fn planes(r: Vec<f32>, g: Vec<f32>, b: Vec<f32>) -> [FlatSamples; 3] {
-        [
-            FlatSamples::F32(r),
-            FlatSamples::F32(g),
-            FlatSamples::F32(b),
-        ]
-    }
-}
-
-impl Sample for f16 {
-    fn round(x: f64) -> f16 {
-        // Straight from f64: rounding through f32 first could round twice.
-        f16::from_f64(x)
-    }
-    fn value(self) -> f64 {
-        self.to_f64()
-    }
-    fn planes(r: Vec<f16>, g: Vec<f16>, b: Vec<f16>) -> [FlatSamples; 3] {
-        [
-            FlatSamples::F16(r),
-            FlatSamples::F16(g),
-            FlatSamples::F16(b),
-        ]
-    }
-}
-
-/// Per frame: min, max, largest rounding error, first value that overflows.
-type Stats = ([f64; 3], [f64; 3], f64, Option<f64>);
-
-/// Fills the (V, 3) values of one frame.
-type FrameSource<'a> = dyn Fn(usize, &mut [f64]) + Sync + 'a;
-
-/// Scatter the (V, 3) values that `source` gives for each of `f` frames
-/// into three planes of `frame_px` pixels per frame, rounded to `precision`.
-fn pack(
-    source: &FrameSource,
-    v: usize,
-    f: usize,
-    frame_px: usize,
-    precision: VatPrecision,
-    path: &Path,
-    what: &str,
-) -> Result<Packed> {
-    let (planes, stats) = match precision {
-        VatPrecision::F32 => pack_as::<f32>(source, v, f, frame_px),
-        VatPrecision::F16 => pack_as::<f16>(source, v, f, frame_px),
-    };
-    let mut lo = [f64::INFINITY; 3];
-    let mut hi = [f64::NEG_INFINITY; 3];
-    let mut err = 0.0f64;
-    for (fi, (l, h, e, bad)) in stats.into_iter().enumerate() {
-        if let Some(x) = bad {
-            return Err(Error::Unsupported {
-                path: path.to_path_buf(),
-                detail: format!(
-                    "{what} of frame {fi}: the value {x} does not fit the texture's sample type \
-                     (float16 holds at most 65504; use float32)"
-                ),
-            });
-        }
-        for c in 0..3 {
-            lo[c] = lo[c].min(l[c]);
-            hi[c] = hi[c].max(h[c]);
-        }
-        err = err.max(e);
-    }
-    Ok(Packed {
-        channels: planes,
-        bounds: Bounds { min: lo, max: hi },
-        max_error: err,
-    })
-}
-
-fn pack_as<T: Sample>(
-    source: &FrameSource,
-    v: usize,
-    f: usize,
-    frame_px: usize,
-) -> ([FlatSamples; 3], Vec<Stats>) {
-    let n = f * frame_px;
-    let (mut pr, mut pg, mut pb) = (
-        vec![T::default(); n],
-        vec![T::default(); n],
-        vec![T::default(); n],
-    );
-    let stats = pr
-        .par_chunks_exact_mut(frame_px)
-        .zip(pg.par_chunks_exact_mut(frame_px))
-        .zip(pb.par_chunks_exact_mut(frame_px))
-        .enumerate()
-        .map_init(
-            || vec![0.0; 3 * v],
-            |src, (fi, ((r, g), b))| {
-                source(fi, src);
-                let mut lo = [f64::INFINITY; 3];
-                let mut hi = [f64::NEG_INFINITY; 3];
-                let (mut err, mut bad) = (0.0f64, None);
-                let planes = [r, g, b];
-                for (c, plane) in planes.into_iter().enumerate() {
-                    for (i, out) in plane[..v].iter_mut().enumerate() {
-                        let x = src[3 * i + c];
-                        let s = T::round(x);
-                        let sv = s.value();
-                        if !sv.is_finite() && bad.is_none() {
-                            bad = Some(x);
-                        }
-                        lo[c] = lo[c].min(sv);
-                        hi[c] = hi[c].max(sv);
-                        err = err.max((sv - x).abs());
-                        *out = s;
-                    }
-                }
-                (lo, hi, err, bad)
-            },
-        )
-        .collect();
-    (T::planes(pr, pg, pb), stats)
-}
-
-/// Encode three planes as an RGB EXR in memory. Scan lines are written in
-/// increasing order so parallel compression still gives the same bytes.
-fn encode_exr(
-    planes: [FlatSamples; 3],
-    width: usize,
-    height: usize,
-    compression: VatCompression,
-    path: &Path,
-) -> Result<Vec<u8>> {
-    let [r, g, b] = planes;
-    let mut list = SmallVec::new();
-    list.push(AnyChannel::new("R", r));
-    list.push(AnyChannel::new("G", g));
-    list.push(AnyChannel::new("B", b));
-    let encoding = Encoding {
-        compression: match compression {
-            VatCompression::None => Compression::Uncompressed,
-            VatCompression::Zip => Compression::ZIP16,
-        },
-        blocks: Blocks::ScanLines,
-        line_order: LineOrder::Increasing,
-    };
-    let layer = Layer::new(
-        (width, height),
-        LayerAttributes::default(),
-        encoding,
-        AnyChannels::sort(list),
-    );
-    let image = Image::from_layer(layer);
-    let mut out = Cursor::new(Vec::new());
-    let w = image.write();
-    let w = if compression == VatCompression::None {
-        // Nothing to compress: threads would only add synchronisation.
-        w.non_parallel()
-    } else {
-        w
-    };
-    w.to_buffered(&mut out).map_err(|e| Error::Unsupported {
-        path: path.to_path_buf(),
-        detail: format!("the EXR encoder refused the texture: {e}"),
-    })?;
-    Ok(out.into_inner())
-}
-
-/// Per-frame unit vertex normals (F, V, 3) of (F, V, 3) `vertices`.
-pub fn vertex_normals(vertices: &[f64], faces: &[[u32; 3]], v: usize) -> Vec<f64> {
-    let mut out = vec![0.0; vertices.len()];
-    out.par_chunks_exact_mut(3 * v)
-        .zip(vertices.par_chunks_exact(3 * v))
-        .for_each(|(n, p)| frame_normals(p, faces, n));
-    out
-}
-
-/// Unit vertex normals (V, 3) of one frame: each vertex sums the cross
-/// products of its faces (area-weighted normals), then normalises; 0 where
-/// that sum is 0. Face indices must be < V (checked by [`BodyModel::new`]).
-pub fn frame_normals(p: &[f64], faces: &[[u32; 3]], n: &mut [f64]) {
-    // Whole points, so each face costs three bounds checks, not nine.
-    let pts: Vec<[f64; 3]> = p.chunks_exact(3).map(|q| [q[0], q[1], q[2]]).collect();
-    let mut acc = vec![[0.0f64; 3]; pts.len()];
-    for t in faces {
-        let [a, b, c] = t.map(|i| i as usize);
-        let (pa, pb, pc) = (pts[a], pts[b], pts[c]);
-        let e1 = [pb[0] - pa[0], pb[1] - pa[1], pb[2] - pa[2]];
-        let e2 = [pc[0] - pa[0], pc[1] - pa[1], pc[2] - pa[2]];
-        let x = [
-            e1[1] * e2[2] - e1[2] * e2[1],
-            e1[2] * e2[0] - e1[0] * e2[2],
-            e1[0] * e2[1] - e1[1] * e2[0],
-        ];
-        for i in [a, b, c] {
-            let q = &mut acc[i];
-            q[0] += x[0];
-            q[1] += x[1];
-            q[2] += x[2];
-        }
-    }
-    for (out, q) in n.chunks_exact_mut(3).zip(&acc) {
-        let l = (q[0] * q[0] + q[1] * q[1] + q[2] * q[2]).sqrt();
-        if l > 0.0 && l.is_finite() {
-            out.iter_mut().zip(q).for_each(|(o, x)| *o = x / l);
-        } else {
-            out.fill(0.0);
-        }
-    }
 }
 
 /// `dir/.name.vat-tmp-<pid>` next to `target`, renamed into place at the end.
@@ -717,8 +717,4 @@ fn staging_path(target: &Path) -> PathBuf {
         .map(|n| n.to_string_lossy().into_owned())
         .unwrap_or_else(|| "vat".into());
     target.with_file_name(format!(".{name}.vat-tmp-{}", std::process::id()))
-}
-
-fn write_bytes(path: &Path, bytes: &[u8]) -> Result<()> {
-    write_atomic(path, |w| w.write_all(bytes).map_err(werr(path)))
 }

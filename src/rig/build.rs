@@ -405,33 +405,12 @@ fn build_mesh(model: &BodyModel, shaped: &[f64], uvs: Option<&Uvs>) -> Result<Av
     })
 }
 
-/// Area-weighted vertex normals, unit length (normalised in f64).
+/// Vertex normals of the bind pose, by the one normals kernel.
 fn smooth_normals(pos: &[f64], faces: &[[u32; 3]]) -> Vec<[f32; 3]> {
-    let v = pos.len() / 3;
-    let p = |i: u32| {
-        Vector3::new(
-            pos[3 * i as usize],
-            pos[3 * i as usize + 1],
-            pos[3 * i as usize + 2],
-        )
-    };
-    let mut acc = vec![Vector3::<f64>::zeros(); v];
-    for f in faces {
-        let n = (p(f[1]) - p(f[0])).cross(&(p(f[2]) - p(f[0])));
-        for &i in f {
-            acc[i as usize] += n;
-        }
-    }
-    acc.iter()
-        .map(|n| {
-            let len = n.norm();
-            if len > 1e-20 {
-                let u = n / len;
-                [u.x as f32, u.y as f32, u.z as f32]
-            } else {
-                [0.0, 1.0, 0.0]
-            }
-        })
+    let mut n = vec![0.0; pos.len()];
+    kernels::vertex_normals(pos, faces, &mut n);
+    n.chunks_exact(3)
+        .map(|q| [q[0] as f32, q[1] as f32, q[2] as f32])
         .collect()
 }
 

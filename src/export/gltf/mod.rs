@@ -11,7 +11,6 @@
 mod buffer;
 
 use std::borrow::Cow;
-use std::path::Path;
 
 use gltf_json::accessor::{sparse, IndexComponentType, Type};
 use gltf_json::buffer::Target;
@@ -642,17 +641,14 @@ pub fn to_bytes(avatar: &Avatar, container: Container) -> Result<(Vec<u8>, GltfR
     Ok((bytes, report))
 }
 
-/// Write `avatar` to `path` (`.glb` or `.gltf`), atomically.
-pub fn write(avatar: &Avatar, path: &Path) -> Result<GltfReport> {
-    let container = match crate::model::extension(path).as_str() {
-        "glb" => Container::Glb,
-        "gltf" => Container::Gltf,
-        e => {
-            return Err(Error::Usage(format!(
-                "{}: glTF output must end in .glb or .gltf, not '.{e}'",
-                path.display()
-            )))
-        }
+/// Write `avatar` to `.glb` or `.gltf`, atomically.
+pub fn write(avatar: &Avatar, out: &crate::export::Output) -> Result<GltfReport> {
+    use crate::export::Format;
+    let path = &out.path;
+    let container = match out.format {
+        Format::Glb => Container::Glb,
+        Format::Gltf => Container::Gltf,
+        _ => return Err(Error::output(path, "a glTF output is .glb or .gltf")),
     };
     let (bytes, report) = to_bytes(avatar, container)?;
     crate::io::write_bytes_atomic(path, &bytes)?;

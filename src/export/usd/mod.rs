@@ -26,8 +26,6 @@ mod stage;
 mod text;
 mod usdz;
 
-use std::path::Path;
-
 use crate::error::{Error, Result};
 use crate::rig::Avatar;
 
@@ -81,27 +79,15 @@ pub fn to_bytes(avatar: &Avatar, container: UsdContainer) -> Result<(Vec<u8>, Us
     Ok((bytes, report))
 }
 
-/// Write `avatar` as `.usda` or `.usdz`, atomically. `.usdc` (the binary
-/// crate format) is refused with a message saying how to get one.
-pub fn write(avatar: &Avatar, path: &Path) -> Result<UsdReport> {
-    let container = match crate::model::extension(path).as_str() {
-        "usda" => UsdContainer::Usda,
-        "usdz" => UsdContainer::Usdz,
-        "usdc" => {
-            return Err(Error::Unsupported {
-                path: path.to_path_buf(),
-                detail: "bodyport does not write the binary .usdc (crate) format; write .usda \
-                         or .usdz instead, and convert with usd-core if you need crate files: \
-                         `usdcat body.usda -o body.usdc`"
-                    .into(),
-            })
-        }
-        e => {
-            return Err(Error::Usage(format!(
-                "{}: USD output must end in .usda or .usdz, not '.{e}'",
-                path.display()
-            )))
-        }
+/// Write `avatar` as `.usda` or `.usdz`, atomically (the binary `.usdc`
+/// is refused when the output is parsed: [`crate::export::Output`]).
+pub fn write(avatar: &Avatar, out: &crate::export::Output) -> Result<UsdReport> {
+    use crate::export::Format;
+    let path = &out.path;
+    let container = match out.format {
+        Format::Usda => UsdContainer::Usda,
+        Format::Usdz => UsdContainer::Usdz,
+        _ => return Err(Error::output(path, "a USD output is .usda or .usdz")),
     };
     let (bytes, report) = to_bytes(avatar, container)?;
     crate::io::write_bytes_atomic(path, &bytes)?;

@@ -1,0 +1,219 @@
+//! The frames IR that the vertex-cache writers read (`.npy`, OBJ frames,
+//! the EXR vertex-animation texture): a rest mesh, its faces and UVs, and a
+//! source that hands out evaluated frames a chunk at a time, so no writer
+//! ever holds a whole clip.
+//!
+//! The writers here check each chunk for values a float32 file cannot hold
+//! (NaN, ±inf, beyond f32's range) and stop with an error naming the frame;
+//! their outputs are staged under temporary names, so nothing is left.
+
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+use crate::error::{Error, Result};
+use crate::io::{werr, write_atomic};
+
+/// Texture coordinates of a mesh: UVs and per-face UV indices.
+#[derive(Debug, Clone, Copy)]
+pub struct MeshUvs<'a> {
+    /// UV coordinates.
+    pub vt: &'a [[f64; 2]],
+    /// Per-face UV indices, one triangle per mesh face.
+    pub ft: &'a [[u32; 3]],
+}
+
+/// What the normals of a [`Chunk`] are (the sidecar says so too).
+pub const NORMALS_RULE: &str = "per-frame vertex normals: area-weighted sum of face normals, \
+     unit length; +Y for vertices on no face or only on degenerate faces";
+
+/// Evaluated frames `first..first + n`.
+#[derive(Debug, Clone, Copy)]
+pub struct Chunk<'a> {
+    /// Index of the first frame of the chunk in the output.
+    pub first: usize,
+    /// Frames in the chunk.
+    pub n: usize,
+    /// Vertices (n, V, 3), model space, metres.
+    pub vertices: &'a [f64],
+    /// Joints (n, K, 3).
+    pub joints: &'a [f64],
+    /// Unit vertex normals (n, V, 3), when asked for.
+    pub normals: Option<&'a [f64]>,
+}
+
+/// Receives the chunks of a source, in order.
+pub type Sink<'s> = dyn FnMut(&Chunk) -> Result<()> + 's;
+
+/// Where frames come from: called once per writer, it hands every chunk to
+/// the sink in frame order (with normals when `normals` is set).
+pub trait FrameSource {
+    /// Produce every chunk, in order.
+    fn run(&self, normals: bool, sink: &mut Sink) -> Result<()>;
+}
+
+/// The frames IR.
+pub struct Frames<'a> {
+    /// The rest mesh (V, 3): the topology the frames index, and the base
+    /// that offsets are taken from.
+    pub rest: &'a [f64],
+    /// Triangles.
+    pub faces: &'a [[u32; 3]],
+    /// Texture coordinates, if any.
+    pub uvs: Option<MeshUvs<'a>>,
+    /// Joints per frame K.
+    pub n_joints: usize,
+    /// Frames the source produces.
+    pub n_frames: usize,
+    /// Output frame rate, when the frames come from a clip.
+    pub fps: Option<f64>,
+    /// The frames.
+    pub source: &'a dyn FrameSource,
+}
+
+impl Frames<'_> {
+    /// Vertices per frame V.
+    pub fn n_verts(&self) -> usize {
+        self.rest.len() / 3
+    }
+}
+
+/// First value of `values` (frame-major, `per_frame` values each) that f32
+/// cannot hold, as (frame, value).
+pub fn non_f32(values: &[f64], per_frame: usize, first: usize) -> Option<(usize, f64)> {
+    values
+        .iter()
+        .position(|&x| !(x as f32).is_finite())
+        .map(|i| (first + i / per_frame.max(1), values[i]))
+}
+
+fn check_chunk(
+    path: &Path,
+    what: &str,
+    values: &[f64],
+    per_frame: usize,
+    first: usize,
+) -> Result<()> {
+    match non_f32(values, per_frame, first) {
+        Some((f, x)) => Err(Error::output(
+            path,
+            format!(
+                "{what} of frame {f} holds {x}, which a float32 file cannot store; nothing was written"
+            ),
+        )),
+        None => Ok(()),
+    }
+}
+
+/// The `.npy` header (version 1.0, or 2.0 when longer) of a little-endian
+/// float32 C-order array of `shape`, padded so the data is 64-byte aligned.
+pub fn npy_f32_header(shape: &[usize]) -> Vec<u8> {
+    let dims: Vec<String> = shape.iter().map(usize::to_string).collect();
+    let shape = match dims.len() {
+        1 => format!("({},)", dims[0]),
+        _ => format!("({})", dims.join(", ")),
+    };
+    let dict = format!("{{'descr': '<f4', 'fortran_order': False, 'shape': {shape}, }}");
+    let padded = |prefix: usize| (dict.len() + 1 + prefix).next_multiple_of(64) - prefix;
+    let (version, prefix) = if padded(10) > usize::from(u16::MAX) {
+        (2u8, 12)
+    } else {
+        (1u8, 10)
+    };
+    let len = padded(prefix);
+    let mut out = Vec::with_capacity(prefix + len);
+    out.extend_from_slice(b"\x93NUMPY");
+    out.extend_from_slice(&[version, 0]);
+    if version == 1 {
+        out.extend_from_slice(&(len as u16).to_le_bytes());
+    } else {
+        out.extend_from_slice(&(len as u32).to_le_bytes());
+    }
+    out.extend_from_slice(dict.as_bytes());
+    out.resize(prefix + len - 1, b' ');
+    out.push(b'\n');
+    out
+}
+
+/// Which array of the frames a `.npy` holds.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum NpyField {
+    /// Vertices (F, V, 3).
+    Vertices,
+    /// Joints (F, K, 3).
+    Joints,
+}
+
+/// Write the frames' vertices or joints as a float32 `.npy`, chunk by chunk
+/// (the header is known up front), atomically.
+pub fn write_npy(frames: &Frames, field: NpyField, path: &Path) -> Result<()> {
+    let per = match field {
+        NpyField::Vertices => frames.n_verts(),
+        NpyField::Joints => frames.n_joints,
+    };
+    write_atomic(path, |w| {
+        let e = werr(path);
+        w.write_all(&npy_f32_header(&[frames.n_frames, per, 3]))
+            .map_err(&e)?;
+        let mut buf = Vec::new();
+        frames.source.run(false, &mut |c| {
+            let values = match field {
+                NpyField::Vertices => c.vertices,
+                NpyField::Joints => c.joints,
+            };
+            check_chunk(path, "a coordinate", values, 3 * per, c.first)?;
+            buf.clear();
+            buf.extend(values.iter().flat_map(|&x| (x as f32).to_le_bytes()));
+            w.write_all(&buf).map_err(&e)
+        })
+    })
+}
+
+/// Write one OBJ per frame (`frame_00000.obj`, ...) into a temporary folder
+/// renamed into place at the end, so a failure leaves nothing behind. An
+/// existing empty folder is replaced; a missing one is created.
+pub fn write_obj_folder(frames: &Frames, dir: &Path) -> Result<Vec<PathBuf>> {
+    if dir.exists() {
+        let non_empty = std::fs::read_dir(dir)
+            .map_err(|e| Error::io(dir, e))?
+            .next()
+            .is_some();
+        if non_empty {
+            return Err(Error::output(dir, "output folder exists and is not empty"));
+        }
+    }
+    let name = dir
+        .file_name()
+        .map(|s| s.to_string_lossy().into_owned())
+        .unwrap_or_else(|| "frames".into());
+    let tmp = dir.with_file_name(format!(".{name}.tmp-{}", std::process::id()));
+    std::fs::create_dir_all(&tmp).map_err(|e| Error::io(&tmp, e))?;
+    let v = frames.n_verts();
+    let result = (|| {
+        frames.source.run(false, &mut |c| {
+            check_chunk(dir, "a coordinate", c.vertices, 3 * v, c.first)?;
+            for i in 0..c.n {
+                let f = c.first + i;
+                super::mesh::write_obj(
+                    &tmp.join(format!("frame_{f:05}.obj")),
+                    &super::mesh::MeshFrame {
+                        vertices: &c.vertices[i * 3 * v..(i + 1) * 3 * v],
+                        faces: frames.faces,
+                        uvs: frames.uvs,
+                    },
+                )?;
+            }
+            Ok(())
+        })?;
+        if dir.exists() {
+            std::fs::remove_dir(dir).map_err(|e| Error::io(dir, e))?;
+        }
+        std::fs::rename(&tmp, dir).map_err(|e| Error::io(dir, e))
+    })();
+    if result.is_err() {
+        let _ = std::fs::remove_dir_all(&tmp);
+    }
+    result?;
+    Ok((0..frames.n_frames)
+        .map(|i| dir.join(format!("frame_{i:05}.obj")))
+        .collect())
+}
