@@ -151,7 +151,11 @@ pub fn prepare_input(input: &Inputs, command: &str) -> Result<Prepared> {
     let model = load_model(input.model.as_deref(), input.dmpl.as_deref())?;
     let frames = read_frames(input, clip, input.frames.unwrap_or_default())?;
     let mut warnings = match &frames {
-        Frames::Clip(c) => c.warnings.clone(),
+        Frames::Clip(c) => {
+            let mut w = c.warnings.clone();
+            w.extend(gender_warning(&model, c));
+            w
+        }
         _ => Vec::new(),
     };
     let p = prepare(&model, input, frames.source())?;
@@ -453,11 +457,12 @@ pub struct ExportSettings {
     /// centimetres. The skinned result is unchanged.
     #[arg(long, value_enum, default_value = "none")]
     pub root_motion: RootMotion,
-    /// Up axis of the content: AMASS clips stand along +Z (`z`), models and
-    /// MakeHuman clips along +Y (`y`). The root node rotates it to --up, and
-    /// root motion splits horizontal from vertical along it.
-    #[arg(long, value_enum, default_value = "y")]
-    pub world_up: Up,
+    /// Up axis of the content; the root node rotates it to --up, and root
+    /// motion splits horizontal from vertical along it. Default: detected
+    /// (AMASS clips are Z-up; other clips show it in their root orientation;
+    /// models without a clip are Y-up), and reported.
+    #[arg(long, value_enum)]
+    pub world_up: Option<Up>,
     /// File type of each output of a batch (--motion DIR).
     #[arg(long, value_enum, default_value = "glb")]
     pub format: BatchFormat,
@@ -478,7 +483,7 @@ impl ExportSettings {
             output,
             uv: None,
             root_motion: RootMotion::None,
-            world_up: Up::Y,
+            world_up: None,
             format: BatchFormat::Glb,
         }
     }
@@ -491,8 +496,8 @@ impl ExportSettings {
         }
     }
 
-    fn avatar_options(&self, model: &BodyModel) -> Result<AvatarOptions> {
-        let axes = Axes::new(self.up, self.world_up, self.units, self.root_motion);
+    fn avatar_options(&self, model: &BodyModel, world_up: Up) -> Result<AvatarOptions> {
+        let axes = Axes::new(self.up, world_up, self.units, self.root_motion);
         Ok(AvatarOptions {
             shape_morphs: self.shape_morphs.clone(),
             correctives: self.correctives.clone(),
@@ -528,8 +533,42 @@ pub struct ExportReport {
     pub shape_morph_joint_shift: Option<f64>,
     /// Seconds spent building and writing (excluding loading the model).
     pub seconds: f64,
+    /// The content's up axis used, and why.
+    pub world_up: (Up, String),
     /// Warnings.
     pub warnings: Vec<String>,
+}
+
+/// The content's up axis: as given, else detected from the first clip.
+fn world_up_of(given: Option<Up>, first_clip: Option<&Sampled>) -> (Up, String) {
+    match (given, first_clip) {
+        (Some(u), _) => (u, "--world-up".into()),
+        (None, Some(c)) => {
+            let (z, why) = c.content_up_is_z();
+            (
+                if z { Up::Z } else { Up::Y },
+                format!("detected: {why}; override with --world-up"),
+            )
+        }
+        (None, None) => (Up::Y, "the model's own axes (no clip)".into()),
+    }
+}
+
+/// A warning when a clip says a gender that differs from the model's.
+pub fn gender_warning(model: &BodyModel, clip: &Sampled) -> Option<String> {
+    let norm = |g: &str| g.trim().to_ascii_lowercase();
+    let (m, c) = (
+        norm(model.gender.as_deref()?),
+        norm(clip.gender.as_deref()?),
+    );
+    let known = |g: &str| matches!(g, "male" | "female" | "neutral");
+    (known(&m) && known(&c) && m != c).then(|| {
+        format!(
+            "{}: the clip was recorded for a {c} body, but {} is {m}: its betas describe a              different shape on this model (use the {c} model, or override with --betas)",
+            clip.source.display(),
+            model.source().display()
+        )
+    })
 }
 
 /// Largest |Δ J_k| per unit weight over the shape morph targets of `avatar`.
@@ -606,6 +645,7 @@ pub fn export_with(model: &BodyModel, s: &ExportSettings) -> Result<ExportReport
     // The prepared frames: one for a posed avatar, whole clips for animations.
     let mut warnings = Vec::new();
     let mut prepared = Vec::new();
+    let mut first_clip: Option<Sampled> = None;
     let sources: Vec<Option<&PathBuf>> = if clips.is_empty() {
         vec![None]
     } else {
@@ -629,6 +669,11 @@ pub fn export_with(model: &BodyModel, s: &ExportSettings) -> Result<ExportReport
         let (name, fps, times) = match &frames {
             Frames::Clip(sampled) => {
                 warnings.extend(sampled.warnings.iter().cloned());
+                warnings.extend(gender_warning(model, sampled));
+                if first_clip.is_none() {
+                    // Only the root rotations are needed to detect the up axis.
+                    first_clip = Some(sampled.clone());
+                }
                 // Animations start at t = 0 whatever frames were selected.
                 let t_first = sampled.times.first().copied().unwrap_or(0.0);
                 (
@@ -656,9 +701,11 @@ pub fn export_with(model: &BodyModel, s: &ExportSettings) -> Result<ExportReport
         .collect();
     let posed = !animate
         && (i.pose.is_some() || !clips.is_empty() || i.trans.is_some() || i.dmpl_coeffs.is_some());
+    let world_up = world_up_of(s.world_up, first_clip.as_ref());
+    drop(first_clip);
     let built = assemble(
         model,
-        s.avatar_options(model)?,
+        s.avatar_options(model, world_up.0)?,
         &takes,
         animate,
         posed,
@@ -692,6 +739,7 @@ pub fn export_with(model: &BodyModel, s: &ExportSettings) -> Result<ExportReport
         fixed_skeleton_error: built.fixed_skeleton_error,
         shape_morph_joint_shift: shape_morph_joint_shift(model, &avatar),
         seconds: t0.elapsed().as_secs_f64(),
+        world_up,
         warnings,
     })
 }

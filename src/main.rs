@@ -223,6 +223,18 @@ fn run(cli: Cli) -> Result<()> {
                     100.0 * r.max_dropped_weight
                 );
             }
+            eprintln!(
+                "content up: {} ({}); the file is {}-up",
+                match r.world_up.0 {
+                    bodyport::rig::Up::Y => "+Y",
+                    bodyport::rig::Up::Z => "+Z",
+                },
+                r.world_up.1,
+                match settings.up {
+                    bodyport::rig::Up::Y => "Y",
+                    bodyport::rig::Up::Z => "Z",
+                }
+            );
             for (name, n) in &r.animations {
                 eprintln!("animation '{name}': {n} frames");
             }

@@ -212,6 +212,8 @@ pub struct FrameRange {
 pub struct Sampled {
     /// The clip file, for messages.
     pub source: PathBuf,
+    /// Format the clip was read as.
+    pub format: ClipFormat,
     /// Rate of the returned frames: the output rate divided by the range
     /// step (the source rate when not resampled).
     pub fps: f64,
@@ -237,6 +239,29 @@ pub struct Sampled {
 }
 
 impl Sampled {
+    /// Whether the content stands along +Z (true) or +Y, and why: AMASS
+    /// clips are recorded in a Z-up world; any other clip shows its up axis
+    /// through its root orientation (the model's +Y after the root rotation,
+    /// averaged over the frames).
+    pub fn content_up_is_z(&self) -> (bool, &'static str) {
+        if matches!(self.format, ClipFormat::AmassSmplH | ClipFormat::AmassSmplX) {
+            return (true, "AMASS clips are Z-up");
+        }
+        let j = self.n_joints.max(1);
+        let mut up = nalgebra::Vector3::zeros();
+        for f in 0..self.n_frames() {
+            up += self.rotations[f * j] * nalgebra::Vector3::y();
+        }
+        if up.z > up.y.abs() {
+            (true, "the clip's root orientation stands the body along +Z")
+        } else {
+            (
+                false,
+                "the clip's root orientation stands the body along +Y",
+            )
+        }
+    }
+
     /// Number of frames F.
     pub fn n_frames(&self) -> usize {
         self.times.len()

@@ -220,6 +220,7 @@ pub(super) fn sample(clip: &Clip, range: FrameRange, fps: Option<Fps>) -> Result
     }
     let mut out = Sampled {
         source: clip.source.clone(),
+        format: clip.format,
         fps: out_rate / step as f64,
         times: Vec::with_capacity(count),
         n_joints: j,

@@ -236,7 +236,9 @@ class Session:
             fam = self.fams[c.family]
             args = [a.format(poses=fam.poses, clip=fam.clip) for a in c.args]
             common = [a for a in fam.common if not (c.ref[0] == "motion" and str(a).split("=")[0] in ("--betas", "--dmpl-coeffs"))]
-            cmd = [self.bin, "export", fam.model, *common, *args, *c.ref_args, "-o", self.path(c)]
+            # explicit, so each case's expectation holds whatever the detected default
+            world_up = [] if "--world-up" in args else ["--world-up", c.world_up]
+            cmd = [self.bin, "export", fam.model, *common, *args, *world_up, *c.ref_args, "-o", self.path(c)]
             jobs.append((cmd, f"export {c.id}"))
         refs = {}  # (family, kind, ref_args) -> pose options; one `bodyport pose` each
         for c in CASES:

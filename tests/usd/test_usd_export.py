@@ -91,8 +91,8 @@ def export_args(fx, spec, out: Path, pose_file: Path | None):
         args += ["--up", spec["up"]]
     if "units" in spec:
         args += ["--units", spec["units"]]
-    if "world_up" in spec:
-        args += ["--world-up", spec["world_up"]]
+    # explicit, so each case's expectation holds whatever the detected default
+    args += ["--world-up", spec.get("world_up", "y")]
     return args + ["-o", out]
 
 
