@@ -42,10 +42,57 @@ pub fn load_model(path: Option<&Path>, dmpl: Option<&Path>) -> Result<BodyModel>
             std::io::Error::new(std::io::ErrorKind::NotFound, "no such model file"),
         ));
     }
-    let m = model::load(&path)?;
+    let m = model::load(&path).map_err(|e| misplaced_input(&path, "MODEL", e))?;
     match dmpl {
         Some(d) => model::add_dmpl(m, d),
         None => Ok(m),
+    }
+}
+
+/// What an `.npz` that is not a model holds, when it is a clip or DMPL file.
+fn npz_kind(path: &Path) -> Option<&'static str> {
+    if model::extension(path) == "smpl" {
+        return Some("clip");
+    }
+    if model::extension(path) != "npz" {
+        return None;
+    }
+    let map = model::npy::read_npz(path).ok()?;
+    if map.has("v_template") {
+        None
+    } else if map.has("poses") || map.has("root_orient") || map.has("bodyPose") {
+        Some("clip")
+    } else if map.has("eigvec") {
+        Some("dmpl")
+    } else {
+        None
+    }
+}
+
+/// Replace a reader's error by what to do, when `path` (given as `what`)
+/// is a motion clip or a DMPL file.
+fn misplaced_input(path: &Path, what: &str, e: Error) -> Error {
+    match npz_kind(path) {
+        Some("clip") => Error::output(
+            path,
+            format!("this looks like a motion clip, not a {what}: pass it with --motion"),
+        ),
+        Some(_) => Error::output(
+            path,
+            format!("this looks like a DMPL file (eigvec), not a {what}: pass it with --dmpl"),
+        ),
+        None => e,
+    }
+}
+
+/// Create the folder an output goes into, so a missing folder is made
+/// rather than reported through a temporary file's name.
+fn make_parent(path: &Path) -> Result<()> {
+    match path.parent() {
+        Some(p) if !p.as_os_str().is_empty() && !p.exists() => {
+            std::fs::create_dir_all(p).map_err(|e| Error::io(p, e))
+        }
+        _ => Ok(()),
     }
 }
 
@@ -222,6 +269,10 @@ pub fn pose_chunked(s: &PoseSettings, chunk: usize) -> Result<PoseReport> {
         }
     }
     let p = prepare_input(&s.input, "pose")?;
+    make_parent(&s.output.path)?;
+    if let Some(j) = &s.joints {
+        make_parent(j)?;
+    }
     write_frames(&p, &s.output, s.joints.as_deref(), chunk)
 }
 
@@ -591,6 +642,15 @@ fn shape_morph_joint_shift(model: &BodyModel, avatar: &crate::rig::Avatar) -> Op
 }
 
 fn read_pose_file(p: &Path) -> Result<PoseArray> {
+    if npz_kind(p) == Some("clip") {
+        return Err(Error::setting(
+            Setting::Pose,
+            format!(
+                "{}: this is a motion clip, not a pose array: pass it with --motion",
+                p.display()
+            ),
+        ));
+    }
     let a = model::npy::read_npy(p)?;
     let data = match a.data {
         model::ArrayData::Float(v) => v,
@@ -713,6 +773,7 @@ pub fn export_with(model: &BodyModel, s: &ExportSettings) -> Result<ExportReport
     )?;
     warnings.extend(built.warnings);
     let avatar = built.avatar;
+    make_parent(&s.output.path)?;
     let report = match s.output.format {
         Format::Usda | Format::Usdz => {
             if avatar.root_motion.is_some() {
@@ -972,6 +1033,7 @@ pub fn bake_chunked(s: &BakeSettings, chunk: usize) -> Result<PoseReport> {
         ));
     }
     let p = prepare_input(&s.input, "bake")?;
+    make_parent(&s.output.path)?;
     if s.output.format != Format::Exr {
         return write_frames(&p, &s.output, None, chunk);
     }

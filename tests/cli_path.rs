@@ -326,3 +326,45 @@ fn a_clip_of_another_gender_is_warned_about() {
         );
     }
 }
+
+#[test]
+fn a_clip_or_dmpl_file_in_the_wrong_place_says_where_it_goes() {
+    let d = tempfile::tempdir().unwrap();
+    let (model, clip) = amass_case(d.path());
+    let dmpl = d.path().join("dmpls.npz");
+    let mut w = NpzWriter::new();
+    w.add_f64("eigvec", &[60, 3, 8], &vec![0.0; 60 * 24]);
+    w.write(&dmpl).unwrap();
+    let out = tempfile::tempdir().unwrap();
+    refused(
+        out.path(),
+        &["pose", &clip, "-o", "v.npy"],
+        &["looks like a motion clip", "--motion"],
+    );
+    refused(
+        out.path(),
+        &["info", dmpl.to_str().unwrap()],
+        &["looks like a DMPL file", "--dmpl"],
+    );
+    refused(
+        out.path(),
+        &["pose", &model, "--pose", &clip, "-o", "v.npy"],
+        &["motion clip", "--motion"],
+    );
+}
+
+#[test]
+fn a_missing_output_folder_is_created_never_named_by_a_temp_file() {
+    let d = tempfile::tempdir().unwrap();
+    for (cmd, out) in [
+        ("pose", "new/a/v.npy"),
+        ("export", "new/b/a.glb"),
+        ("pose", "new/c/"),
+    ] {
+        let o = run_in(d.path(), &[cmd, "-o", out]);
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(o.status.success(), "{cmd} -o {out}: {err}");
+        assert!(!err.contains(".tmp-"), "{err}");
+        assert!(d.path().join(out).exists(), "{out}");
+    }
+}
