@@ -489,10 +489,10 @@ pub struct ExportSettings {
     /// Influences per vertex: N or all (more than 4 add JOINTS_1/WEIGHTS_1).
     #[arg(long, default_value = "all")]
     pub max_influences: Influences,
-    /// Up axis of the file.
+    /// Up axis of a USD stage (upAxis). glTF is always Y-up.
     #[arg(long, value_enum, default_value = "y")]
     pub up: Up,
-    /// Length unit of the file.
+    /// Length unit of a USD stage (metersPerUnit). glTF is always metres.
     #[arg(long, value_enum, default_value = "m")]
     pub units: Units,
     /// Output .glb, .gltf, .usda or .usdz (UsdSkel; the binary .usdc is not
@@ -676,6 +676,30 @@ pub fn export_with(model: &BodyModel, s: &ExportSettings) -> Result<ExportReport
         "export",
         &[Format::Glb, Format::Gltf, Format::Usda, Format::Usdz],
     )?;
+    if matches!(s.output.format, Format::Glb | Format::Gltf) {
+        // glTF is Y-up metres by definition; importers convert axes themselves.
+        for (bad, setting, what) in [
+            (s.up != Up::Y, Setting::Up, "a Z-up glTF"),
+            (
+                s.units != Units::Metres,
+                Setting::Units,
+                "a centimetre glTF",
+            ),
+        ] {
+            if bad {
+                return Err(Error::setting(
+                    setting,
+                    format!(
+                        "{}: glTF is Y-up and in metres by definition, and every importer \
+                         converts to its own axes, so {what} imports wrong (lying down, 100x); \
+                         --up/--units apply to USD (.usda/.usdz); for Unreal's centimetres use \
+                         --root-motion unreal",
+                        s.output
+                    ),
+                ));
+            }
+        }
+    }
     let clips = &i.motion;
     let animate = s.frame.is_none() && !clips.is_empty();
     if s.frame.is_some() && clips.len() > 1 {

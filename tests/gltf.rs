@@ -238,7 +238,30 @@ fn posed_export_skins_to_the_forward_pass_for_every_axis_setting() {
             ],
             dir.path(),
         );
-        for (up, units) in [("y", "m"), ("z", "cm"), ("z", "m")] {
+        // glTF is Y-up metres: the other axes and units are for USD.
+        for (up, units) in [("z", "cm"), ("z", "m"), ("y", "cm")] {
+            let glb = dir.path().join(format!("refused_{up}_{units}.glb"));
+            let o = Command::new(bin())
+                .args([
+                    "export",
+                    m,
+                    "--up",
+                    up,
+                    "--units",
+                    units,
+                    "-o",
+                    glb.to_str().unwrap(),
+                ])
+                .output()
+                .unwrap();
+            let err = String::from_utf8_lossy(&o.stderr);
+            assert!(
+                !o.status.success() && err.contains("glTF is Y-up and in metres"),
+                "{err}"
+            );
+            assert!(!glb.exists());
+        }
+        for (up, units) in [("y", "m")] {
             let glb = dir.path().join(format!("a_{frame}_{up}_{units}.glb"));
             run(&[
                 "export",
@@ -728,14 +751,9 @@ fn z_up_content_is_rotated_to_the_files_up_axis_at_the_root() {
             [[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]],
         ),
         (
-            "z",
-            "z",
-            [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]],
-        ),
-        (
             "y",
-            "z",
-            [[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]],
+            "y",
+            [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]],
         ),
     ] {
         let glb = dir.path().join(format!("{world}{up}.glb"));

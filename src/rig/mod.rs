@@ -25,10 +25,10 @@ pub use build::{
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, clap::ValueEnum)]
 #[serde(rename_all = "lowercase")]
 pub enum Up {
-    /// Y up (glTF's and the model's own).
+    /// Y up (glTF's, USD's default and the models' own).
     #[default]
     Y,
-    /// Z up: model (x, y, z) becomes (x, −z, y).
+    /// Z up (USD stages that expect it): model (x, y, z) becomes (x, −z, y).
     Z,
 }
 
@@ -40,7 +40,7 @@ pub enum Units {
     #[serde(rename = "m")]
     #[value(name = "m")]
     Metres,
-    /// Centimetres (scale 100).
+    /// Centimetres (scale 100; USD stages for engines in cm).
     #[serde(rename = "cm")]
     #[value(name = "cm")]
     Centimetres,

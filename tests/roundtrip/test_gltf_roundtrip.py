@@ -67,8 +67,6 @@ def _cases() -> list:
         out.append(Case(f"{fam}-rest", fam, [], ("rest",)))
         for i in range(N_POSES):
             out.append(Case(f"{fam}-pose{i}", fam, ["--pose", "{poses}", "--frame", str(i)], ("poses", i)))
-        out.append(Case(f"{fam}-up-z", fam, ["--pose", "{poses}", "--frame", "0", "--up", "z"], ("poses", 0), up="z"))
-        out.append(Case(f"{fam}-cm", fam, ["--pose", "{poses}", "--frame", "1", "--units", "cm"], ("poses", 1), units="cm"))
         out.append(Case(f"{fam}-max4-rest", fam, ["--max-influences", "4"], ("rest",), truncated=True))
         out.append(
             Case(f"{fam}-max4-pose", fam, ["--pose", "{poses}", "--frame", "2", "--max-influences", "4"], ("poses", 2), truncated=True)
@@ -79,10 +77,9 @@ def _cases() -> list:
     out.append(Case("smplh_dmpl-animation", "smplh_dmpl", anim, ("motion", 0, 6), keyframes=(0, 1, 3, 5)))
     out.append(Case("smplh_dmpl-animation-max4", "smplh_dmpl", [*anim, "--max-influences", "4"], ("motion", 0, 6),
                     keyframes=(0, 2, 5), truncated=True))  # fmt: skip
-    out.append(
-        Case("smpl-up-z-cm-max4-gltf", "smpl", ["--pose", "{poses}", "--frame", "4", "--up", "z", "--units", "cm", "--max-influences", "4"],
-             ("poses", 4), suffix=".gltf", up="z", units="cm", truncated=True)  # fmt: skip
-    )
+    # glTF is Y-up metres (--up/--units are for USD): the container case without them
+    out.append(Case("smpl-max4-gltf", "smpl", ["--pose", "{poses}", "--frame", "4", "--max-influences", "4"],
+                    ("poses", 4), suffix=".gltf", truncated=True))  # fmt: skip
     # engine presets: a ground-level root joint with the horizontal motion; the rest skeleton
     out.append(Case("smplh_dmpl-root-motion", "smplh_dmpl", [*anim, "--root-motion", "ground", "--world-up", "z"],
                     ("motion", 0, 6), keyframes=(0, 2, 5), world_up="z"))  # fmt: skip
