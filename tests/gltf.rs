@@ -261,8 +261,8 @@ fn posed_export_skins_to_the_forward_pass_for_every_axis_setting() {
             );
             assert!(!glb.exists());
         }
-        for (up, units) in [("y", "m")] {
-            let glb = dir.path().join(format!("a_{frame}_{up}_{units}.glb"));
+        {
+            let glb = dir.path().join(format!("a_{frame}.glb"));
             run(&[
                 "export",
                 m,
@@ -274,10 +274,6 @@ fn posed_export_skins_to_the_forward_pass_for_every_axis_setting() {
                 "0.5,-1",
                 "--trans",
                 "0.1,0.2,-0.3",
-                "--up",
-                up,
-                "--units",
-                units,
                 "-o",
                 glb.to_str().unwrap(),
             ]);
@@ -287,7 +283,7 @@ fn posed_export_skins_to_the_forward_pass_for_every_axis_setting() {
                 &back,
                 &reference,
                 vertex_tolerance(),
-                &format!("frame {frame} up {up} units {units}"),
+                &format!("frame {frame}"),
             );
         }
     }
