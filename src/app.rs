@@ -188,6 +188,8 @@ pub struct Prepared {
     pub batch: Batch,
     /// Output frame rate, when the frames come from a clip.
     pub fps: Option<f64>,
+    /// The clip's content up axis (true: +Z) and why, when there is a clip.
+    pub content_up: Option<(bool, String)>,
     /// Warnings for the user.
     pub warnings: Vec<String>,
 }
@@ -207,10 +209,18 @@ pub fn prepare_input(input: &Inputs, command: &str) -> Result<Prepared> {
     };
     let p = prepare(&model, input, frames.source())?;
     warnings.extend(p.warnings);
+    let content_up = match &frames {
+        Frames::Clip(c) => {
+            let (z, why) = c.content_up_is_z();
+            Some((z, why.to_string()))
+        }
+        _ => None,
+    };
     Ok(Prepared {
         model,
         batch: p.batch,
         fps: frames.fps(),
+        content_up,
         warnings,
     })
 }
@@ -1075,6 +1085,7 @@ pub fn bake_chunked(s: &BakeSettings, chunk: usize) -> Result<PoseReport> {
             ),
             RestBase::Template => OffsetBase::Template,
         },
+        content_up: p.content_up.clone(),
     };
     let rest = rest_mesh(&p.model, &vat.base)?;
     let source = Evaluator {

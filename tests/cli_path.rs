@@ -368,3 +368,21 @@ fn a_missing_output_folder_is_created_never_named_by_a_temp_file() {
         assert!(d.path().join(out).exists(), "{out}");
     }
 }
+
+#[test]
+fn a_bake_sidecar_says_the_content_up_axis() {
+    let d = tempfile::tempdir().unwrap();
+    let (model, clip) = amass_case(d.path());
+    let o = run_in(
+        d.path(),
+        &["bake", &model, "--motion", &clip, "-o", "v.exr"],
+    );
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let j: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(d.path().join("v.json")).unwrap()).unwrap();
+    assert_eq!(j["content_up"]["axis"], "+Z", "{j}");
+    assert!(j["content_up"]["reason"]
+        .as_str()
+        .unwrap()
+        .contains("AMASS"));
+}

@@ -93,6 +93,8 @@ pub struct VatOptions {
     pub compression: VatCompression,
     /// What the frames' rest mesh is, for the sidecar.
     pub base: OffsetBase,
+    /// The content's up axis (true: +Z) and how it was found, for the sidecar.
+    pub content_up: Option<(bool, String)>,
 }
 
 impl Default for VatOptions {
@@ -104,6 +106,7 @@ impl Default for VatOptions {
             max_width: 8192,
             compression: VatCompression::None,
             base: OffsetBase::Template,
+            content_up: None,
         }
     }
 }
@@ -157,7 +160,15 @@ struct Sidecar {
     max_error: f64,
     units: &'static str,
     axes: &'static str,
+    content_up: Option<ContentUp>,
     normals: Option<Normals>,
+}
+
+#[derive(Debug, Clone, Serialize)]
+struct ContentUp {
+    axis: &'static str,
+    reason: String,
+    to_y_up: &'static str,
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -673,6 +684,15 @@ fn sidecar_json(
         max_error: tex.max_error,
         units: "metres",
         axes: "the model file's axes, unchanged (SMPL-family files are +Y up)",
+        content_up: opts.content_up.as_ref().map(|(z, why)| ContentUp {
+            axis: if *z { "+Z" } else { "+Y" },
+            reason: why.clone(),
+            to_y_up: if *z {
+                "rotate -90 degrees about +X: (x, y, z) -> (x, z, -y)"
+            } else {
+                "none"
+            },
+        }),
         normals: normals.map(|n| Normals {
             kind: crate::export::frames::NORMALS_RULE,
             bounds: n.bounds.clone(),
