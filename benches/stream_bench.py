@@ -41,15 +41,17 @@ def clip(path, frames, rng):
 
 
 def run(args):
-    """Wall seconds and peak RSS (MiB) of one bodyport process."""
+    """Wall seconds and peak RSS (MiB) of one bodyport process, measured by
+    GNU time (a child forked from this Python process would count Python's
+    own pages in its maxrss)."""
     t = time.perf_counter()
-    p = subprocess.Popen([str(BIN), *map(str, args)], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-    _, status, usage = os.wait4(p.pid, 0)
+    p = subprocess.run(["/usr/bin/time", "-f", "maxrss_kib=%M", str(BIN), *map(str, args)],
+                       stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     wall = time.perf_counter() - t
-    err = p.stderr.read().decode()
-    if status != 0:
-        raise SystemExit(f"bodyport {' '.join(map(str, args))} failed: {err}")
-    return wall, usage.ru_maxrss / 1024.0
+    if p.returncode != 0:
+        raise SystemExit(f"bodyport {' '.join(map(str, args))} failed: {p.stderr}")
+    kib = int(p.stderr.rsplit("maxrss_kib=", 1)[1].split()[0])
+    return wall, kib / 1024.0
 
 
 def median(xs):
@@ -65,7 +67,23 @@ def main():
     fixtures.write_npz(model_path, fixtures._npz_common(m))
     rng = np.random.default_rng(0)
 
-    # 1. 1000 frames: bodyport whole process vs body-models' forward alone.
+    # 10,000 frames: peak memory of pose and bake.
+    clip10k = tmp / "clip10000.npz"
+    clip(clip10k, 10000, rng)
+    for name, args in [
+        ("pose -> .npy", ["pose", model_path, "--motion", clip10k, "-o", tmp / "v10k.npy"]),
+        ("bake -> .exr", ["bake", model_path, "--motion", clip10k, "-o", tmp / "v10k.exr"]),
+        ("bake -> .exr --normals --precision f16", ["bake", model_path, "--motion", clip10k,
+                                                    "--normals", "--precision", "f16", "-o", tmp / "n10k.exr"]),
+    ]:
+        wall, rss = run(args)
+        print(f"{name}, 10,000 SMPL frames: {wall:.1f} s, peak RSS {rss:.0f} MiB")
+        for p in tmp.glob("*10k*"):
+            p.unlink()
+
+    if "--memory-only" in sys.argv:
+        return
+    # 1000 frames: bodyport whole process vs body-models' forward alone.
     clip1k = tmp / "clip1000.npz"
     pose, trans, betas = clip(clip1k, 1000, rng)
     out = tmp / "v.npy"
@@ -86,19 +104,6 @@ def main():
     print(f"body-models forward alone, same model and poses: median {bm * 1e3:.0f} ms")
     print(f"ratio: {bm / bp_wall:.1f}x")
 
-    # 2. 10,000 frames: peak memory of pose and bake.
-    clip10k = tmp / "clip10000.npz"
-    clip(clip10k, 10000, rng)
-    for name, args in [
-        ("pose -> .npy", ["pose", model_path, "--motion", clip10k, "-o", tmp / "v10k.npy"]),
-        ("bake -> .exr", ["bake", model_path, "--motion", clip10k, "-o", tmp / "v10k.exr"]),
-        ("bake -> .exr --normals --precision f16", ["bake", model_path, "--motion", clip10k,
-                                                    "--normals", "--precision", "f16", "-o", tmp / "n10k.exr"]),
-    ]:
-        wall, rss = run(args)
-        print(f"{name}, 10,000 SMPL frames: {wall:.1f} s, peak RSS {rss:.0f} MiB")
-        for p in tmp.glob("*10k*"):
-            p.unlink()
 
 
 if __name__ == "__main__":
