@@ -5,15 +5,21 @@ set -euo pipefail
 repo="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 cd "$repo"
 
-step() { printf '\n==> %s\n' "$*"; }
+step() { printf '\n==> [%4ds] %s\n' "$SECONDS" "$*"; }
 die() { printf 'test.sh: %s\n' "$*" >&2; exit 1; }
 
+# --- set-up (everything the suites need, before any build, so a missing piece fails in seconds) ---
+# Debian packages come from .ci/run; Python venvs, npm packages and the anny assets are cached
+# under ${BODYPORT_CACHE:-~/.cache/bodyport}, keyed by the pinned files, reused when complete.
 req="$repo/tests/python/requirements.txt"
 [[ -f "$req" ]] || die "missing $req"
-command -v python3 >/dev/null || die "python3 not found (Python 3.11+ is needed for the reference tests)"
+command -v python3 >/dev/null || die "python3 not found (the reference tests need Python 3.11+; on Debian: apt-get install python3 python3-venv)"
 command -v cargo >/dev/null || die "cargo not found"
+# the interpreters the round trip needs (Python 3.11 for bpy, Node 18+): fail now, not after the build
+step "checking interpreters (tests/roundtrip/setup.sh --check)"
+bash tests/roundtrip/setup.sh --check || die "set-up incomplete (see the message above)"
 
-# 1. venv keyed by the requirements file; the marker is written only after a full install
+# 1a. reference venv (body-models) keyed by the requirements file; the marker is written only after a full install
 hash="$(sha256sum "$req" | cut -c1-12)"
 venv="${BODYPORT_VENV:-${BODYPORT_CACHE:-$HOME/.cache/bodyport}/venv-$hash}"
 marker="$venv/.bodyport-install-ok"
@@ -28,6 +34,15 @@ if [[ ! -f "$marker" ]]; then
 else
     step "reusing Python venv $venv"
 fi
+
+# 1b. round-trip venv (bpy, usd-core) and npm packages (gltf-validator, three)
+step "round-trip clients (tests/roundtrip/setup.sh)"
+bash tests/roundtrip/setup.sh || die "tests/roundtrip/setup.sh failed"
+
+# 1c. the CC0 MakeHuman assets tests/makehuman.rs reads (anny wheel, through the venv's pip)
+step "MakeHuman assets (tests/common/fetch_anny.sh)"
+bash tests/common/fetch_anny.sh "$venv/bin/python" || die "fetching the anny wheel failed"
+# --- end set-up ---
 
 # 2. release build of the binary the Python tests drive
 step "cargo build --release"

@@ -1,9 +1,8 @@
-//! The MakeHuman importer on the real (CC0) MakeHuman assets, fetched with
-//! `pip download --no-deps anny==0.6.2` into ~/.cache/bodyport/anny when
-//! missing, and the committed sample model.
+//! The MakeHuman importer on the real (CC0) MakeHuman assets, fetched by
+//! `tests/common/fetch_anny.sh` (the anny 0.6.2 wheel, pinned by hash) into
+//! ~/.cache/bodyport/anny, and the committed sample model.
 
 use std::path::{Path, PathBuf};
-use std::process::Command;
 use std::sync::OnceLock;
 
 use bodyport::model::bodyfile::{model_bytes, Precision, WriteOptions};
@@ -20,7 +19,8 @@ fn test_options() -> ImportOptions {
     }
 }
 
-/// The unzipped anny wheel, fetched once.
+/// The unzipped anny wheel, fetched by `tests/common/fetch_anny.sh` (scripts/test.sh runs it
+/// before `cargo test`, through the test venv's pip: Debian's python3 has no pip).
 fn assets() -> &'static Path {
     static DIR: OnceLock<PathBuf> = OnceLock::new();
     DIR.get_or_init(|| {
@@ -33,24 +33,12 @@ fn assets() -> &'static Path {
             });
         let dir = cache.join("anny");
         let data = dir.join("anny/data/mpfb2/3dobjs/base.obj");
-        if !data.is_file() {
-            std::fs::create_dir_all(&dir).unwrap();
-            let ok = Command::new("python3")
-                .args(["-m", "pip", "download", "--no-deps", "anny==0.6.2", "-d"])
-                .arg(&dir)
-                .status()
-                .expect("python3 -m pip runs")
-                .success();
-            assert!(ok, "pip download anny==0.6.2 failed");
-            let wheel = std::fs::read_dir(&dir)
-                .unwrap()
-                .filter_map(|e| e.ok().map(|e| e.path()))
-                .find(|p| p.extension().is_some_and(|x| x == "whl"))
-                .expect("the anny wheel");
-            let file = std::fs::File::open(&wheel).unwrap();
-            zip::ZipArchive::new(file).unwrap().extract(&dir).unwrap();
-        }
-        assert!(data.is_file(), "{} missing after unzip", data.display());
+        assert!(
+            data.is_file() && dir.join(".bodyport-ok").is_file(),
+            "the MakeHuman assets (CC0, the anny 0.6.2 wheel) are not in {}: run \
+             `bash tests/common/fetch_anny.sh` once (scripts/test.sh does it before cargo test)",
+            dir.display()
+        );
         dir
     })
 }

@@ -5,16 +5,45 @@
 # Idempotent: a finished install carries a marker file and is reused; a half-built one is rebuilt.
 # Usage: setup.sh          install if needed, print the two paths
 #        setup.sh --env    same, but print `export` lines for eval (BODYPORT_RT_PYTHON, NODE_PATH)
+#        setup.sh --check  only check the interpreters (Python 3.11, Node 18+), print nothing
+# The venv's interpreter: $BODYPORT_PYTHON, else the first CPython 3.11 among python3.11, python3
+# and `uv python find 3.11`. bpy 5.0.1 ships cp311 wheels only, so on Debian 13 (python3 is 3.13)
+# a 3.11 interpreter must be provided; without one this fails with a message saying so.
 set -euo pipefail
 
 here="$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)"
 cache="${BODYPORT_CACHE:-$HOME/.cache/bodyport}"
-python="${BODYPORT_PYTHON:-python3}"
 mode="${1:-}"
-mkdir -p "$cache"
 
 hash_of() { cat "$@" | sha256sum | cut -c1-12; }
 log() { echo "setup.sh: $*" >&2; }
+die() { log "$*"; exit 1; }
+
+# --- interpreters -------------------------------------------------------------------------
+is_py311() { "$1" -c 'import sys; sys.exit(sys.version_info[:2] != (3, 11))' 2>/dev/null; }
+python="${BODYPORT_PYTHON:-}"
+if [[ -n "$python" ]]; then
+    is_py311 "$python" || die "BODYPORT_PYTHON=$python is not CPython 3.11 (bpy 5.0.1 ships cp311 wheels only)"
+else
+    found=()
+    for cand in python3.11 python3 $(command -v uv >/dev/null && uv python find 3.11 2>/dev/null); do
+        command -v "$cand" >/dev/null || continue
+        if is_py311 "$cand"; then python="$cand"; break; fi
+        found+=("$cand = $("$cand" -c 'import sys; print(sys.version.split()[0])' 2>/dev/null || echo '?')")
+    done
+    [[ -n "$python" ]] || die "the round-trip suite needs CPython 3.11 (bpy 5.0.1, the Blender \
+checks, ships cp311 wheels only); found: ${found[*]:-no python3}. On Debian 13 (Python 3.13) \
+install a 3.11 interpreter (for example \`uv python install 3.11\`, or pyenv) and rerun with \
+BODYPORT_PYTHON=/path/to/python3.11."
+fi
+"$python" -c 'import ensurepip, venv' 2>/dev/null \
+    || die "$python has no venv/ensurepip module (on Debian: apt-get install python3-venv)"
+command -v node >/dev/null && command -v npm >/dev/null \
+    || die "node and npm are needed for gltf-validator and three.js (on Debian: apt-get install nodejs npm)"
+node_major="$(node -p 'process.versions.node.split(".")[0]')"
+((node_major >= 18)) || die "Node.js 18 or newer is needed (found $(node --version))"
+[[ "$mode" == "--check" ]] && exit 0
+mkdir -p "$cache"
 
 venv_hash="$(hash_of "$here/requirements.txt" "$here/requirements-nodeps.txt")"
 node_hash="$(hash_of "$here/package.json" "$here/package-lock.json")"
@@ -28,7 +57,6 @@ flock 9
 
 if [[ ! -f "$venv/$marker" ]]; then
     log "building $venv"
-    "$python" -c 'import sys; assert sys.version_info[:2] == (3, 11), f"bpy 5.0.1 needs Python 3.11, got {sys.version}"'
     # venvs are not relocatable: build in place; the marker is written only at the end
     rm -rf "$venv"
     "$python" -m venv "$venv"
