@@ -10,7 +10,7 @@ use std::process::{Command, Output};
 
 use bodyport::model::npy::{read_npy, NpzWriter};
 use bodyport::model::{ArrayData, ModelParts};
-use common::{assert_close, bin, synth_parts, vertex_tolerance, Rng};
+use common::{assert_close, bin, synth_parts, tolerance, vertex_tolerance, Rng};
 
 /// Write `parts` in the smplx npz layout (dense regressor and weights,
 /// (V, 3, S) bases, kintree_table with the root as 4294967295).
@@ -210,7 +210,12 @@ fn obj_output_has_every_vertex_and_face() {
         .split(' ')
         .map(|x| x.parse().unwrap())
         .collect();
-    assert_close(&first, &fx.parts.v_template[..3], 1e-7, "rest vertex 0");
+    assert_close(
+        &first,
+        &fx.parts.v_template[..3],
+        tolerance("f32_rel"),
+        "rest vertex 0",
+    );
 }
 
 #[test]

@@ -1,5 +1,5 @@
 //! The forward pass against an independent, deliberately naive
-//! implementation of FORMATS.md §1 written here with dense 4×4 matrices,
+//! implementation of docs/FORMATS.md §1 written here with dense 4×4 matrices,
 //! plus properties that pin each term.
 
 // The reference is written as plain index loops on purpose, to read like the formulas.
@@ -9,7 +9,7 @@ mod common;
 
 use bodyport::eval::{evaluate, kernels, rodrigues, Batch, Coeffs};
 use bodyport::model::BodyModel;
-use common::{assert_close, synth_model, vertex_tolerance, Rng};
+use common::{assert_close, synth_model, tolerance, Rng};
 use nalgebra::{Matrix3, Rotation3, Vector3};
 
 type M4 = [[f64; 4]; 4];
@@ -166,7 +166,12 @@ fn rodrigues_matches_an_independent_rotation() {
         ];
         let ours = rodrigues(r);
         let theirs = Rotation3::from_scaled_axis(Vector3::new(r[0], r[1], r[2])).into_inner();
-        assert_close(ours.as_slice(), theirs.as_slice(), 1e-14, "rotation");
+        assert_close(
+            ours.as_slice(),
+            theirs.as_slice(),
+            tolerance("f64_roundoff"),
+            "rotation",
+        );
     }
 }
 
@@ -188,7 +193,7 @@ fn pose_features_are_row_major_r_minus_identity_without_the_root() {
         0.0,
         0.0,
     ];
-    assert_close(&f, &expect, 1e-15, "features");
+    assert_close(&f, &expect, tolerance("f64_roundoff"), "features");
 }
 
 #[test]
@@ -196,7 +201,6 @@ fn forward_pass_matches_naive_reference_on_random_poses() {
     let model = synth_model(24, 300, 10, 7);
     let mut rng = Rng(11);
     let k = model.n_joints();
-    let tol = vertex_tolerance();
     for _ in 0..20 {
         let pose = random_pose(&mut rng, k, 1.2);
         let coeffs: Vec<f64> = (0..10).map(|_| rng.range(-3.0, 3.0)).collect();
@@ -214,10 +218,14 @@ fn forward_pass_matches_naive_reference_on_random_poses() {
             ),
         );
         let (ev, ej) = naive(&model, &pose, &coeffs, trans);
-        // Same maths in f64: far tighter than the shared tolerance.
-        // Correctives are accumulated in f32 (see eval), hence tol/10.
-        assert_close(&posed.vertices, &ev, tol * 0.1, "vertices");
-        assert_close(&posed.joints, &ej, tol * 1e-3, "joints");
+        // Same maths; only the corrective product runs in f32 (see eval).
+        assert_close(
+            &posed.vertices,
+            &ev,
+            tolerance("f32_corrective_m"),
+            "vertices",
+        );
+        assert_close(&posed.joints, &ej, tolerance("f64_roundoff"), "joints");
     }
 }
 
@@ -239,7 +247,7 @@ fn per_frame_coefficients_and_chunking_match_frame_by_frame_evaluation() {
         assert_close(
             &all.vertices[i * n3..(i + 1) * n3],
             &ev,
-            vertex_tolerance() * 0.1,
+            tolerance("f32_corrective_m"),
             "frame",
         );
     }
@@ -253,7 +261,12 @@ fn rest_pose_with_zero_coefficients_returns_the_template() {
         &model,
         &batch_of(&[pose], &[[0.0; 3]], Coeffs::Constant(vec![0.0; 10])),
     );
-    assert_close(&posed.vertices, &model.v_template, 1e-14, "rest vertices");
+    assert_close(
+        &posed.vertices,
+        &model.v_template,
+        tolerance("f64_roundoff"),
+        "rest vertices",
+    );
 }
 
 #[test]
@@ -273,5 +286,10 @@ fn a_model_without_correctives_evaluates() {
         ),
     );
     let (ev, _) = naive(&model, &pose, &[0.5, -1.0], [0.0; 3]);
-    assert_close(&posed.vertices, &ev, 1e-12, "no correctives");
+    assert_close(
+        &posed.vertices,
+        &ev,
+        tolerance("f64_roundoff"),
+        "no correctives",
+    );
 }

@@ -9,7 +9,7 @@ use std::path::Path;
 use std::process::Command;
 
 use bodyport::model::npy::{encode_npy, NpyData};
-use common::{assert_close, bin, synth_parts, vertex_tolerance, Rng};
+use common::{assert_close, bin, synth_parts, tolerance, vertex_tolerance, Rng};
 use nalgebra::{Matrix4, Vector4};
 
 type M4 = Matrix4<f64>;
@@ -758,7 +758,7 @@ fn z_up_content_is_rotated_to_the_files_up_axis_at_the_root() {
         for r in 0..3 {
             for c in 0..3 {
                 assert!(
-                    (m[(r, c)] - expect[r][c]).abs() < 1e-6,
+                    (m[(r, c)] - expect[r][c]).abs() < tolerance("f32_rel"),
                     "world {world} up {up}: {m}"
                 );
             }

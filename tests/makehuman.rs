@@ -9,6 +9,9 @@ use bodyport::model::bodyfile::{model_bytes, Precision, WriteOptions};
 use bodyport::model::makehuman::{self, ImportOptions, Macros};
 use bodyport::model::BodyModel;
 
+mod common;
+use common::tolerance;
+
 /// Few samples keep the debug-build test quick; the bundled sample uses the
 /// defaults.
 fn test_options() -> ImportOptions {
@@ -94,10 +97,10 @@ fn body_mesh_keeps_only_the_skin_with_uvs_in_metres() {
     assert_eq!(m.faces.len(), 2 * 13378);
     let uv = m.uvs.as_ref().expect("UVs");
     assert_eq!(uv.ft.len(), m.faces.len());
-    assert!(uv
-        .vt
-        .iter()
-        .all(|t| (-1e-9..=1.0 + 1e-9).contains(&t[0]) && (-1e-9..=1.0 + 1e-9).contains(&t[1])));
+    assert!(uv.vt.iter().all(|t| {
+        let e = tolerance("f64_roundoff");
+        (-e..=1.0 + e).contains(&t[0]) && (-e..=1.0 + e).contains(&t[1])
+    }));
     // Standing human in metres, Y-up.
     let ys: Vec<f64> = m.v_template.chunks(3).map(|p| p[1]).collect();
     let height =
@@ -133,7 +136,10 @@ fn template_joints_match_the_rig_default_positions_within_a_millimetre() {
             .sqrt();
         worst = worst.max(d);
     }
-    assert!(worst < 1e-3, "worst joint {worst} m from the rig");
+    assert!(
+        worst < tolerance("rig_joint_m"),
+        "worst joint {worst} m from the rig"
+    );
 }
 
 #[test]
@@ -145,7 +151,7 @@ fn default_human_body_is_the_template() {
         .iter()
         .zip(&m.v_template)
         .fold(0.0f64, |w, (a, b)| w.max((a - b).abs()));
-    assert!(worst < 1e-12, "{worst}");
+    assert!(worst < tolerance("f64_roundoff"), "{worst}");
 }
 
 #[test]
@@ -172,7 +178,10 @@ fn skinning_weights_are_normalised_and_parents_come_first() {
     let m = model();
     for r in 0..m.n_verts() {
         let s: f64 = m.weights.row(r).map(|(_, w)| w).sum();
-        assert!((s - 1.0).abs() < 1e-12, "vertex {r}: {s}");
+        assert!(
+            (s - 1.0).abs() < tolerance("f64_roundoff"),
+            "vertex {r}: {s}"
+        );
     }
     assert_eq!(m.parents[0], None);
     assert_eq!(m.joint_names[0], "Root");
@@ -202,7 +211,10 @@ fn shape_components_are_orthogonal_and_ordered() {
     for i in 0..s {
         for j in 0..i {
             let c = dot(col(i), col(j)) / (norms[i] * norms[j]);
-            assert!(c.abs() < 1e-9, "components {i} and {j}: cos {c}");
+            assert!(
+                c.abs() < tolerance("f64_solver"),
+                "components {i} and {j}: cos {c}"
+            );
         }
     }
     assert!(norms.windows(2).all(|w| w[0] >= w[1]), "{norms:?}");

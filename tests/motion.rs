@@ -9,6 +9,9 @@ use bodyport::model::{Array, ArrayData, ArrayMap, Entry};
 use bodyport::motion::{sample, Clip, ClipFormat, FrameRange, Sampled};
 use bodyport::Error;
 
+mod common;
+use common::{assert_close, tolerance};
+
 const PATH: &str = "/clips/test_clip.npz";
 
 // ---------------------------------------------------------------- helpers
@@ -96,10 +99,6 @@ fn amass_smplh(t: usize, rate: f64) -> ArrayMap {
     ])
 }
 
-fn assert_close(a: f64, b: f64, tol: f64, what: &str) {
-    assert!((a - b).abs() <= tol, "{what}: {a} vs {b} (tol {tol})");
-}
-
 fn message(e: &Error) -> String {
     e.to_string()
 }
@@ -138,9 +137,7 @@ fn sampled_quat(s: &Sampled, frame: usize, joint: usize) -> [f64; 4] {
 fn assert_same_rotation(got: [f64; 4], want: [f64; 4], tol: f64, what: &str) {
     let dot: f64 = (0..4).map(|i| got[i] * want[i]).sum();
     let sign = if dot < 0.0 { -1.0 } else { 1.0 };
-    for i in 0..4 {
-        assert_close(got[i] * sign, want[i], tol, what);
-    }
+    assert_close(&got.map(|g| g * sign), &want, tol, what);
 }
 
 fn pose_of(clip: &Clip, frame: usize, joint: usize) -> [f64; 3] {
@@ -562,17 +559,24 @@ fn no_output_rate_keeps_every_source_frame_untouched() {
     assert_eq!(s.dmpls, clip.dmpls);
     assert_eq!(s.betas, clip.betas);
     for f in 0..6 {
-        assert_close(s.times[f], f as f64 / 120.0, 1e-15, "time");
+        assert_close(
+            &[s.times[f]],
+            &[f as f64 / 120.0],
+            tolerance("f64_roundoff"),
+            "time",
+        );
         for j in 0..52 {
             assert_same_rotation(
                 sampled_quat(&s, f, j),
                 quat(pose_of(&clip, f, j)),
-                1e-12,
+                tolerance("f64_roundoff"),
                 "rot",
             );
             let aa = s.axis_angle(f, j);
             let src = pose_of(&clip, f, j);
-            (0..3).for_each(|c| assert_close(aa[c], src[c], 1e-12, "axis-angle"));
+            (0..3).for_each(|c| {
+                assert_close(&[aa[c]], &[src[c]], tolerance("f64_roundoff"), "axis-angle")
+            });
         }
     }
 }
@@ -586,7 +590,12 @@ fn resampling_120_to_30_copies_every_fourth_source_frame() {
     assert_eq!(s.fps, 30.0);
     for i in 0..5 {
         let src = 4 * i;
-        assert_close(s.times[i], i as f64 / 30.0, 1e-15, "time");
+        assert_close(
+            &[s.times[i]],
+            &[i as f64 / 30.0],
+            tolerance("f64_roundoff"),
+            "time",
+        );
         assert_eq!(
             &s.trans[3 * i..3 * i + 3],
             &clip.trans[3 * src..3 * src + 3]
@@ -599,7 +608,14 @@ fn resampling_120_to_30_copies_every_fourth_source_frame() {
         for j in 0..52 {
             let aa = s.axis_angle(i, j);
             let want = pose_of(&clip, src, j);
-            (0..3).for_each(|c| assert_close(aa[c], want[c], 1e-12, "axis-angle"));
+            (0..3).for_each(|c| {
+                assert_close(
+                    &[aa[c]],
+                    &[want[c]],
+                    tolerance("f64_roundoff"),
+                    "axis-angle",
+                )
+            });
         }
     }
 }
@@ -618,11 +634,21 @@ fn resampling_120_to_50_slerps_between_neighbouring_frames() {
             quat(pose_of(&clip, s0 + 1, j)),
             w,
         );
-        assert_same_rotation(sampled_quat(&s, i, j), want, 1e-9, "slerp");
+        assert_same_rotation(
+            sampled_quat(&s, i, j),
+            want,
+            tolerance("f64_rotation"),
+            "slerp",
+        );
     }
     for c in 0..3 {
         let (a, b) = (clip.trans[3 * s0 + c], clip.trans[3 * (s0 + 1) + c]);
-        assert_close(s.trans[3 * i + c], a + w * (b - a), 1e-12, "trans lerp");
+        assert_close(
+            &[s.trans[3 * i + c]],
+            &[a + w * (b - a)],
+            tolerance("f64_roundoff"),
+            "trans lerp",
+        );
     }
     let (dc, ds) = (
         &clip.dmpls.as_ref().unwrap().1,
@@ -630,11 +656,21 @@ fn resampling_120_to_50_slerps_between_neighbouring_frames() {
     );
     for c in 0..8 {
         let (a, b) = (dc[8 * s0 + c], dc[8 * (s0 + 1) + c]);
-        assert_close(ds[8 * i + c], a + w * (b - a), 1e-12, "dmpl lerp");
+        assert_close(
+            &[ds[8 * i + c]],
+            &[a + w * (b - a)],
+            tolerance("f64_roundoff"),
+            "dmpl lerp",
+        );
     }
     // The last output frame lands exactly on the last source frame.
     assert_eq!(&s.trans[15..18], &clip.trans[36..39]);
-    assert_close(s.times[5], 0.1, 1e-15, "last time");
+    assert_close(
+        &[s.times[5]],
+        &[0.1],
+        tolerance("f64_roundoff"),
+        "last time",
+    );
 }
 
 #[test]
@@ -653,18 +689,23 @@ fn slerp_takes_the_shorter_arc() {
     assert_same_rotation(
         sampled_quat(&s, 2, 0),
         [0.0, 0.0, 0.0, 1.0],
-        1e-12,
+        tolerance("f64_roundoff"),
         "midpoint",
     );
     // A quarter of the way: 175° about z.
     assert_same_rotation(
         sampled_quat(&s, 1, 0),
         quat([0.0, 0.0, 175f64.to_radians()]),
-        1e-12,
+        tolerance("f64_roundoff"),
         "quarter",
     );
     let aa = s.axis_angle(2, 0);
-    assert_close(aa[2].abs(), PI, 1e-9, "log map angle");
+    assert_close(
+        &[aa[2].abs()],
+        &[PI],
+        tolerance("f64_rotation"),
+        "log map angle",
+    );
 }
 
 #[test]
@@ -724,8 +765,18 @@ fn frame_range_selects_output_frames_after_resampling() {
     let s = sample(&clip, FrameRange::parse("1:4:2").unwrap(), Some(30.0)).unwrap();
     assert_eq!(s.n_frames(), 2);
     assert_eq!(s.fps, 15.0, "step 2 halves the rate of the returned frames");
-    assert_close(s.times[0], 1.0 / 30.0, 1e-15, "t0");
-    assert_close(s.times[1], 3.0 / 30.0, 1e-15, "t1");
+    assert_close(
+        &[s.times[0]],
+        &[1.0 / 30.0],
+        tolerance("f64_roundoff"),
+        "t0",
+    );
+    assert_close(
+        &[s.times[1]],
+        &[3.0 / 30.0],
+        tolerance("f64_roundoff"),
+        "t1",
+    );
     assert_eq!(&s.trans[0..3], &clip.trans[12..15]);
     assert_eq!(&s.trans[3..6], &clip.trans[36..39]);
     assert_eq!(s.rotations.len(), 2 * 52);

@@ -10,6 +10,9 @@ use bodyport::model::pkl::pkl_from_bytes;
 use bodyport::model::{Array, ArrayData, ArrayMap, BodyModel, CscMatrix, Entry, Family};
 use bodyport::Error;
 
+mod common;
+use common::tolerance;
+
 // ---------------------------------------------------------------------------
 // A tiny pickler: a Python object graph and a writer per Python flavour.
 // ---------------------------------------------------------------------------
@@ -1457,7 +1460,7 @@ fn real_python_pickles_match_their_json() {
                 && got
                     .iter()
                     .zip(&want)
-                    .all(|(g, w)| (g - w).abs() <= 1e-15 * w.abs().max(1.0));
+                    .all(|(g, w)| (g - w).abs() <= tolerance("f64_roundoff") * w.abs().max(1.0));
             assert!(close, "{}: {key}: {got:?} vs {want:?}", path.display());
         }
         assert!(matches!(map.entries.get("jr"), Some(Entry::Sparse(_))));

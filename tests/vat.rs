@@ -15,7 +15,7 @@ use bodyport::export::vat::{
 };
 use bodyport::model::npy::{read_npy, NpzWriter};
 use bodyport::model::{ArrayData, BodyModel, ModelParts};
-use common::{bin, synth_parts, Rng};
+use common::{bin, synth_parts, tolerance, Rng};
 use exr::prelude::{read_first_flat_layer_from_file, FlatSamples};
 
 const FRAMES: usize = 5;
@@ -386,7 +386,10 @@ fn offsets_are_taken_from_the_written_rest_mesh() {
             }
         };
         for (a, e) in rest.iter().zip(&expected_rest) {
-            assert!((a - e).abs() <= 1e-6 * (1.0 + e.abs()), "rest {a} vs {e}");
+            assert!(
+                (a - e).abs() <= tolerance("f32_rel") * (1.0 + e.abs()),
+                "rest {a} vs {e}"
+            );
         }
         let (pos, texels) = reconstruct(&out, &out);
         // Each offset is the position minus the OBJ's (f32) rest vertex,
@@ -402,7 +405,10 @@ fn offsets_are_taken_from_the_written_rest_mesh() {
         assert_eq!(f32_bits(&texels), f32_bits(&want));
         // Rest + offset is the position within the offset's own rounding.
         for (a, e) in pos.iter().zip(&fx.posed.vertices) {
-            assert!((a - e).abs() <= 2e-7 * (1.0 + e.abs()), "{a} vs {e}");
+            assert!(
+                (a - e).abs() <= tolerance("f32_rounding") * (1.0 + e.abs()),
+                "{a} vs {e}"
+            );
         }
     }
 }
@@ -457,9 +463,15 @@ fn normals_are_unit_area_weighted_and_in_their_own_texture() {
                 let l = (a[0] * a[0] + a[1] * a[1] + a[2] * a[2]).sqrt();
                 let n = &normals[(fr * v + vi) * 3..(fr * v + vi) * 3 + 3];
                 let nl = (n[0] * n[0] + n[1] * n[1] + n[2] * n[2]).sqrt();
-                assert!((nl - 1.0).abs() < 1e-6, "unit length, got {nl}");
+                assert!(
+                    (nl - 1.0).abs() < tolerance("f32_rel"),
+                    "unit length, got {nl}"
+                );
                 for k in 0..3 {
-                    assert!((n[k] - a[k] / l).abs() < 1e-6, "frame {fr} vertex {vi}");
+                    assert!(
+                        (n[k] - a[k] / l).abs() < tolerance("f32_rel"),
+                        "frame {fr} vertex {vi}"
+                    );
                 }
             }
         }
@@ -493,7 +505,7 @@ fn same_input_gives_the_same_bytes() {
             let p = fx.dir.path().join("one/a.exr");
             let (pos, _) = reconstruct(&p, &p);
             for (x, e) in pos.iter().zip(&fx.posed.vertices) {
-                assert!((x - e).abs() <= 2e-7 * (1.0 + e.abs()));
+                assert!((x - e).abs() <= tolerance("f32_rounding") * (1.0 + e.abs()));
             }
         }
     }

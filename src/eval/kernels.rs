@@ -1,4 +1,4 @@
-//! The forward-pass kernels of FORMATS.md §1, as free functions over
+//! The forward-pass kernels of docs/FORMATS.md §1, as free functions over
 //! slices. Each says which space its inputs live in; none knows about
 //! files or CLI options.
 //!

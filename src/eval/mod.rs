@@ -1,4 +1,4 @@
-//! Stage 2, evaluate: the forward pass M(θ, β) of FORMATS.md §1.
+//! Stage 2, evaluate: the forward pass M(θ, β) of docs/FORMATS.md §1.
 //!
 //! [`kernels`] holds the maths as free functions; [`evaluate`] runs them
 //! over a [`Batch`] of frames: the blend-shape products of a chunk of

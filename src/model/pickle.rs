@@ -16,7 +16,7 @@
 //! out-of-band buffers are rejected as unsupported; an unknown opcode is
 //! reported with its byte and offset.
 //!
-//! Besides the globals of FORMATS.md §1, the aliases that newer writers use
+//! Besides the globals of docs/FORMATS.md §1, the aliases that newer writers use
 //! for the same things are accepted: `numpy._core.multiarray._reconstruct`
 //! (NumPy 2), `scipy.sparse._csc.csc_matrix` (SciPy ≥ 1.8),
 //! `builtins.set`, `numpy.core.multiarray.scalar` /

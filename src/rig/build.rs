@@ -205,7 +205,7 @@ impl<'a> RigFrames<'a> {
 
     /// Joint node transforms and morph weights for one frame. Where the
     /// frame's coefficients move the joints away from the bind joints, each
-    /// node carries the offset d_k = J_bind_k − J_k (FORMATS.md §2) so the
+    /// node carries the offset d_k = J_bind_k − J_k (docs/FORMATS.md §2) so the
     /// skinned vertices are exactly the forward pass.
     pub fn state(
         &self,

@@ -2,16 +2,40 @@
 #![allow(dead_code)] // each test binary uses a different subset
 
 use std::path::{Path, PathBuf};
+use std::sync::OnceLock;
 
 use bodyport::model::{BodyModel, Family, ModelParts, ShapeKind, ShapeRange, SparseRows};
 
-/// The shared tolerance in metres, read from tests/tolerances.json (the
-/// Python suite reads the same file).
+/// The tolerance named `key` in tests/tolerances.json (the one table every
+/// suite reads; its `_why` says the unit and why each key differs).
+pub fn tolerance(key: &str) -> f64 {
+    static TABLE: OnceLock<serde_json::Map<String, serde_json::Value>> = OnceLock::new();
+    let table = TABLE.get_or_init(|| {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/tolerances.json");
+        let text = std::fs::read_to_string(&path).expect("tests/tolerances.json");
+        let v: serde_json::Value = serde_json::from_str(&text).expect("tolerances.json is JSON");
+        let map = v.as_object().expect("tolerances.json is an object").clone();
+        let why = map
+            .get("_why")
+            .and_then(|w| w.as_object())
+            .expect("tolerances.json has `_why`");
+        for k in map.keys().filter(|k| !k.starts_with('_')) {
+            assert!(
+                why.contains_key(k),
+                "tolerances.json: `{k}` has no `_why` entry"
+            );
+        }
+        map
+    });
+    table
+        .get(key)
+        .and_then(|v| v.as_f64())
+        .unwrap_or_else(|| panic!("tests/tolerances.json has no tolerance `{key}`"))
+}
+
+/// The vertex tolerance in metres (`vertex_m`).
 pub fn vertex_tolerance() -> f64 {
-    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/tolerances.json");
-    let text = std::fs::read_to_string(&path).expect("tests/tolerances.json");
-    let v: serde_json::Value = serde_json::from_str(&text).expect("tolerances.json is JSON");
-    v["vertex_m"].as_f64().expect("vertex_m in tolerances.json")
+    tolerance("vertex_m")
 }
 
 /// Assert `actual` and `expected` agree element-wise within `tol`,

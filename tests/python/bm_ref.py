@@ -1,6 +1,6 @@
 """Reference evaluation through the `body-models` package (NumPy backend).
 
-Traps handled here (FORMATS.md §1): `flat_hand_mean` is always passed explicitly;
+Traps handled here (docs/FORMATS.md §1): `flat_hand_mean` is always passed explicitly;
 `pelvis_rotation` is θ_0 (not `global_rotation`); DMPL is emulated by appending `eigvec`
 to `shapedirs` (see `with_dmpl_basis`); body-models splits SMPL-X shapedirs at column 300,
 so a 10+10 SMPL-X file is padded to 400 columns first (see `padded_smplx`).

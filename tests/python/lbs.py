@@ -1,4 +1,4 @@
-"""A tiny float64 forward pass written straight from /work/shared/FORMATS.md §1.
+"""A tiny float64 forward pass written straight from docs/FORMATS.md §1.
 
 It is the harness's own check: fixtures evaluated with it must agree with body-models,
 which proves the written files hold the arrays the generator meant.

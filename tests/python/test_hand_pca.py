@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 import bodyport_cli as cli
-from tolerance import assert_close
+from tolerance import assert_close, tolerance
 
 # family key, joints, first left / right finger joint
 CASES = [("smplh_npz", 52, 22, 37), ("smplx_npz", 55, 25, 40)]
@@ -37,7 +37,7 @@ def test_pca_coefficients_equal_their_full_finger_pose(bodyport, fx, tmp_path, k
     assert_close(np.load(out).astype(np.float64), v_full, f"{key} hand PCA vs full pose")
     # and the fingers really moved
     v_flat, _ = cli.pose(path, tmp_path, tag="flat", pose=body, hand_mean=hand_mean)
-    assert np.abs(v_flat - v_full).max() > 1e-3
+    assert np.abs(v_flat - v_full).max() > tolerance("significant_m")
 
 
 def test_hand_pca_needs_hand_components(bodyport, fx, tmp_path):

@@ -124,20 +124,21 @@ def test_written_arrays_equal_the_in_memory_model(fx, name):
 def test_skinning_weights_are_convex_smooth_and_sometimes_wide(fx, name):
     W = fx.models[name].weights
     assert W.min() >= 0
-    np.testing.assert_allclose(W.sum(1), 1.0, atol=1e-12)
+    np.testing.assert_allclose(W.sum(1), 1.0, rtol=0, atol=tolerance("f64_roundoff"))
     nnz = (W > 0).sum(1)
     assert nnz.min() >= 1 and nnz.max() <= 6
     assert (nnz > 4).sum() > 10, "some vertices need more than 4 influences"
     assert (nnz == 1).sum() > 100
     # no weight below body-models' 1e-8 drop threshold except exact zeros
-    assert not np.any((W > 0) & (W < 1e-6))
+    smallest = W[W > 0].min()
+    assert smallest >= 1e-6, f"smallest non-zero weight {smallest}"  # not a tolerance: fixture design
 
 
 @pytest.mark.parametrize("name", ["smpl_npz", "smplh_npz", "smplx_npz", "mano_pkl"])
 def test_joint_regressor_rows_are_sparse_averages(fx, name):
     m = fx.models[name]
     R = m.J_regressor
-    np.testing.assert_allclose(R.sum(1), 1.0, atol=1e-12)
+    np.testing.assert_allclose(R.sum(1), 1.0, rtol=0, atol=tolerance("f64_roundoff"))
     assert R.min() >= 0
     assert (R > 0).sum(1).max() < 300
     # regressed joints sit close to the designed skeleton (the mesh was built around it)
@@ -286,7 +287,7 @@ def test_assert_close_reports_max_error_and_where():
     a = np.zeros((2, 5, 3))
     b = a.copy()
     b[1, 3, 2] = 3e-5
-    assert max_abs_error(a, b) == (pytest.approx(3e-5), (1, 3, 2))
+    assert max_abs_error(a, b) == (3e-5, (1, 3, 2))  # not a tolerance: the helper's exact result
     with pytest.raises(AssertionError, match=r"max abs error 3\.000e-05 .* at index \(1, 3, 2\)"):
         assert_close(a, b, "demo")
     assert assert_close(a, a + 0.5 * tolerance(), "within") <= tolerance()

@@ -15,11 +15,18 @@ __all__ = ["tolerance", "assert_close", "max_abs_error"]
 
 @lru_cache(maxsize=None)
 def _table() -> dict:
-    return json.loads(TOLERANCES_JSON.read_text())
+    """The numeric keys of tests/tolerances.json; each must say why it differs (in `_why`)."""
+    raw = json.loads(TOLERANCES_JSON.read_text())
+    why = raw.get("_why", {})
+    table = {k: v for k, v in raw.items() if not k.startswith("_")}
+    undocumented = sorted(set(table) - set(why))
+    if undocumented:
+        raise KeyError(f"{TOLERANCES_JSON}: tolerances without a `_why` entry: {undocumented}")
+    return table
 
 
 def tolerance(key: str = "vertex_m") -> float:
-    """Absolute tolerance named `key` in tests/tolerances.json."""
+    """The tolerance named `key` in tests/tolerances.json (its unit and reason are in `_why`)."""
     table = _table()
     if key not in table:
         raise KeyError(f"{TOLERANCES_JSON}: no tolerance {key!r} (have {sorted(table)})")

@@ -39,9 +39,10 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import gltf_io  # noqa: E402
+from tolerance import tolerance  # noqa: E402
 
 SLIDER = 10.0
-ORDER_TOL = 1e-5  # POSITION is float32; Blender stores float32 too
+ORDER_TOL = tolerance("vertex_m")  # POSITION is float32; Blender stores float32 too
 
 
 def _find_mesh(bpy):
@@ -170,7 +171,7 @@ def _eval_case(bpy, case) -> dict:
         mismatch = [(kb.name, n) for kb, n in zip(blocks, names) if kb.name != n][:3]
         raise RuntimeError(f"{path}: shape keys not named from targetNames in order, e.g. {mismatch}")
     imported = [(kb.value, kb.slider_min, kb.slider_max) for kb in blocks]
-    clamped = [i for i, (v, _, _) in enumerate(imported) if abs(v - weights[i]) > 1e-6]
+    clamped = [i for i, (v, _, _) in enumerate(imported) if abs(v - weights[i]) > tolerance("f32_rel")]
     info["import_values_differ"] = len(clamped)
     info["import_examples"] = [
         {"target": i, "file": float(weights[i]), "imported": imported[i][0], "slider": imported[i][1:]} for i in clamped[:5]
@@ -186,7 +187,7 @@ def _eval_case(bpy, case) -> dict:
         kb.slider_min, kb.slider_max = -SLIDER, SLIDER
         kb.value = float(w)
     readback = np.array([kb.value for kb in blocks])
-    if widen and n_targets and np.abs(readback - weights).max() > 1e-6:
+    if widen and n_targets and np.abs(readback - weights).max() > tolerance("f32_rel"):
         raise RuntimeError(f"{path}: shape-key values did not take the file's weights")
 
     scene = bpy.context.scene
@@ -203,13 +204,13 @@ def _eval_case(bpy, case) -> dict:
         rate = scene.render.fps * scene.render.fps_base
         for i in case["keyframes"]:
             f = float(times[i]) * rate
-            whole = int(np.floor(f + 1e-6))
+            whole = int(np.floor(f + tolerance("f32_rel")))
             scene.frame_set(whole, subframe=max(0.0, f - whole))
             info["frames"].append(f)
             if track is not None and n_targets:
                 diff = float(np.abs(np.array([kb.value for kb in blocks]) - track[i]).max())
                 info["max_key_value_minus_track"] = max(info["max_key_value_minus_track"], diff)
-                if widen and diff > 1e-5:
+                if widen and diff > tolerance("morph_weight"):
                     raise RuntimeError(f"{path}: key {i}: shape-key values differ from the weight track by {diff:.3e}")
             out_k = np.full((n_gltf, 3), np.nan)
             out_k[used] = _evaluated_points(bpy, ob, path, used)

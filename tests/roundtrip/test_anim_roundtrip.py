@@ -41,7 +41,7 @@ from tolerance import max_abs_error, tolerance  # noqa: E402
 
 SOURCE_FRAMES = 240  # AMASS fixture clips: 2 s at 120 fps
 MISS = 10.0  # a comparison that must fail misses by more than MISS × vertex_m
-WEIGHT_TOL = 1e-5  # f32 weights against R − I of f32 quaternions
+WEIGHT_TOL = tolerance("morph_weight")  # f32 weights against R − I of f32 quaternions
 LARGE_ROTATION_FRAMES = 31  # 1 s at 30 fps, not resampled
 WORST = {}  # comparison -> largest error over its keys, printed at the end of the session (-s)
 
@@ -452,7 +452,7 @@ def test_animations_have_one_linear_key_per_output_frame_from_zero(anim, case_id
             assert len(t) == ref.shape[0], f"animation {a}: {len(t)} keys, `bodyport pose` gives {ref.shape[0]} frames"
             assert t[0] == 0.0, "animation times start at 0"
             err = np.abs(t - np.arange(len(t)) / case.rate).max()
-            assert err < 1e-6 * max(1.0, t[-1]), f"animation {a}: key times are not k / {case.rate} (off by {err:.2e} s)"
+            assert err < tolerance("f32_rel") * max(1.0, t[-1]), f"animation {a}: key times are not k / {case.rate} (off by {err:.2e} s)"
             for s in channels.values():
                 assert doc.accessor(s["input"])[:, 0].tolist() == t.tolist(), "every channel keys the same times"
 
@@ -490,9 +490,9 @@ def test_two_clip_export_animates_each_clip_with_its_own_coefficients(anim):
     ev = anim.evaluator(case)
     w0 = np.stack([ev.weights_at(0, k) for k in TWO_CLIP_KEYS])
     w1 = np.stack([ev.weights_at(1, k) for k in TWO_CLIP_KEYS])
-    assert np.abs(w0 - w1).max() > 1e-3
+    assert np.abs(w0 - w1).max() > tolerance("significant_m")
     r0, r1 = (_ref_frames(anim, case, a, TWO_CLIP_KEYS) for a in (0, 1))
-    assert np.abs(r0 - r1).max() > 1e-3, "the two clips' references must differ, or animation 1 proves nothing"
+    assert np.abs(r0 - r1).max() > tolerance("significant_m"), "the two clips' references must differ, or animation 1 proves nothing"
     log = anim.export_logs[f"export {case.id}"]
     assert "different betas" in log, f"the clips' betas differ: the export should say which shape it baked:\n{log}"
 

@@ -36,7 +36,7 @@ N_POSES = 10
 MAKEHUMAN = REPO / "samples" / "makehuman.npz"
 FAMILIES = ["smpl", "smplh_dmpl", "smplx_expr", "mano"] + (["makehuman"] if MAKEHUMAN.is_file() else [])
 MIN_CASES = 4 * (N_POSES + 5) + 2  # a vanished family or case list must not pass quietly
-ROOT_TOL = 1e-6  # the root node's TRS against the spec (f32 quaternion components)
+ROOT_TOL = tolerance("f32_rel")  # the root node's TRS against the spec (f32 quaternion components)
 
 
 # --------------------------------------------------------------------------------------
@@ -483,7 +483,7 @@ def test_three_corrective_driver_reproduces_file_weights(rt, case_id):
     assert info["driven_targets"] == len(doc.bodyport()["correctives"]["targets"])
     assert info["driven_targets"] > 0 or case.family == "makehuman", "SMPL-family models have correctives"
     # file weights are f32; the driver works from f32 quaternions
-    assert info["max_driven_minus_file_weight"] < 1e-5, info
+    assert info["max_driven_minus_file_weight"] < tolerance("morph_weight"), info
     for dk, tk in zip(d.reshape(-1, *d.shape[-2:]), t.reshape(-1, *t.shape[-2:])):
         assert_points(model_points(doc, dk, n)[0], model_points(doc, tk, n)[0], f"{case_id}: driven vs file weights")
 
@@ -576,4 +576,4 @@ def test_hand_mean_case_differs_from_the_flat_hands(rt):
     # otherwise the hand-mean round trip would test nothing
     c = CASE_BY_ID["smplx_expr-hand-mean"]
     plain = rt.refs[(c.family, "poses", ())][c.ref[1]]
-    assert np.abs(rt.reference(c) - plain).max() > 1e-3
+    assert np.abs(rt.reference(c) - plain).max() > tolerance("significant_m")

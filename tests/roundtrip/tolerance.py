@@ -14,5 +14,6 @@ _spec.loader.exec_module(_mod)
 
 tolerance = _mod.tolerance
 max_abs_error = _mod.max_abs_error
+assert_close = _mod.assert_close
 
-__all__ = ["tolerance", "max_abs_error"]
+__all__ = ["tolerance", "max_abs_error", "assert_close"]

@@ -192,7 +192,7 @@ def test_stage_metadata_describes_axes_units_and_time(name, fx, bodyport, work):
         amass_rate = 120.00004577636719 if e.spec["motion"].startswith("clip_smplh") else 120.0
         fps = e.spec.get("fps", amass_rate)
         # bodyport may snap a rate within 1e-6 of an integer (120.0000457... -> 120)
-        assert stage.GetTimeCodesPerSecond() == pytest.approx(fps, rel=1e-6)
+        assert stage.GetTimeCodesPerSecond() == pytest.approx(fps, rel=tolerance("f32_rel"))
         assert stage.GetFramesPerSecond() == stage.GetTimeCodesPerSecond()
     else:
         # a pose is one time sample at 0 (Blender's importer ignores untimed values)
@@ -440,4 +440,4 @@ def test_mesh_topology_and_face_varying_uvs_are_the_models(fx, bodyport, work):
     per_corner = np.array(st.ComputeFlattened(), dtype=np.float64)
     # USD's st has v up, as the model's vt; f32 storage (unitless, so no length tolerance)
     err, where = max_abs_error(per_corner, vt[np.ravel(ft)])
-    assert err < 1e-6, f"st per face corner off by {err} at {where}"
+    assert err < tolerance("f32_rel"), f"st per face corner off by {err} at {where}"

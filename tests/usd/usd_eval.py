@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 from pxr import Gf, Usd, UsdGeom, UsdSkel, UsdValidation, Vt
+from tolerance import tolerance
 
 ROOT, SKELETON, MESH = "/Body", "/Body/Skeleton", "/Body/Mesh"
 
@@ -73,7 +74,7 @@ def skel_checks(stage) -> dict:
     n_points = len(UsdGeom.Mesh(mesh).GetPointsAttr().Get())
     w = np.asarray(weights.Get(), dtype=np.float64).reshape(n_points, n)
     assert np.all(w >= 0), "negative skinning weight"
-    assert np.abs(w.sum(1) - 1).max() < 1e-6, "skinning weights do not sum to 1"
+    assert np.abs(w.sum(1) - 1).max() < tolerance("f32_rel"), "skinning weights do not sum to 1"
     assert skinning.GetNumInfluencesPerComponent() == n
     assert skinning.GetGeomBindTransform() == Gf.Matrix4d(1)
 

@@ -397,7 +397,7 @@ pub fn build(avatar: &Avatar) -> Result<(Root, Vec<u8>, GltfReport)> {
     Ok((root, bin.data, report))
 }
 
-/// One animation: a LINEAR key per output frame (FORMATS.md §4: Blender
+/// One animation: a LINEAR key per output frame (docs/FORMATS.md §4: Blender
 /// lerps quaternions, so keys at every frame keep it exact there), for
 /// every joint's rotation, the translations that change, and the morph
 /// weights.
