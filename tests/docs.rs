@@ -38,12 +38,12 @@ fn text_files() -> Vec<PathBuf> {
                 {
                     stack.push(path);
                 }
-            } else if path
-                .extension()
-                .is_some_and(|e| TEXT.contains(&&*e.to_string_lossy()))
-                || path.parent().is_some_and(|p| p.ends_with(".ci"))
-            {
-                if name != "package-lock.json" {
+            } else {
+                let text_ext = path
+                    .extension()
+                    .is_some_and(|e| TEXT.contains(&&*e.to_string_lossy()));
+                let in_ci = path.parent().and_then(|p| p.file_name()) == Some(".ci".as_ref());
+                if (text_ext || in_ci) && name != "package-lock.json" {
                     out.push(path);
                 }
             }
