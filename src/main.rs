@@ -150,6 +150,10 @@ enum Command {
         /// Shape components as morph targets: N, all or none.
         #[arg(long, default_value = "none")]
         shape_morphs: String,
+        /// Expression components as morph targets: N, all or none (a clip whose
+        /// expression varies adds all of them).
+        #[arg(long, default_value = "none")]
+        expression_morphs: String,
         /// Pose-corrective morph targets: all, none or JOINT,JOINT,...
         #[arg(long, default_value = "all")]
         correctives: String,
@@ -541,6 +545,7 @@ fn run(cli: Cli) -> Result<()> {
             root_motion,
             world_up,
             shape_morphs,
+            expression_morphs,
             correctives,
             max_influences,
             up,
@@ -584,6 +589,13 @@ fn run(cli: Cli) -> Result<()> {
                         (UnitsArg::Cm, _) | (_, RootMotionArg::Unreal) => Units::Centimetres,
                         (UnitsArg::M, _) => Units::Metres,
                     },
+                },
+                expression_targets: match expression_morphs.as_str() {
+                    "none" => ShapeMorphs::None,
+                    "all" => ShapeMorphs::All,
+                    n => ShapeMorphs::First(n.parse().map_err(|_| {
+                        anyhow!("--expression-morphs takes N, all or none, got {n:?}")
+                    })?),
                 },
                 root_motion: (root_motion != RootMotionArg::None).then(|| match world_up {
                     UpArg::Y => nalgebra::Vector3::y(),

@@ -44,8 +44,11 @@ pub struct AvatarOptions {
     pub bind_coeffs: Vec<f64>,
     /// Shape morph targets.
     pub shape_morphs: ShapeMorphs,
-    /// Expression components as morph targets (for animated expression).
+    /// All expression components as morph targets (set for animated expression).
     pub expression_morphs: bool,
+    /// Expression components as morph targets when `expression_morphs` is
+    /// not set (`--expression-morphs`).
+    pub expression_targets: ShapeMorphs,
     /// Corrective morph targets.
     pub correctives: CorrectiveSel,
     /// Cap on influences per vertex (None: all the model has).
@@ -458,6 +461,15 @@ fn build_morphs(model: &BodyModel, opts: &AvatarOptions, source: &[u32]) -> Resu
             })
             .collect()
     };
+    let joints_of = |row: usize| -> Vec<[f64; 3]> {
+        kernels::regress_joints(
+            &model.joint_regressor,
+            &model.shapedirs[row * n3..(row + 1) * n3],
+        )
+        .iter()
+        .map(|j| [j.x, j.y, j.z])
+        .collect()
+    };
     let mut morphs = Vec::new();
     if let Some(r) = model.range(ShapeKind::Shape) {
         let n = match opts.shape_morphs {
@@ -476,6 +488,7 @@ fn build_morphs(model: &BodyModel, opts: &AvatarOptions, source: &[u32]) -> Resu
                 name: format!("shape_{c:03}"),
                 kind: MorphKind::Shape { component: c },
                 offsets: gather(&model.shapedirs, r.start + c),
+                joint_offsets: joints_of(r.start + c),
             });
         }
     } else if !matches!(opts.shape_morphs, ShapeMorphs::None) {
@@ -483,16 +496,35 @@ fn build_morphs(model: &BodyModel, opts: &AvatarOptions, source: &[u32]) -> Resu
             "--shape-morphs: the model has no shape components".into(),
         ));
     }
-    if opts.expression_morphs {
-        if let Some(r) = model.range(ShapeKind::Expression) {
-            for c in 0..r.len {
-                morphs.push(Morph {
-                    name: format!("expression_{c:03}"),
-                    kind: MorphKind::Expression { component: c },
-                    offsets: gather(&model.shapedirs, r.start + c),
-                });
+    let expression = if opts.expression_morphs {
+        &ShapeMorphs::All
+    } else {
+        &opts.expression_targets
+    };
+    if let Some(r) = model.range(ShapeKind::Expression) {
+        let n = match *expression {
+            ShapeMorphs::None => 0,
+            ShapeMorphs::All => r.len,
+            ShapeMorphs::First(n) if n <= r.len => n,
+            ShapeMorphs::First(n) => {
+                return Err(Error::Usage(format!(
+                    "--expression-morphs {n}: the model has {} expression components",
+                    r.len
+                )))
             }
+        };
+        for c in 0..n {
+            morphs.push(Morph {
+                name: format!("expression_{c:03}"),
+                kind: MorphKind::Expression { component: c },
+                offsets: gather(&model.shapedirs, r.start + c),
+                joint_offsets: joints_of(r.start + c),
+            });
         }
+    } else if !matches!(expression, ShapeMorphs::None) {
+        return Err(Error::Usage(
+            "--expression-morphs: the model has no expression components (SMPL-X has them)".into(),
+        ));
     }
     let k = model.n_joints();
     let joints: Vec<usize> = match &opts.correctives {
@@ -520,6 +552,7 @@ fn build_morphs(model: &BodyModel, opts: &AvatarOptions, source: &[u32]) -> Resu
                         name: format!("{}_r{row}{col}", model.joint_names[j]),
                         kind: MorphKind::Corrective { joint: j, row, col },
                         offsets: gather(&model.posedirs, (j - 1) * 9 + 3 * row + col),
+                        joint_offsets: Vec::new(),
                     });
                 }
             }
@@ -531,6 +564,7 @@ fn build_morphs(model: &BodyModel, opts: &AvatarOptions, source: &[u32]) -> Resu
                 name: format!("dmpl_{c}"),
                 kind: MorphKind::Dmpl { component: c },
                 offsets: gather(&model.shapedirs, r.start + c),
+                joint_offsets: joints_of(r.start + c),
             });
         }
     }

@@ -130,6 +130,9 @@ pub struct Morph {
     pub kind: MorphKind,
     /// Offsets, one per avatar vertex.
     pub offsets: Vec<[f32; 3]>,
+    /// Joint offsets of one unit of the component, 𝒥 · S_c, one per joint
+    /// (model space); empty for correctives, which do not move joints.
+    pub joint_offsets: Vec<[f64; 3]>,
 }
 
 /// The render mesh in the bind pose.

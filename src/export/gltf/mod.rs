@@ -559,27 +559,34 @@ fn mesh_extras(
     let names: Vec<&str> = avatar.morphs.iter().map(|m| m.name.as_str()).collect();
     let mut correctives = Vec::new();
     let (mut shape, mut dmpl, mut expression) = (Vec::new(), Vec::new(), Vec::new());
+    // 𝒥 · S_c per target: how far one unit of the component moves each joint
+    let joints = |m: &crate::rig::Morph| {
+        m.joint_offsets
+            .iter()
+            .flatten()
+            .copied()
+            .collect::<Vec<f64>>()
+    };
     for (i, m) in avatar.morphs.iter().enumerate() {
         match m.kind {
             MorphKind::Corrective { joint, row, col } => {
                 correctives.push(json!({"target": i, "joint": joint, "row": row, "col": col}))
             }
             MorphKind::Shape { component } => {
-                shape.push(json!({"target": i, "component": component}))
+                shape.push(json!({"target": i, "component": component, "jointOffsets": joints(m)}))
             }
             MorphKind::Dmpl { component } => {
-                dmpl.push(json!({"target": i, "component": component}))
+                dmpl.push(json!({"target": i, "component": component, "jointOffsets": joints(m)}))
             }
-            MorphKind::Expression { component } => {
-                expression.push(json!({"target": i, "component": component}))
-            }
+            MorphKind::Expression { component } => expression
+                .push(json!({"target": i, "component": component, "jointOffsets": joints(m)})),
         }
     }
     let n_model = avatar.mesh.n_model_verts();
     let extras = json!({
         "targetNames": names,
         "bodyport": {
-            "version": 1,
+            "version": 2,
             "family": avatar.family.name(),
             "joints": avatar.skeleton.names,
             "jointNodes": (0..avatar.skeleton.names.len()).map(|j| first_joint as usize + j).collect::<Vec<_>>(),
@@ -594,7 +601,7 @@ fn mesh_extras(
                 "targets": correctives,
             },
             "shape": {
-                "note": "shape targets do not move the joints",
+                "note": "glTF does not move joints with a target: a runtime adds jointOffsets (K x 3, model space) times the weight to the rest joints",
                 "targets": shape,
             },
             "expression_targets": expression,

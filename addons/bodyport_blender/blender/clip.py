@@ -1,0 +1,2 @@
+def load_clip(*a, **k):
+    raise NotImplementedError

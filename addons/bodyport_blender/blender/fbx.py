@@ -1,0 +1,3 @@
+PRESETS = {}
+def export_fbx(*a, **k):
+    raise NotImplementedError

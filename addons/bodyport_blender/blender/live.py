@@ -1,0 +1,104 @@
+"""Live pose correctives: one simple-expression driver per corrective shape key."""
+
+from __future__ import annotations
+
+import bpy
+
+from ..io import drivers
+from . import avatar as av
+
+
+def set_live_correctives(arm, on: bool) -> None:
+    """Drivers on (every corrective follows its bone's R − I at once) or off (values 0)."""
+    arm = av.armature_of(arm)
+    m = av.body_map(arm)
+    blocks = av.key_blocks(arm, m)
+    key = av.mesh_of(arm).data.shape_keys
+    for target, joint, row, col in m.correctives:
+        kb = blocks[target]
+        path = f'key_blocks["{kb.name}"].value'
+        key.driver_remove(path)
+        _mute_animation(key, path, on)
+        if not on:
+            kb.value = 0.0
+            continue
+        fc = key.driver_add(path)
+        for mod in list(fc.modifiers):
+            fc.modifiers.remove(mod)
+        drv = fc.driver
+        drv.type = "SCRIPTED"
+        expr, used = drivers.corrective_expression(row, col)
+        for name in used:
+            var = drv.variables.new()
+            var.name = name
+            var.type = "TRANSFORMS"
+            t = var.targets[0]
+            t.id = arm
+            t.bone_target = m.joints[joint]
+            t.transform_type = drivers.CHANNEL[name]
+            t.transform_space = "LOCAL_SPACE"
+            t.rotation_mode = "QUATERNION"
+        drv.expression = expr
+    arm[av.LIVE_KEY] = bool(on)
+    bpy.context.view_layer.update()
+
+
+def _mute_animation(key, path, live):
+    """A file's baked corrective track would fight the live values: muted while live... and
+    while off too (off means the correctives are 0); bake_correctives writes fresh keys."""
+    ad = key.animation_data
+    if ad is None or ad.action is None:
+        return
+    for fc in _fcurves(ad):
+        if fc.data_path == path:
+            fc.mute = True
+
+
+def _fcurves(ad):
+    from bpy_extras import anim_utils
+
+    bag = anim_utils.action_get_channelbag_for_slot(ad.action, ad.action_slot)
+    return list(bag.fcurves) if bag is not None else []
+
+
+def bake_correctives(arm, frame_start: int, frame_end: int) -> None:
+    """Key every corrective's value at each frame (then drivers off), so any exporter keeps them."""
+    arm = av.armature_of(arm)
+    m = av.body_map(arm)
+    blocks = av.key_blocks(arm, m)
+    scene = bpy.context.scene
+    was = scene.frame_current
+    values = []
+    for f in range(int(frame_start), int(frame_end) + 1):
+        scene.frame_set(f)
+        values.append(_evaluated_values(arm, [blocks[t].name for t, *_ in m.correctives]))
+    set_live_correctives(arm, False)
+    key = av.mesh_of(arm).data.shape_keys
+    ad = key.animation_data
+    if ad is not None and ad.action is not None:
+        for fc in _fcurves(ad):
+            for t, *_ in m.correctives:
+                if fc.data_path == f'key_blocks["{blocks[t].name}"].value':
+                    ad.action.fcurve_remove(fc) if hasattr(ad.action, "fcurve_remove") else _remove(ad, fc)
+    for i, f in enumerate(range(int(frame_start), int(frame_end) + 1)):
+        for (t, *_), v in zip(m.correctives, values[i]):
+            kb = blocks[t]
+            kb.value = v
+            kb.keyframe_insert("value", frame=f)
+    for fc in _fcurves(key.animation_data):
+        for kp in fc.keyframe_points:
+            kp.interpolation = "LINEAR"
+    scene.frame_set(was)
+
+
+def _remove(ad, fc):
+    from bpy_extras import anim_utils
+
+    bag = anim_utils.action_get_channelbag_for_slot(ad.action, ad.action_slot)
+    bag.fcurves.remove(fc)
+
+
+def _evaluated_values(arm, names):
+    key = av.mesh_of(arm).data.shape_keys
+    ev = key.evaluated_get(bpy.context.evaluated_depsgraph_get())
+    return [ev.key_blocks[n].value for n in names]
