@@ -98,7 +98,7 @@ def import_avatar(path, *, dmpl_file=None, live_correctives=True):
     if path.suffix.lower() in cli.MODEL_SUFFIXES:
         binary = cli.find_binary(preference_binary())
         info = cli.info(binary, path)
-        has_expr = int(info.get("expression", 0) or 0) > 0
+        has_expr = int(info.get("expression_dims", 0) or 0) > 0
         glb = cli.export_to_temp(binary, cli.avatar_args(path, dmpl_file, has_expr), f"bodyport export {path.name}")
         temp, model = glb.parent, path
     elif path.suffix.lower() in (".glb", ".gltf"):

@@ -129,12 +129,29 @@ def evaluated_vertices(arm) -> np.ndarray:
 
 
 def evaluated_joints(arm) -> np.ndarray:
-    """(K, 3) posed joint positions (bone heads) in the model's frame."""
+    """(K, 3) posed joints in the model's frame. Where coefficients move the joints away from
+    the rest skeleton, a bone head sits off its joint by the offset its location carries; the
+    joint is head + R_bone · (J_frame − J_rest)."""
     arm = av.armature_of(arm)
     m = av.body_map(arm)
-    mw = np.array(arm.matrix_world)
-    heads = np.array([arm.pose.bones[n].head for n in m.joints])
-    return _model_from_world(arm, heads @ mw[:3, :3].T + mw[:3, 3])
+    dg = bpy.context.evaluated_depsgraph_get()
+    key = av.mesh_of(arm).data.shape_keys
+    blocks = key.evaluated_get(dg).key_blocks if key else None
+    rest = av.rest_coeffs(arm)
+    delta = {}
+    for kind, targets in m.coeff_targets.items():
+        baked = _padded(m.baked.get(kind), len(targets))
+        now = baked + np.array([blocks[m.target_names[t.target]].value for t in targets])
+        delta[kind] = now - _padded(rest.get(kind), len(targets))
+    shift = m.joint_delta(delta)  # J_frame − J_rest, model frame (= bone-local axes)
+    ev = arm.evaluated_get(dg)
+    mw = np.array(ev.matrix_world)
+    out = []
+    for j, name in enumerate(m.joints):
+        pm = np.array(ev.pose.bones[name].matrix)
+        out.append(pm[:3, 3] + pm[:3, :3] @ shift[j])
+    pts = np.array(out) @ mw[:3, :3].T + mw[:3, 3]
+    return _model_from_world(arm, pts)
 
 
 def _model_from_world(arm, pts):
