@@ -1,0 +1,314 @@
+"""Acceptance tests of the Blender add-on (issue 9), headless bpy 5.0.1, against `bodyport pose`.
+
+Three Blender processes for the whole suite (importing bpy costs seconds):
+- "zip": the add-on installed from the built zip and enabled; every family's export imported;
+- "main": the add-on from addons/ on sys.path: live correctives, set_shape, load_clip,
+  FBX presets, the slider-range repair; saves a .blend;
+- "reopen": that .blend opened in a fresh process without the add-on, script auto-run off.
+Each process runs a task list (blender_worker.py) and saves evaluated points; the tests here
+compare them at the shared tolerance. A missing tool fails the suite, never skips it.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import time
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+HERE = Path(__file__).resolve().parent
+REPO = HERE.parents[1]
+from test_gltf_roundtrip import _bodyport_bin, _check_bpy, _fixtures_module, _numbers, _run  # noqa: E402
+from tolerance import max_abs_error, tolerance  # noqa: E402
+
+MAKEHUMAN = REPO / "samples" / "makehuman.npz"
+MISS = 10.0  # a comparison that must fail misses by more than MISS × vertex_m
+N_POSES = 2
+FBX_FRAMES = (0, 10, 20)
+CLIP_CASES = {  # id -> (model key, dmpl, clip key, fps or None, frames)
+    "smplh_dmpl-120to30": ("amass_smplh_model", True, "clip_smplh", 30.0, (0, 6)),
+    "smplh_dmpl-native": ("amass_smplh_model", True, "clip_smplh", None, (0, 6)),
+    "smplh_dmpl-29.97": ("amass_smplh_model", True, "clip_smplh", 29.97, (0, 6)),
+    "smplx_expr-120to30": ("smplx_npz_v10", False, "clip_smplx", 30.0, (0, 6)),
+}
+FBX_PRESETS = {"unreal": 1.0, "unity": 1.0, "blender": 1.0}  # preset -> armature world scale after re-import
+
+
+class Suite:
+    def __init__(self, work: Path):
+        t0 = time.perf_counter()
+        self.work = work
+        self.bin = _bodyport_bin()
+        _check_bpy()
+        fx = _fixtures_module().generate(work / "fixtures", n_frames=96)
+        self.p = fx.paths
+        self.timings = {"fixtures": time.perf_counter() - t0}
+        self.rng = np.random.default_rng(9)
+        self.zip = Path(_run([sys.executable, REPO / "addons" / "build.py", work / "dist"], "addons/build.py").stdout.strip())
+        self.refs = {}
+        self._prepare()
+        self.timings["prepare"] = time.perf_counter() - t0
+        self._blender()
+        self.timings["total"] = time.perf_counter() - t0
+        print("\naddon suite timings (s): " + ", ".join(f"{k} {v:.1f}" for k, v in self.timings.items()))
+
+    def out(self, name):
+        return str(self.work / name)
+
+    def pose_ref(self, key, model, args):
+        """`bodyport pose MODEL ARGS` -> (frames, V, 3) vertices and (frames, K, 3) joints."""
+        self.jobs.append(([self.bin, "pose", model, *args, "-o", self.out(f"{key}.ref.npy"), "--joints", self.out(f"{key}.refj.npy")], key))
+        self.refs[key] = (self.out(f"{key}.ref.npy"), self.out(f"{key}.refj.npy"))
+
+    def ref(self, key):
+        v, j = self.refs[key]
+        return np.load(v).astype(np.float64), np.load(j).astype(np.float64)
+
+    def _prepare(self):
+        p, b = self.p, self.bin
+        dm = ["--dmpl", str(p["amass_dmpls"])]
+        self.jobs = []
+        # 1: every family's export
+        self.family = {
+            "smpl": (p["smpl_npz"], []),
+            "smplh_dmpl": (p["amass_smplh_model"], dm),
+            "smplx_expr": (p["smplx_npz_v10"], ["--expression-morphs", "all", "--expression=0.5,-0.3"]),
+            "mano": (p["mano_pkl"], []),
+            "makehuman": (MAKEHUMAN, []),
+        }
+        for fam, (model, args) in self.family.items():
+            self.jobs.append(([b, "export", model, *args, "-o", self.out(f"{fam}.glb")], f"export {fam}"))
+            self.pose_ref(f"rest-{fam}", model, [a for a in args if a not in ("--expression-morphs", "all")])
+        # 2/3: poses on SMPL-X (486 correctives)
+        self.k_smplx = 55
+        poses = 0.4 * self.rng.normal(size=(N_POSES, self.k_smplx, 3))
+        poses[:, 18] = [1.9, 0.3, -0.4]  # an elbow far past 90°: corrective weights near -2
+        self.trans = [0.1, -0.05, 0.2]
+        for i in range(N_POSES):
+            np.save(self.out(f"pose{i}.npy"), poses[i].reshape(1, -1))
+            self.pose_ref(f"pose{i}", p["smplx_npz_v10"], ["--pose", self.out(f"pose{i}.npy"), f"--trans={_numbers(self.trans)}"])
+        # 4: shape and expression, then a pose
+        self.betas = 1.5 * self.rng.normal(size=10)
+        self.expr = 1.5 * self.rng.normal(size=10)
+        self.pose_ref("shape", p["smplx_npz_v10"], [f"--betas={_numbers(self.betas)}", f"--expression={_numbers(self.expr)}",
+                                                    "--pose", self.out("pose1.npy"), f"--trans={_numbers(self.trans)}"])  # fmt: skip
+        # 5: clips
+        for cid, (model, dmpl, clip, fps, (a, z)) in CLIP_CASES.items():
+            args = ["--motion", p[clip], "--frames", f"{a}:{z}", *(dm if dmpl else []), *([f"--fps={fps!r}"] if fps else [])]
+            self.pose_ref(f"clip-{cid}", p[model], args)
+        # 6: FBX from a 30 fps clip
+        self.pose_ref("fbx", p["amass_smplh_model"], ["--motion", p["clip_smplh"], "--fps", "30", "--frames", "0:21", *dm])
+        # 7: an animated export for the slider test
+        self.jobs.append(([b, "export", p["amass_smplh_model"], *dm, "--motion", p["clip_smplh"], "--fps", "30", "--frames", "0:8",
+                           "-o", self.out("anim.glb")], "export anim"))  # fmt: skip
+        self.pose_ref("anim", p["amass_smplh_model"], [*dm, "--motion", p["clip_smplh"], "--fps", "30", "--frames", "0:8"])
+        with ThreadPoolExecutor(2) as ex:
+            list(ex.map(lambda j: _run(*j), self.jobs))
+
+    def _tasks_zip(self):
+        tasks = []
+        for fam in self.family:
+            tasks += [{"op": "reset"}, {"op": "import", "id": fam, "path": self.out(f"{fam}.glb")},
+                      {"op": "eval", "id": fam, "out": self.out(f"zip-{fam}.npy")}]  # fmt: skip
+        return {"addon": "zip", "zip": str(self.zip), "user_dir": self.out("blender_user"), "tasks": tasks}
+
+    def _tasks_main(self):
+        p = self.p
+        joints = json.loads(_run([self.bin, "info", p["smplx_npz_v10"], "--json"], "info").stdout)["joint_names"]
+        self.smplx_joints = joints
+        t = [{"op": "reset"}, {"op": "import", "id": "x", "path": str(p["smplx_npz_v10"])}, {"op": "drivers", "id": "x"}]
+        for i in range(N_POSES):
+            pose = self.out(f"pose{i}.npy")
+            t += [
+                {"op": "set_pose", "id": "x", "pose": pose, "trans": self.trans}, {"op": "eval", "id": "x", "out": self.out(f"live-set{i}.npy")},
+                {"op": "live", "id": "x", "on": False}, {"op": "eval", "id": "x", "out": self.out(f"off{i}.npy")},
+                {"op": "live", "id": "x", "on": True}, {"op": "hand_pose", "id": "x", "pose": pose, "trans": self.trans, "joints": joints},
+                {"op": "eval", "id": "x", "out": self.out(f"live-hand{i}.npy")},
+            ]  # fmt: skip
+        t += [{"op": "save", "path": self.out("avatar.blend")}]
+        t += [{"op": "set_shape", "id": "x", "betas": self.betas.tolist(), "expression": self.expr.tolist()},
+              {"op": "set_pose", "id": "x", "pose": self.out("pose1.npy"), "trans": self.trans},
+              {"op": "eval", "id": "x", "out": self.out("shape.npy")}]  # fmt: skip
+        for cid, (model, dmpl, clip, fps, (a, z)) in CLIP_CASES.items():
+            t += [{"op": "reset"}, {"op": "import", "id": cid, "path": str(p[model]), "dmpl": str(p["amass_dmpls"]) if dmpl else None},
+                  {"op": "load_clip", "id": cid, "clip": str(p[clip]), "fps": fps, "frames": [a, z]},
+                  {"op": "eval", "id": cid, "frames": list(range(z - a)), "out": self.out(f"clip-{cid}.npy")}]  # fmt: skip
+        t += [{"op": "reset"}, {"op": "import", "id": "f", "path": str(p["amass_smplh_model"]), "dmpl": str(p["amass_dmpls"])},
+              {"op": "load_clip", "id": "f", "clip": str(p["clip_smplh"]), "fps": 30.0, "frames": [0, 21]}]  # fmt: skip
+        for preset in FBX_PRESETS:
+            t += [{"op": "export_fbx", "id": "f", "path": self.out(f"{preset}.fbx"), "preset": preset}]
+        for preset in FBX_PRESETS:
+            t += [{"op": "import_fbx", "path": self.out(f"{preset}.fbx"), "frames": list(FBX_FRAMES), "frame_start": 1,
+                   "n_verts": 6890, "out": self.out(f"fbx-{preset}.npy")}]  # fmt: skip
+        t += [{"op": "plain_import", "id": "plain", "path": self.out("anim.glb"), "fps": 30},
+              {"op": "eval", "id": "plain", "frames": list(range(8)), "out": self.out("plain.npy")},
+              {"op": "reset"}, {"op": "import", "id": "rep", "path": self.out("anim.glb"), "live": False},
+              {"op": "eval", "id": "rep", "frames": list(range(8)), "out": self.out("repaired.npy")}]  # fmt: skip
+        for step in t:
+            if step.get("op") == "eval" and step["id"] == "plain":
+                step["frames"] = [f - 1 for f in range(8)]  # plain import keys from frame 0, frame_start is 1
+        return {"addon": str(REPO / "addons"), "tasks": t}
+
+    def _tasks_reopen(self):
+        return {"addon": "none", "tasks": [
+            {"op": "open", "path": self.out("avatar.blend"), "id": "x", "arm": self.arm_name},
+            {"op": "drivers", "id": "x"},
+            {"op": "hand_pose", "id": "x", "pose": self.out("pose0.npy"), "trans": self.trans, "joints": self.smplx_joints},
+            {"op": "eval", "id": "x", "n_verts": 10475, "out": self.out("reopen0.npy")},
+        ]}  # fmt: skip
+
+    def _run_worker(self, name, spec):
+        path = self.work / f"{name}.tasks.json"
+        path.write_text(json.dumps(spec))
+        rep = self.work / f"{name}.report.json"
+        t0 = time.perf_counter()
+        proc = subprocess.run([sys.executable, HERE / "blender_worker.py", path, rep], capture_output=True, text=True,
+                              stdin=subprocess.DEVNULL, timeout=1200)  # fmt: skip
+        self.timings[name] = time.perf_counter() - t0
+        report = json.loads(rep.read_text()) if rep.is_file() else {"error": proc.stderr[-4000:]}
+        report["log"] = (proc.stdout + proc.stderr)[-3000:]
+        report["exit"] = proc.returncode
+        return report
+
+    def _blender(self):
+        main_spec = self._tasks_main()
+        with ThreadPoolExecutor(2) as ex:
+            zf = ex.submit(self._run_worker, "zip", self._tasks_zip())
+            mf = ex.submit(self._run_worker, "main", main_spec)
+            self.reports = {"zip": zf.result(), "main": mf.result()}
+        main = self.reports["main"]
+        self.arm_name = next((r["arm"] for r in main.get("tasks", []) if r["op"] == "import"), None)
+        self.reports["reopen"] = self._run_worker("reopen", self._tasks_reopen()) if self.arm_name else {"error": "main failed"}
+
+    def report(self, name):
+        r = self.reports[name]
+        assert "error" not in r and r["exit"] == 0, f"Blender process {name!r} failed:\n{r.get('error')}\n{r.get('log')}"
+        return r
+
+    def task(self, name, op, n=0):
+        return [t for t in self.report(name)["tasks"] if t["op"] == op][n]
+
+    def load(self, name):
+        return np.load(self.out(name))
+
+
+@pytest.fixture(scope="session")
+def s(tmp_path_factory):
+    return Suite(tmp_path_factory.mktemp("addon"))
+
+
+def _close(actual, expected, what, key="vertex_m"):
+    err, where = max_abs_error(actual, expected)
+    tol = tolerance(key)
+    assert err <= tol, f"{what}: max error {err:.3e} m > {key} {tol:.0e} at {where}"
+    return err
+
+
+# 1 -----------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("fam", ["smpl", "smplh_dmpl", "smplx_expr", "mano", "makehuman"])
+def test_zip_installed_addon_imports_every_family(s, fam):
+    r = s.report("zip")
+    assert r["addon"] == "bl_ext.user_default.bodyport_blender" and "extensions" in r["addon_file"], r["addon_file"]
+    imp = [t for t in r["tasks"] if t["op"] == "import"][list(s.family).index(fam)]
+    info = json.loads(_run([s.bin, "info", s.family[fam][0], "--json"], "info").stdout)
+    assert sorted(imp["bones"]) == sorted(info["joint_names"]), "bones are named after the model's joints"
+    assert imp["mesh_parent"] == imp["arm"] and imp["has_map"]
+    ref, _ = s.ref(f"rest-{fam}")
+    _close(s.load(f"zip-{fam}.npy")[0], ref[0], f"{fam} rest pose after import")
+
+
+# 2 -----------------------------------------------------------------------------------------
+
+
+def test_corrective_drivers_are_simple_expressions(s):
+    d = s.task("main", "drivers")
+    assert d["count"] == 486 and d["simple"] == 486 and d["valid"] == 486, d
+    assert d["max_len"] < 256
+
+
+@pytest.mark.parametrize("i", range(N_POSES))
+def test_live_correctives_follow_set_pose_and_hand_edits(s, i):
+    ref, _ = s.ref(f"pose{i}")
+    live = _close(s.load(f"live-set{i}.npy")[0], ref[0], f"pose {i} via set_pose")
+    _close(s.load(f"live-hand{i}.npy")[0], ref[0], f"pose {i} typed into the pose bones")
+    off = s.load(f"off{i}.npy")[0]
+    err_off, _ = max_abs_error(off, ref[0])
+    assert err_off > MISS * tolerance("vertex_m"), f"correctives off should miss, error {err_off:.2e}"
+    # off, the error is exactly the corrective displacement: live − off
+    disp = s.load(f"live-set{i}.npy")[0] - off
+    _close(ref[0] - off, disp, "error with correctives off vs the corrective displacement")
+    print(f"pose {i}: live {live:.2e} m, correctives off {err_off:.2e} m")
+
+
+# 3 -----------------------------------------------------------------------------------------
+
+
+def test_saved_blend_stays_exact_without_the_addon_and_auto_run_off(s):
+    r = s.report("reopen")
+    opened = s.task("reopen", "open")
+    assert opened["addon_modules"] == [] and opened["auto_exec"] is False, opened
+    d = s.task("reopen", "drivers")
+    assert d["count"] == 486 and d["simple"] == 486 and d["valid"] == 486, d
+    ref, _ = s.ref("pose0")
+    _close(s.load("reopen0.npy")[0], ref[0], "reopened .blend posed by hand")
+    assert r["addon"] is None
+
+
+# 4 -----------------------------------------------------------------------------------------
+
+
+def test_set_shape_moves_the_mesh_and_the_joints(s):
+    ref, refj = s.ref("shape")
+    _close(s.load("shape.npy")[0], ref[0], "set_shape + set_pose vertices")
+    _close(s.load("shape.joints.npy")[0], refj[0], "set_shape + set_pose joints", key="joint_m")
+
+
+# 5 -----------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("cid", list(CLIP_CASES))
+def test_load_clip_every_frame_matches_bodyport_pose(s, cid):
+    ref, refj = s.ref(f"clip-{cid}")
+    got = s.load(f"clip-{cid}.npy")
+    assert got.shape == ref.shape, (got.shape, ref.shape)
+    _close(got, ref, f"{cid} vertices, every frame")
+    _close(s.load(f"clip-{cid}.joints.npy"), refj, f"{cid} joints, every frame", key="joint_m")
+    info = [t for t in s.report("main")["tasks"] if t["op"] == "load_clip"][list(CLIP_CASES).index(cid)]
+    fps = CLIP_CASES[cid][3] or 120.0
+    assert abs(info["fps"] / info["fps_base"] - fps) < 1e-6 * fps, info
+    assert info["frame_range"][1] - info["frame_range"][0] + 1 == ref.shape[0]
+    if cid.endswith("29.97"):
+        assert info["fps"] == 30 and info["fps_base"] != 1.0
+
+
+# 6 -----------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("preset", list(FBX_PRESETS))
+def test_fbx_preset_reimports_within_1e4(s, preset):
+    info = [t for t in s.report("main")["tasks"] if t["op"] == "import_fbx"][list(FBX_PRESETS).index(preset)]
+    joints = json.loads(_run([s.bin, "info", s.p["amass_smplh_model"], "--json"], "info").stdout)["joint_names"]
+    assert sorted(info["bones"]) == sorted(joints), "no leaf bones, the model's joint names"
+    assert abs(info["fps"] - 30.0) < 1e-6, info
+    ref, _ = s.ref("fbx")
+    got = s.load(f"fbx-{preset}.npy")
+    err = _close(got, ref[list(FBX_FRAMES)], f"FBX {preset} re-import, frames {FBX_FRAMES}", key="fbx_vertex_m")
+    print(f"fbx {preset}: max error {err:.2e} m, armature scale {info['arm_scale']}")
+
+
+# 7 -----------------------------------------------------------------------------------------
+
+
+def test_slider_ranges_repaired_where_a_plain_import_clamps(s):
+    ref, _ = s.ref("anim")
+    plain, _ = max_abs_error(s.load("plain.npy"), ref)
+    assert plain > MISS * tolerance("vertex_m"), f"the plain import should be off (clamped sliders), error {plain:.2e}"
+    _close(s.load("repaired.npy"), ref, "import_avatar of the same animated file")
+    print(f"plain import {plain:.3e} m")
