@@ -221,7 +221,11 @@ def op_import_fbx(bpy, api, ctx, t):
     info = {"bones": [b.name for b in arm.data.bones], "fps": sc.render.fps / sc.render.fps_base,
             "arm_scale": list(arm.matrix_world.to_scale()), "frame_range": [sc.frame_start, sc.frame_end],
             "n_keys": len(mesh.data.shape_keys.key_blocks) - 1 if mesh.data.shape_keys else 0}  # fmt: skip
-    start = int(t["frame_start"])
+    # Blender 5.0.1 re-imports the baked range one frame later than it was exported (measured):
+    # output frame 0 is the action's first key
+    start = int(round(arm.animation_data.action.frame_range[0]))
+    info["first_key_frame"] = start
+    info["key_range"] = list(arm.animation_data.action.frame_range)
     verts = []
     for f in t["frames"]:
         sc.frame_set(start + f)

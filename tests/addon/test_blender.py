@@ -143,7 +143,7 @@ class Suite:
         for preset in FBX_PRESETS:
             t += [{"op": "export_fbx", "id": "f", "path": self.out(f"{preset}.fbx"), "preset": preset}]
         for preset in FBX_PRESETS:
-            t += [{"op": "import_fbx", "path": self.out(f"{preset}.fbx"), "frames": list(FBX_FRAMES), "frame_start": 1,
+            t += [{"op": "import_fbx", "path": self.out(f"{preset}.fbx"), "frames": list(FBX_FRAMES), 
                    "n_verts": 6890, "out": self.out(f"fbx-{preset}.npy")}]  # fmt: skip
         t += [{"op": "plain_import", "id": "plain", "path": self.out("anim.glb"), "fps": 30},
               {"op": "eval", "id": "plain", "frames": list(range(8)), "out": self.out("plain.npy")},
@@ -297,6 +297,8 @@ def test_fbx_preset_reimports_within_1e4(s, preset):
     joints = json.loads(_run([s.bin, "info", s.p["amass_smplh_model"], "--json"], "info").stdout)["joint_names"]
     assert sorted(info["bones"]) == sorted(joints), "no leaf bones, the model's joint names"
     assert abs(info["fps"] - 30.0) < 1e-6, info
+    assert info["key_range"][1] - info["key_range"][0] == 20, info
+    assert np.allclose(info["arm_scale"], FBX_PRESETS[preset]), info
     ref, _ = s.ref("fbx")
     got = s.load(f"fbx-{preset}.npy")
     err = _close(got, ref[list(FBX_FRAMES)], f"FBX {preset} re-import, frames {FBX_FRAMES}", key="fbx_vertex_m")
