@@ -54,4 +54,9 @@ eval "$(bash tests/roundtrip/setup.sh --env)"
 BODYPORT_BIN="$bin" "$BODYPORT_RT_PYTHON" -m pytest tests/usd -q --tb=short -p no:cacheprovider \
     || die "pytest tests/usd failed"
 
+# --- Blender add-on (addons/, tests/addon) ---------------------------------------------
+step "Blender add-on (tests/addon)"
+BODYPORT_BIN="$bin" bash tests/addon/run.sh --tb=short || die "Blender add-on suite failed"
+# --- end Blender add-on -------------------------------------------------------------------
+
 step "all tests passed"

@@ -183,6 +183,18 @@ def _points_no_addon(bpy, arm, n_verts):
     return _plain_points(bpy, mesh.name)[:n_verts]
 
 
+def op_operators(bpy, api, ctx, t):
+    """The panel's operators, run as the UI runs them."""
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    out = {"import": list(bpy.ops.bodyport.import_avatar(filepath=t["path"]))}
+    arm = bpy.context.view_layer.objects.active
+    out["active"] = arm.name if arm else None
+    out["live_off"] = list(bpy.ops.bodyport.live_correctives(on=False))
+    out["live_flag"] = bool(arm.get("bodyport_live"))
+    out["menu"] = hasattr(bpy.types, "BODYPORT_PT_panel")
+    return out
+
+
 def op_save(bpy, api, ctx, t):
     bpy.ops.wm.save_as_mainfile(filepath=t["path"])
 

@@ -115,6 +115,7 @@ class Suite:
         for fam in self.family:
             tasks += [{"op": "reset"}, {"op": "import", "id": fam, "path": self.out(f"{fam}.glb")},
                       {"op": "eval", "id": fam, "out": self.out(f"zip-{fam}.npy")}]  # fmt: skip
+        tasks.append({"op": "operators", "path": self.out("smpl.glb")})
         return {"addon": "zip", "zip": str(self.zip), "user_dir": self.out("blender_user"), "tasks": tasks}
 
     def _tasks_main(self):
@@ -222,6 +223,12 @@ def test_zip_installed_addon_imports_every_family(s, fam):
     assert imp["mesh_parent"] == imp["arm"] and imp["has_map"]
     ref, _ = s.ref(f"rest-{fam}")
     _close(s.load(f"zip-{fam}.npy")[0], ref[0], f"{fam} rest pose after import")
+
+
+def test_zip_installed_operators_and_panel(s):
+    r = s.task("zip", "operators")
+    assert r["import"] == ["FINISHED"] and r["active"] and r["live_off"] == ["FINISHED"], r
+    assert r["live_flag"] is False and r["menu"], r
 
 
 # 2 -----------------------------------------------------------------------------------------
