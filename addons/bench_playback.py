@@ -1,0 +1,74 @@
+"""Playback speed of a bodyport avatar in Blender: depsgraph evaluations per second with live
+correctives, SMPL-X sized (10475 vertices, 55 joints, all 486 correctives).
+
+    python addons/bench_playback.py [--frames 60] [--loops 3]     # Python with bpy (the test venv)
+
+Builds a synthetic SMPL-X model in the official layout (tests/python/fixtures.py), imports it
+through the add-on (bodyport binary: BODYPORT_BIN or target/release/bodyport),
+then sets a new pose per evaluation: drivers, shape keys and the armature modifier run each
+time. Prints a line per case (a .glb with the correctives only; the model file with every shape
+and expression target as well), correctives live and off.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--frames", type=int, default=60)
+    ap.add_argument("--loops", type=int, default=3)
+    args = ap.parse_args()
+    os.environ.setdefault("BODYPORT_BIN", str(REPO / "target" / "release" / "bodyport"))
+    sys.path.insert(0, str(REPO / "tests" / "python"))
+    sys.path.insert(0, str(REPO / "addons"))
+    import fixtures
+
+    import bpy
+    import bodyport_blender
+    from bodyport_blender import api
+
+    bodyport_blender.register()
+    work = Path(tempfile.mkdtemp(prefix="bodyport_bench_"))
+    fx = fixtures.generate(work / "fx", n_frames=8)
+    model = fx.paths["smplx_npz"]
+    glb = work / "smplx.glb"
+    subprocess.run([os.environ["BODYPORT_BIN"], "export", model, "-o", glb], check=True, capture_output=True)
+    cpu = next((line.split(":", 1)[1].strip() for line in open("/proc/cpuinfo") if line.startswith("model name")), platform.processor())
+    print(f"machine: {cpu}, {os.cpu_count()} CPUs; Blender {bpy.app.version_string}")
+    rng = np.random.default_rng(0)
+    poses = 0.3 * rng.normal(size=(args.frames, 55, 3))
+    for label, path in ((".glb (486 correctives)", glb), ("model file (486 correctives + 400 shape/expression keys)", model)):
+        bpy.ops.wm.read_factory_settings(use_empty=True)
+        arm = api.import_avatar(path)
+        mesh = arm["bodyport_mesh"]
+        n_keys = len(mesh.data.shape_keys.key_blocks) - 1
+        for live in (True, False):
+            api.set_live_correctives(arm, live)
+            best = 0.0
+            for _ in range(args.loops):
+                t0 = time.perf_counter()
+                for pose in poses:
+                    api.set_pose(arm, pose)  # a new pose: drivers, shape keys, armature modifier
+                    dg = bpy.context.evaluated_depsgraph_get()
+                    assert len(mesh.evaluated_get(dg).data.vertices) >= 10475  # + UV-seam duplicates
+                best = max(best, len(poses) / (time.perf_counter() - t0))
+            print(f"{label}, {n_keys} shape keys, correctives {'live' if live else 'off'}: "
+                  f"{best:.1f} depsgraph evaluations/s (best of {args.loops} × {args.frames} poses)")
+    print(f"load average during the run: {os.getloadavg()}")
+
+
+if __name__ == "__main__":
+    main()
