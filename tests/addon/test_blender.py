@@ -321,3 +321,28 @@ def test_slider_ranges_repaired_where_a_plain_import_clamps(s):
     assert plain > MISS * tolerance("vertex_m"), f"the plain import should be off (clamped sliders), error {plain:.2e}"
     _close(s.load("repaired.npy"), ref, "import_avatar of the same animated file")
     print(f"plain import {plain:.3e} m")
+
+
+# issue 14 point 4: expression morphs as an option of their own ------------------------------
+
+
+@pytest.mark.parametrize("opt,count", [("none", 0), ("3", 3), ("all", 10)])
+def test_export_expression_morphs_option_counts(s, opt, count, tmp_path):
+    from bodyport_blender.io import bodymap, gltf
+
+    out = tmp_path / f"e{opt}.glb"
+    _run([s.bin, "export", s.p["smplx_npz_v10"], "--expression-morphs", opt, "--expression=0.4", "-o", out], "export")
+    m = bodymap.read(gltf.load(out))
+    names = [n for n in m.target_names if n.startswith("expression_")]
+    assert names == [f"expression_{c:03}" for c in range(count)]
+    assert len(m.correctives) == 486 and m.components("shape") == 0
+    assert m.baked["expression"][0] == 0.4, "the given expression stays baked; targets are relative to it"
+    for t in m.coeff_targets["expression"]:
+        assert t.joint_offsets.shape == (55, 3) and np.abs(t.joint_offsets).max() > 0
+
+
+def test_export_expression_morphs_refused_without_expression_components(s, tmp_path):
+    proc = subprocess.run([str(s.bin), "export", str(s.p["smpl_npz"]), "--expression-morphs", "2", "-o", str(tmp_path / "x.glb")],
+                          capture_output=True, text=True)  # fmt: skip
+    assert proc.returncode != 0 and "expression components" in proc.stderr, proc.stderr
+    assert not (tmp_path / "x.glb").exists()
