@@ -55,8 +55,11 @@ def main():
         arm = api.import_avatar(path)
         mesh = arm["bodyport_mesh"]
         n_keys = len(mesh.data.shape_keys.key_blocks) - 1
-        for live in (True, False):
+        for live, held in ((True, None), (False, None), (False, 0.3)):
             api.set_live_correctives(arm, live)
+            if held is not None:  # no drivers, yet every key blended: what the shape keys cost
+                for kb in mesh.data.shape_keys.key_blocks[1:]:
+                    kb.value = held
             best = 0.0
             for _ in range(args.loops):
                 t0 = time.perf_counter()
@@ -65,7 +68,8 @@ def main():
                     dg = bpy.context.evaluated_depsgraph_get()
                     assert len(mesh.evaluated_get(dg).data.vertices) >= 10475  # + UV-seam duplicates
                 best = max(best, len(poses) / (time.perf_counter() - t0))
-            print(f"{label}, {n_keys} shape keys, correctives {'live' if live else 'off'}: "
+            what = "live" if live else ("off" if held is None else f"off, every key held at {held}")
+            print(f"{label}, {n_keys} shape keys, correctives {what}: "
                   f"{best:.1f} depsgraph evaluations/s (best of {args.loops} × {args.frames} poses)")
     print(f"load average during the run: {os.getloadavg()}")
 

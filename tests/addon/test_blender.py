@@ -107,6 +107,9 @@ class Suite:
         self.jobs.append(([b, "export", p["amass_smplh_model"], *dm, "--motion", p["clip_smplh"], "--fps", "30", "--frames", "0:8",
                            "-o", self.out("anim.glb")], "export anim"))  # fmt: skip
         self.pose_ref("anim", p["amass_smplh_model"], [*dm, "--motion", p["clip_smplh"], "--fps", "30", "--frames", "0:8"])
+        ntsc = ["--motion", p["clip_smplh"], "--fps=29.97", "--frames", "0:4"]
+        self.jobs.append(([b, "export", p["amass_smplh_model"], *dm, *ntsc, "-o", self.out("anim2997.glb")], "export 29.97"))
+        self.pose_ref("anim2997", p["amass_smplh_model"], [*dm, *ntsc])
         with ThreadPoolExecutor(2) as ex:
             list(ex.map(lambda j: _run(*j), self.jobs))
 
@@ -149,7 +152,9 @@ class Suite:
         t += [{"op": "plain_import", "id": "plain", "path": self.out("anim.glb"), "fps": 30},
               {"op": "eval", "id": "plain", "frames": list(range(8)), "out": self.out("plain.npy")},
               {"op": "reset"}, {"op": "import", "id": "rep", "path": self.out("anim.glb"), "live": False},
-              {"op": "eval", "id": "rep", "frames": list(range(8)), "out": self.out("repaired.npy")}]  # fmt: skip
+              {"op": "eval", "id": "rep", "frames": list(range(8)), "out": self.out("repaired.npy")},
+              {"op": "reset"}, {"op": "import", "id": "ntsc", "path": self.out("anim2997.glb")},
+              {"op": "eval", "id": "ntsc", "frames": list(range(4)), "out": self.out("anim2997.npy")}]  # fmt: skip
         for step in t:
             if step.get("op") == "eval" and step["id"] == "plain":
                 step["frames"] = [f - 1 for f in range(8)]  # plain import keys from frame 0, frame_start is 1
@@ -321,6 +326,13 @@ def test_slider_ranges_repaired_where_a_plain_import_clamps(s):
     assert plain > MISS * tolerance("vertex_m"), f"the plain import should be off (clamped sliders), error {plain:.2e}"
     _close(s.load("repaired.npy"), ref, "import_avatar of the same animated file")
     print(f"plain import {plain:.3e} m")
+
+
+def test_animated_import_at_a_fractional_rate_keys_every_frame(s):
+    imp = [t for t in s.report("main")["tasks"] if t["op"] == "import"][-1]
+    assert imp["fps"] == 30 and abs(30 / imp["fps_base"] - 29.97) < 1e-6 and imp["frame_range"] == [0, 3], imp
+    ref, _ = s.ref("anim2997")
+    _close(s.load("anim2997.npy"), ref, "import_avatar of a 29.97 fps export, every frame")
 
 
 # issue 14 point 4: expression morphs as an option of their own ------------------------------

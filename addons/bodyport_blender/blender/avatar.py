@@ -125,6 +125,7 @@ def _import_glb(glb: Path, live, model, dmpl_file):
         # the importer puts a key at t · fps · fps_base: a base of 1 keeps key i on frame i
         scene.render.fps, scene.render.fps_base = max(1, round(rate)), 1.0
     before = set(bpy.data.objects)
+    actions_before = set(bpy.data.actions)
     result = bpy.ops.import_scene.gltf(filepath=str(glb), bone_heuristic="BLENDER", guess_original_bind_pose=False)
     if "FINISHED" not in result:
         raise AvatarError(f"{glb}: Blender's glTF importer returned {result}")
@@ -163,7 +164,7 @@ def _import_glb(glb: Path, live, model, dmpl_file):
     if rate is not None:
         fps, base = rates.scene_rate(rate)
         if base != 1.0:
-            _retime_for_base(scene, base)
+            _retime([a for a in bpy.data.actions if a not in actions_before], rate / scene.render.fps)
         scene.render.fps, scene.render.fps_base = fps, base
         scene.frame_start, scene.frame_end = 0, len(anims[0]["times"]) - 1
     if live:
@@ -173,8 +174,18 @@ def _import_glb(glb: Path, live, model, dmpl_file):
     return arm
 
 
-def _retime_for_base(scene, base):
-    """Keys were placed for fps_base 1; a fractional rate keeps frame numbers (rate = fps / base)."""
+def _retime(actions, factor):
+    """The importer keyed t · round(rate); a fractional rate (fps / fps_base) needs key i on frame i."""
+    for action in actions:
+        for layer in action.layers:
+            for strip in layer.strips:
+                for bag in strip.channelbags:
+                    for fc in bag.fcurves:
+                        for kp in fc.keyframe_points:
+                            kp.co.x *= factor
+                            kp.handle_left.x *= factor
+                            kp.handle_right.x *= factor
+                        fc.update()
 
 
 def _check_rest_frames(arm, m, glb):
