@@ -13,6 +13,7 @@ and expression target as well), correctives live and off.
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import platform
 import subprocess
@@ -39,6 +40,7 @@ def main():
     import bpy
     import bodyport_blender
     from bodyport_blender import api
+    from bodyport_blender.io.rig import quat_from_axis_angle
 
     bodyport_blender.register()
     work = Path(tempfile.mkdtemp(prefix="bodyport_bench_"))
@@ -49,12 +51,15 @@ def main():
     cpu = next((line.split(":", 1)[1].strip() for line in open("/proc/cpuinfo") if line.startswith("model name")), platform.processor())
     print(f"machine: {cpu}, {os.cpu_count()} CPUs; Blender {bpy.app.version_string}")
     rng = np.random.default_rng(0)
-    poses = 0.3 * rng.normal(size=(args.frames, 55, 3))
+    quats = [quat_from_axis_angle(p) for p in 0.3 * rng.normal(size=(args.frames, 55, 3))]
+    joints = json.loads(subprocess.run([os.environ["BODYPORT_BIN"], "info", model, "--json"], check=True,
+                                       capture_output=True, text=True).stdout)["joint_names"]
     for label, path in ((".glb (486 correctives)", glb), ("model file (486 correctives + 400 shape/expression keys)", model)):
         bpy.ops.wm.read_factory_settings(use_empty=True)
         arm = api.import_avatar(path)
         mesh = arm["bodyport_mesh"]
         n_keys = len(mesh.data.shape_keys.key_blocks) - 1
+        bones = [arm.pose.bones[n] for n in joints]
         for live, held in ((True, None), (False, None), (False, 0.3)):
             api.set_live_correctives(arm, live)
             if held is not None:  # no drivers, yet every key blended: what the shape keys cost
@@ -63,11 +68,13 @@ def main():
             best = 0.0
             for _ in range(args.loops):
                 t0 = time.perf_counter()
-                for pose in poses:
-                    api.set_pose(arm, pose)  # a new pose: drivers, shape keys, armature modifier
+                for q in quats:
+                    for pb, qk in zip(bones, q):  # a new pose, as playback or a hand edit sets it
+                        pb.rotation_quaternion = qk
+                    bpy.context.view_layer.update()  # drivers, shape keys, armature modifier
                     dg = bpy.context.evaluated_depsgraph_get()
                     assert len(mesh.evaluated_get(dg).data.vertices) >= 10475  # + UV-seam duplicates
-                best = max(best, len(poses) / (time.perf_counter() - t0))
+                best = max(best, len(quats) / (time.perf_counter() - t0))
             what = "live" if live else ("off" if held is None else f"off, every key held at {held}")
             print(f"{label}, {n_keys} shape keys, correctives {what}: "
                   f"{best:.1f} depsgraph evaluations/s (best of {args.loops} × {args.frames} poses)")

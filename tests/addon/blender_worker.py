@@ -223,6 +223,25 @@ def op_export_fbx(bpy, api, ctx, t):
     api.export_fbx(_arm(bpy, ctx, t["id"]), t["path"], preset=t["preset"])
 
 
+def _fbx_double(path, name):
+    """A double property of a binary FBX's GlobalSettings (P: name, type, label, flags, value)."""
+    import struct
+
+    data = Path(path).read_bytes()
+    at = data.find(name.encode())
+    if at < 0:
+        raise RuntimeError(f"{path}: no {name}")
+    pos = at + len(name)
+    for _ in range(3):  # the type, label and flags strings
+        if data[pos : pos + 1] != b"S":
+            raise RuntimeError(f"{path}: unexpected record after {name}")
+        (n,) = struct.unpack_from("<I", data, pos + 1)
+        pos += 5 + n
+    if data[pos : pos + 1] != b"D":
+        raise RuntimeError(f"{path}: {name} is not a double")
+    return struct.unpack_from("<d", data, pos + 1)[0]
+
+
 def op_import_fbx(bpy, api, ctx, t):
     """A fresh scene, Blender's FBX importer; report names, rate, scale; evaluate frames."""
     bpy.ops.wm.read_factory_settings(use_empty=True)
@@ -232,7 +251,8 @@ def op_import_fbx(bpy, api, ctx, t):
     sc = bpy.context.scene
     info = {"bones": [b.name for b in arm.data.bones], "fps": sc.render.fps / sc.render.fps_base,
             "arm_scale": list(arm.matrix_world.to_scale()), "frame_range": [sc.frame_start, sc.frame_end],
-            "n_keys": len(mesh.data.shape_keys.key_blocks) - 1 if mesh.data.shape_keys else 0}  # fmt: skip
+            "n_keys": len(mesh.data.shape_keys.key_blocks) - 1 if mesh.data.shape_keys else 0,
+            "unit_scale_factor": _fbx_double(t["path"], "UnitScaleFactor")}  # fmt: skip
     # Blender 5.0.1 re-imports the baked range one frame later than it was exported (measured):
     # output frame 0 is the action's first key
     start = int(round(arm.animation_data.action.frame_range[0]))

@@ -36,7 +36,8 @@ CLIP_CASES = {  # id -> (model key, dmpl, clip key, fps or None, frames)
     "smplh_dmpl-29.97": ("amass_smplh_model", True, "clip_smplh", 29.97, (0, 6)),
     "smplx_expr-120to30": ("smplx_npz_v10", False, "clip_smplx", 30.0, (0, 6)),
 }
-FBX_PRESETS = {"unreal": 1.0, "unity": 1.0, "blender": 1.0}  # preset -> armature world scale after re-import
+# preset -> (armature world scale after re-import, the file's UnitScaleFactor: cm per unit)
+FBX_PRESETS = {"unreal": (1.0, 1.0), "unity": (1.0, 100.0), "blender": (1.0, 1.0)}
 
 
 class Suite:
@@ -310,7 +311,8 @@ def test_fbx_preset_reimports_within_1e4(s, preset):
     assert sorted(info["bones"]) == sorted(joints), "no leaf bones, the model's joint names"
     assert abs(info["fps"] - 30.0) < 1e-6, info
     assert info["key_range"][1] - info["key_range"][0] == 20, info
-    assert np.allclose(info["arm_scale"], FBX_PRESETS[preset]), info
+    assert np.allclose(info["arm_scale"], FBX_PRESETS[preset][0]), info
+    assert info["unit_scale_factor"] == FBX_PRESETS[preset][1], info
     ref, _ = s.ref("fbx")
     got = s.load(f"fbx-{preset}.npy")
     err = _close(got, ref[list(FBX_FRAMES)], f"FBX {preset} re-import, frames {FBX_FRAMES}", key="fbx_vertex_m")

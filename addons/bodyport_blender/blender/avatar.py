@@ -34,9 +34,18 @@ def preference_binary() -> str:
     return getattr(getattr(addon, "preferences", None), "bodyport_binary", "") if addon else ""
 
 
+_MAPS = {}  # parsed maps by their text (a map with joint offsets is up to a few MB of JSON)
+
+
 def body_map(arm) -> bodymap.BodyMap:
     arm = armature_of(arm)
-    return bodymap.BodyMap.from_json(arm[MAP_KEY])
+    text = arm[MAP_KEY]
+    key = hash(text)
+    if key not in _MAPS:
+        if len(_MAPS) > 16:
+            _MAPS.clear()
+        _MAPS[key] = bodymap.BodyMap.from_json(text)
+    return _MAPS[key]
 
 
 def armature_of(ob):

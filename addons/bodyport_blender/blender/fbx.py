@@ -1,10 +1,10 @@
 """export_fbx: Blender's FBX exporter with the settings each engine needs.
 
-| preset  | units in the file        | axes (forward, up) | leaf bones | space transform | notes |
-|---------|--------------------------|--------------------|------------|-----------------|-------|
-| unreal  | centimetres (scale 100)  | -Y, Z              | no         | off             | Unreal reads cm, Z up, X forward; bone names kept |
-| unity   | metres as FBX units      | -Z, Y              | no         | baked           | Unity's import scale 1, no 90° root rotation |
-| blender | metres                   | -Z, Y              | no         | off             | re-imports into Blender unchanged |
+| preset  | axes (forward, up) | scale                                  | space transform | for |
+|---------|--------------------|----------------------------------------|-----------------|-----|
+| unreal  | -Y, Z              | centimetres (UnitScaleFactor 1)        | off             | Unreal (Z up, centimetres) |
+| unity   | -Z, Y              | metres (UnitScaleFactor 100)           | baked           | Unity (Y up, import scale 1, no 90° root) |
+| blender | -Z, Y              | centimetres (UnitScaleFactor 1)        | off             | re-import into Blender |
 
 Every preset: armature + mesh only, deform bones only, shape keys with the scene range baked
 (one key per frame, no simplification), correctives baked first when they are live.
