@@ -139,9 +139,18 @@ def op_set_shape(bpy, api, ctx, t):
 
 def op_load_clip(bpy, api, ctx, t):
     frames = tuple(t["frames"]) if t.get("frames") else None
-    api.load_clip(_arm(bpy, ctx, t["id"]), t["clip"], fps=t.get("fps"), frames=frames)
+    arm = _arm(bpy, ctx, t["id"])
+    api.load_clip(arm, t["clip"], fps=t.get("fps"), frames=frames, world_up=t.get("world_up", "auto"))
     sc = bpy.context.scene
-    return {"fps": sc.render.fps, "fps_base": sc.render.fps_base, "frame_range": [sc.frame_start, sc.frame_end]}
+    mesh = arm["bodyport_mesh"]
+    dg = bpy.context.evaluated_depsgraph_get()
+    ev = mesh.evaluated_get(dg)
+    z = np.array([(ev.matrix_world @ v.co).z for v in ev.data.vertices])
+    head = np.array(arm.matrix_world @ arm.pose.bones[t["head"]].head) if t.get("head") else None
+    feet = [np.array(arm.matrix_world @ arm.pose.bones[b].head) for b in t.get("feet", [])]
+    return {"fps": sc.render.fps, "fps_base": sc.render.fps_base, "frame_range": [sc.frame_start, sc.frame_end],
+            "world_up": arm.get("bodyport_world_up"), "height_z": float(z.max() - z.min()),
+            "head_z": None if head is None else float(head[2]), "feet_z": [float(f[2]) for f in feet]}  # fmt: skip
 
 
 def op_eval(bpy, api, ctx, t):

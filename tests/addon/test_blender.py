@@ -141,10 +141,11 @@ class Suite:
               {"op": "eval", "id": "x", "out": self.out("shape.npy")}]  # fmt: skip
         for cid, (model, dmpl, clip, fps, (a, z)) in CLIP_CASES.items():
             t += [{"op": "reset"}, {"op": "import", "id": cid, "path": str(p[model]), "dmpl": str(p["amass_dmpls"]) if dmpl else None},
-                  {"op": "load_clip", "id": cid, "clip": str(p[clip]), "fps": fps, "frames": [a, z]},
+                  {"op": "load_clip", "id": cid, "clip": str(p[clip]), "fps": fps, "frames": [a, z],
+                   "head": "head", "feet": ["left_foot", "right_foot"]},
                   {"op": "eval", "id": cid, "frames": list(range(z - a)), "out": self.out(f"clip-{cid}.npy")}]  # fmt: skip
         t += [{"op": "reset"}, {"op": "import", "id": "f", "path": str(p["amass_smplh_model"]), "dmpl": str(p["amass_dmpls"])},
-              {"op": "load_clip", "id": "f", "clip": str(p["clip_smplh"]), "fps": 30.0, "frames": [0, 21]}]  # fmt: skip
+              {"op": "load_clip", "id": "f", "clip": str(p["clip_smplh"]), "fps": 30.0, "frames": [0, 21], "world_up": "y"}]  # fmt: skip
         for preset in FBX_PRESETS:
             t += [{"op": "export_fbx", "id": "f", "path": self.out(f"{preset}.fbx"), "preset": preset}]
         for preset in FBX_PRESETS:
@@ -297,6 +298,8 @@ def test_load_clip_every_frame_matches_bodyport_pose(s, cid):
     fps = CLIP_CASES[cid][3] or 120.0
     assert abs(info["fps"] / info["fps_base"] - fps) < 1e-6 * fps, info
     assert info["frame_range"][1] - info["frame_range"][0] + 1 == ref.shape[0]
+    # AMASS content stands along +Z: the avatar is turned upright in Blender, head above feet
+    assert info["world_up"] == "z" and info["head_z"] > max(info["feet_z"]) + 0.5 * info["height_z"], info
     if cid.endswith("29.97"):
         assert info["fps"] == 30 and info["fps_base"] != 1.0
 

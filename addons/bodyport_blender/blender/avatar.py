@@ -17,6 +17,7 @@ REST_KEY = "bodyport_rest"  # coefficients the rest skeleton is at (JSON {kind: 
 MESH_KEY = "bodyport_mesh"  # pointer to the skinned mesh object
 LIVE_KEY = "bodyport_live"
 MODEL_KEY, DMPL_KEY = "bodyport_model", "bodyport_dmpl"
+WORLD_UP_KEY = "bodyport_world_up"  # the content's up axis the armature object turned upright
 CORRECTIVE_RANGE = (-2.0, 1.0)  # every entry of R − I lies here
 COEFF_LIMIT = 10.0  # Blender's slider limit; coefficient keys get all of it
 
@@ -229,11 +230,6 @@ def _repair_sliders(arm, m, doc, anims):
         else:
             lo, hi = rig.slider_range(values[:, i], -COEFF_LIMIT, COEFF_LIMIT, COEFF_LIMIT)
         kb.slider_min, kb.slider_max = lo, hi
-    _reapply_animation(arm, blocks)
-
-
-def _reapply_animation(arm, blocks):
-    """Re-evaluate the shape-key F-curves now that the ranges are wide (the importer set
-    values while they were narrow)."""
-    scene = bpy.context.scene
-    scene.frame_set(scene.frame_current)
+    # re-evaluate the shape-key F-curves now that the ranges are wide (the importer set
+    # values while they were narrow)
+    bpy.context.scene.frame_set(bpy.context.scene.frame_current)

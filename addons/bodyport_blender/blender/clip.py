@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import shutil
 from pathlib import Path
 
@@ -13,14 +14,17 @@ from . import avatar as av
 from .pose import _padded, set_shape
 
 
-def load_clip(arm, path, *, fps=None, frames=None, model=None, dmpl_file=None):
+def load_clip(arm, path, *, fps=None, frames=None, model=None, dmpl_file=None, world_up="auto"):
     """Key an AMASS / .smpl clip on the avatar: rotations, root translation, DMPL and
     expression values, and bone offsets so the joints follow them (every frame is
     `bodyport pose --motion` exactly). The clip's betas are applied as set_shape does.
     Output frame i lands on scene frame frame_start + i; the scene takes the output rate
     (fractional rates through fps_base) and the frame range. `frames=(start, stop)` selects
     output frames as the CLI's --frames start:stop. The model file is the one the avatar was
-    imported from, or `model=` for avatars imported from a .glb."""
+    imported from, or `model=` for avatars imported from a .glb. `world_up`: the axis the
+    clip's content stands along in model space ("y", "z", or "auto": from the first frame's
+    root orientation; AMASS clips stand along +Z); the armature object turns it upright in
+    Blender's Z-up world, the rig itself is unchanged."""
     arm = av.armature_of(arm)
     m = av.body_map(arm)
     model = model or arm.get(av.MODEL_KEY)
@@ -46,6 +50,13 @@ def load_clip(arm, path, *, fps=None, frames=None, model=None, dmpl_file=None):
     elif np.any(keys.betas != _padded(m.baked.get("shape"), len(keys.betas))):
         raise av.AvatarError(f"{arm.name} has no shape targets, and {Path(path).name} has other betas than its baked shape")
     _key(arm, m, keys)
+    up = clipio.content_up(keys.quats[0, 0]) if world_up == "auto" else world_up
+    if up not in ("y", "z"):
+        raise av.AvatarError(f"load_clip: world_up must be 'auto', 'y' or 'z', got {world_up!r}")
+    arm.rotation_mode = "XYZ"
+    arm.rotation_euler = (-math.pi / 2 if up == "z" else 0.0, 0.0, 0.0)
+    arm[av.WORLD_UP_KEY] = up
+    bpy.context.view_layer.update()
     return arm
 
 

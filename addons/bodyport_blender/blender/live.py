@@ -9,7 +9,8 @@ from . import avatar as av
 
 
 def set_live_correctives(arm, on: bool) -> None:
-    """Drivers on (every corrective follows its bone's R − I at once) or off (values 0)."""
+    """Drivers on: every corrective follows its bone's R − I at once. Off: the drivers go; a
+    keyed track (the file's animation, or bake_correctives) plays, else the value is 0."""
     arm = av.armature_of(arm)
     m = av.body_map(arm)
     blocks = av.key_blocks(arm, m)
@@ -44,14 +45,14 @@ def set_live_correctives(arm, on: bool) -> None:
 
 
 def _mute_animation(key, path, live):
-    """A file's baked corrective track would fight the live values: muted while live... and
-    while off too (off means the correctives are 0); bake_correctives writes fresh keys."""
+    """A corrective's keyed track (the file's, or a bake's) is muted while live (the driver
+    gives the value) and plays again when live is off (no track: the value stays 0)."""
     ad = key.animation_data
     if ad is None or ad.action is None:
         return
     for fc in _fcurves(ad):
         if fc.data_path == path:
-            fc.mute = True
+            fc.mute = bool(live)
 
 
 def _fcurves(ad):
@@ -79,7 +80,7 @@ def bake_correctives(arm, frame_start: int, frame_end: int) -> None:
         for fc in _fcurves(ad):
             for t, *_ in m.correctives:
                 if fc.data_path == f'key_blocks["{blocks[t].name}"].value':
-                    ad.action.fcurve_remove(fc) if hasattr(ad.action, "fcurve_remove") else _remove(ad, fc)
+                    _remove(ad, fc)
     for i, f in enumerate(range(int(frame_start), int(frame_end) + 1)):
         for (t, *_), v in zip(m.correctives, values[i]):
             kb = blocks[t]

@@ -61,3 +61,11 @@ def read(doc: Document, fps=None) -> ClipKeys:
         coeffs[kind] = baked[None] + w
     rate = float(fps) if fps is not None else rates.rate_of_times(times)
     return ClipKeys(times, rate, quats, trans, coeffs, np.asarray(m.baked.get("shape", []), float), m.joints)
+
+
+def content_up(root_quat) -> str:
+    """"z" when a root rotation (w, x, y, z) stands the Y-up body along +Z (AMASS), else "y"."""
+    from .rig import matrix_from_quat
+
+    up = matrix_from_quat(np.asarray(root_quat)[None])[0][:, 1]  # where the body's +Y goes
+    return "z" if up[2] > abs(up[1]) else "y"
