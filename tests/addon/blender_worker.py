@@ -52,7 +52,7 @@ def _load_addon(bpy, spec, report):
         report["addon"] = None
         return None
     if mode == "zip":
-        bpy.ops.wm.read_factory_settings(use_empty=True)
+        bpy.ops.wm.read_factory_settings(use_empty=True)  # the clean user_dir's preferences
         result = bpy.ops.extensions.package_install_files(filepath=spec["zip"], repo="user_default", enable_on_install=True)
         if "FINISHED" not in result:
             raise RuntimeError(f"installing {spec['zip']}: {result}")
@@ -73,8 +73,13 @@ def _load_addon(bpy, spec, report):
 # --- operations ---------------------------------------------------------------------------
 
 
+def _new_scene(bpy):
+    """An empty scene; preferences (and so an installed add-on) stay as they are."""
+    bpy.ops.wm.read_homefile(use_empty=True)
+
+
 def op_reset(bpy, api, ctx, t):
-    bpy.ops.wm.read_factory_settings(use_empty=True)
+    _new_scene(bpy)
     ctx.clear()
 
 
@@ -94,7 +99,7 @@ def op_import(bpy, api, ctx, t):
 
 def op_plain_import(bpy, api, ctx, t):
     """Blender's own glTF import, nothing repaired (test 7's counter-case)."""
-    bpy.ops.wm.read_factory_settings(use_empty=True)
+    _new_scene(bpy)
     sc = bpy.context.scene
     sc.render.fps, sc.render.fps_base = t["fps"], 1.0
     bpy.ops.import_scene.gltf(filepath=t["path"])
@@ -194,7 +199,7 @@ def _points_no_addon(bpy, arm, n_verts):
 
 def op_operators(bpy, api, ctx, t):
     """The panel's operators, run as the UI runs them."""
-    bpy.ops.wm.read_factory_settings(use_empty=True)
+    _new_scene(bpy)
     out = {"import": list(bpy.ops.bodyport.import_avatar(filepath=t["path"]))}
     arm = bpy.context.view_layer.objects.active
     out["active"] = arm.name if arm else None
@@ -253,7 +258,7 @@ def _fbx_double(path, name):
 
 def op_import_fbx(bpy, api, ctx, t):
     """A fresh scene, Blender's FBX importer; report names, rate, scale; evaluate frames."""
-    bpy.ops.wm.read_factory_settings(use_empty=True)
+    _new_scene(bpy)
     bpy.ops.import_scene.fbx(filepath=t["path"])
     arm = next(o for o in bpy.data.objects if o.type == "ARMATURE")
     mesh = next(o for o in bpy.data.objects if o.type == "MESH")
