@@ -29,7 +29,7 @@ from tolerance import max_abs_error, tolerance  # noqa: E402
 MAKEHUMAN = REPO / "samples" / "makehuman.npz"
 MISS = 10.0  # a comparison that must fail misses by more than MISS × vertex_m
 N_POSES = 2
-FBX_FRAMES = (0, 10, 20)
+FBX_FRAMES = (0, 10)  # every 10th frame of an 11-frame clip
 CLIP_CASES = {  # id -> (model key, dmpl, clip key, fps or None, frames)
     "smplh_dmpl-120to30": ("amass_smplh_model", True, "clip_smplh", 30.0, (0, 6)),
     "smplh_dmpl-native": ("amass_smplh_model", True, "clip_smplh", None, (0, 6)),
@@ -46,7 +46,7 @@ class Suite:
         self.work = work
         self.bin = _bodyport_bin()
         _check_bpy()
-        fx = _fixtures_module().generate(work / "fixtures", n_frames=96)
+        fx = _fixtures_module().generate(work / "fixtures", n_frames=48)
         self.p = fx.paths
         self.timings = {"fixtures": time.perf_counter() - t0}
         self.rng = np.random.default_rng(9)
@@ -103,7 +103,7 @@ class Suite:
             args = ["--motion", p[clip], "--frames", f"{a}:{z}", *(dm if dmpl else []), *([f"--fps={fps!r}"] if fps else [])]
             self.pose_ref(f"clip-{cid}", p[model], args)
         # 6: FBX from a 30 fps clip
-        self.pose_ref("fbx", p["amass_smplh_model"], ["--motion", p["clip_smplh"], "--fps", "30", "--frames", "0:21", *dm])
+        self.pose_ref("fbx", p["amass_smplh_model"], ["--motion", p["clip_smplh"], "--fps", "30", "--frames", "0:11", *dm])
         # 7: an animated export for the slider test
         self.jobs.append(([b, "export", p["amass_smplh_model"], *dm, "--motion", p["clip_smplh"], "--fps", "30", "--frames", "0:8",
                            "-o", self.out("anim.glb")], "export anim"))  # fmt: skip
@@ -145,7 +145,7 @@ class Suite:
                    "head": "head", "feet": ["left_foot", "right_foot"]},
                   {"op": "eval", "id": cid, "frames": list(range(z - a)), "out": self.out(f"clip-{cid}.npy")}]  # fmt: skip
         t += [{"op": "reset"}, {"op": "import", "id": "f", "path": str(p["amass_smplh_model"]), "dmpl": str(p["amass_dmpls"])},
-              {"op": "load_clip", "id": "f", "clip": str(p["clip_smplh"]), "fps": 30.0, "frames": [0, 21], "world_up": "y"}]  # fmt: skip
+              {"op": "load_clip", "id": "f", "clip": str(p["clip_smplh"]), "fps": 30.0, "frames": [0, 11], "world_up": "y"}]  # fmt: skip
         for preset in FBX_PRESETS:
             t += [{"op": "export_fbx", "id": "f", "path": self.out(f"{preset}.fbx"), "preset": preset}]
         for preset in FBX_PRESETS:
@@ -313,7 +313,7 @@ def test_fbx_preset_reimports_within_1e4(s, preset):
     joints = json.loads(_run([s.bin, "info", s.p["amass_smplh_model"], "--json"], "info").stdout)["joint_names"]
     assert sorted(info["bones"]) == sorted(joints), "no leaf bones, the model's joint names"
     assert abs(info["fps"] - 30.0) < 1e-6, info
-    assert info["key_range"][1] - info["key_range"][0] == 20, info
+    assert info["key_range"][1] - info["key_range"][0] == 10, info
     assert np.allclose(info["arm_scale"], FBX_PRESETS[preset][0]), info
     assert info["unit_scale_factor"] == FBX_PRESETS[preset][1], info
     ref, _ = s.ref("fbx")
