@@ -35,9 +35,12 @@ def main(argv):
 
         api = _load_addon(bpy, spec, report)
         ctx = {}
+        import time
+
         for task in spec["tasks"]:
+            t0 = time.perf_counter()
             out = OPS[task["op"]](bpy, api, ctx, task) or {}
-            report["tasks"].append({"op": task["op"], **out})
+            report["tasks"].append({"op": task["op"], **out, "seconds": round(time.perf_counter() - t0, 2)})
     except Exception:  # noqa: BLE001 - every failure becomes exit 1 with the traceback
         report["error"] = traceback.format_exc()
         print(report["error"], file=sys.stderr)

@@ -186,16 +186,15 @@ def _import_glb(glb: Path, live, model, dmpl_file):
 
 def _retime(actions, factor):
     """The importer keyed t · round(rate); a fractional rate (fps / fps_base) needs key i on frame i."""
+    from . import anim
+
     for action in actions:
-        for layer in action.layers:
-            for strip in layer.strips:
-                for bag in strip.channelbags:
-                    for fc in bag.fcurves:
-                        for kp in fc.keyframe_points:
-                            kp.co.x *= factor
-                            kp.handle_left.x *= factor
-                            kp.handle_right.x *= factor
-                        fc.update()
+        for fc in anim.all_fcurves(action):
+            for kp in fc.keyframe_points:
+                kp.co.x *= factor
+                kp.handle_left.x *= factor
+                kp.handle_right.x *= factor
+            fc.update()
 
 
 def _check_rest_frames(arm, m, glb):

@@ -10,6 +10,7 @@ import bpy
 import numpy as np
 
 from ..io import cli, clip as clipio, gltf, rates, rig
+from . import anim
 from . import avatar as av
 from .pose import _padded, set_shape
 
@@ -110,7 +111,7 @@ def _key(arm, m, keys):
 
 
 def _fcurve(action, datablock, path, index, group, frames, values):
-    fc = action.fcurve_ensure_for_datablock(datablock, path, index=index, group_name=group)
+    fc = anim.ensure(action, datablock, path, index, group)
     fc.keyframe_points.clear()
     fc.keyframe_points.add(len(frames))
     co = np.empty(2 * len(frames))

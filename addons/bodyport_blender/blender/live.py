@@ -5,6 +5,7 @@ from __future__ import annotations
 import bpy
 
 from ..io import drivers
+from . import anim
 from . import avatar as av
 
 
@@ -50,16 +51,9 @@ def _mute_animation(key, path, live):
     ad = key.animation_data
     if ad is None or ad.action is None:
         return
-    for fc in _fcurves(ad):
+    for fc in anim.fcurves(ad):
         if fc.data_path == path:
             fc.mute = bool(live)
-
-
-def _fcurves(ad):
-    from bpy_extras import anim_utils
-
-    bag = anim_utils.action_get_channelbag_for_slot(ad.action, ad.action_slot)
-    return list(bag.fcurves) if bag is not None else []
 
 
 def bake_correctives(arm, frame_start: int, frame_end: int) -> None:
@@ -77,26 +71,19 @@ def bake_correctives(arm, frame_start: int, frame_end: int) -> None:
     key = av.mesh_of(arm).data.shape_keys
     ad = key.animation_data
     if ad is not None and ad.action is not None:
-        for fc in _fcurves(ad):
-            for t, *_ in m.correctives:
-                if fc.data_path == f'key_blocks["{blocks[t].name}"].value':
-                    _remove(ad, fc)
+        paths = {f'key_blocks["{blocks[t].name}"].value' for t, *_ in m.correctives}
+        for fc in anim.fcurves(ad):
+            if fc.data_path in paths:
+                anim.remove(ad, fc)
     for i, f in enumerate(range(int(frame_start), int(frame_end) + 1)):
         for (t, *_), v in zip(m.correctives, values[i]):
             kb = blocks[t]
             kb.value = v
             kb.keyframe_insert("value", frame=f)
-    for fc in _fcurves(key.animation_data):
+    for fc in anim.fcurves(key.animation_data):
         for kp in fc.keyframe_points:
             kp.interpolation = "LINEAR"
     scene.frame_set(was)
-
-
-def _remove(ad, fc):
-    from bpy_extras import anim_utils
-
-    bag = anim_utils.action_get_channelbag_for_slot(ad.action, ad.action_slot)
-    bag.fcurves.remove(fc)
 
 
 def _evaluated_values(arm, names):
