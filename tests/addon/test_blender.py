@@ -30,11 +30,11 @@ MAKEHUMAN = REPO / "samples" / "makehuman.npz"
 MISS = 10.0  # a comparison that must fail misses by more than MISS × vertex_m
 N_POSES = 2
 FBX_FRAMES = (0, 10)  # every 10th frame of an 11-frame clip
-CLIP_CASES = {  # id -> (model key, dmpl, clip key, fps or None, frames)
+CLIP_CASES = {  # id -> (model key, dmpl, clip key, fps or None, frames); grouped by model (one import each)
+    "smplx_expr-120to30": ("smplx_npz_v10", False, "clip_smplx", 30.0, (0, 6)),
     "smplh_dmpl-120to30": ("amass_smplh_model", True, "clip_smplh", 30.0, (0, 6)),
     "smplh_dmpl-native": ("amass_smplh_model", True, "clip_smplh", None, (0, 6)),
     "smplh_dmpl-29.97": ("amass_smplh_model", True, "clip_smplh", 29.97, (0, 6)),
-    "smplx_expr-120to30": ("smplx_npz_v10", False, "clip_smplx", 30.0, (0, 6)),
 }
 # preset -> (armature world scale after re-import, the file's UnitScaleFactor: cm per unit)
 FBX_PRESETS = {"unreal": (1.0, 1.0), "unity": (1.0, 100.0), "blender": (1.0, 1.0)}
@@ -139,15 +139,18 @@ class Suite:
         t += [{"op": "set_shape", "id": "x", "betas": self.betas.tolist(), "expression": self.expr.tolist()},
               {"op": "set_pose", "id": "x", "pose": self.out("pose1.npy"), "trans": self.trans},
               {"op": "eval", "id": "x", "out": self.out("shape.npy")}]  # fmt: skip
+        current = None
         for cid, (model, dmpl, clip, fps, (a, z)) in CLIP_CASES.items():
-            t += [{"op": "reset"}, {"op": "import", "id": cid, "path": str(p[model]), "dmpl": str(p["amass_dmpls"]) if dmpl else None},
-                  {"op": "load_clip", "id": cid, "clip": str(p[clip]), "fps": fps, "frames": [a, z],
+            if model != current:  # one avatar takes several clips: load_clip replaces the keys
+                t += [{"op": "reset"}, {"op": "import", "id": model, "path": str(p[model]), "dmpl": str(p["amass_dmpls"]) if dmpl else None}]
+                current = model
+            t += [{"op": "load_clip", "id": model, "clip": str(p[clip]), "fps": fps, "frames": [a, z],
                    "head": "head", "feet": ["left_foot", "right_foot"]},
-                  {"op": "eval", "id": cid, "frames": list(range(z - a)), "out": self.out(f"clip-{cid}.npy")}]  # fmt: skip
-        t += [{"op": "reset"}, {"op": "import", "id": "f", "path": str(p["amass_smplh_model"]), "dmpl": str(p["amass_dmpls"])},
-              {"op": "load_clip", "id": "f", "clip": str(p["clip_smplh"]), "fps": 30.0, "frames": [0, 11], "world_up": "y"}]  # fmt: skip
+                  {"op": "eval", "id": model, "frames": list(range(z - a)), "out": self.out(f"clip-{cid}.npy")}]  # fmt: skip
+        assert current == "amass_smplh_model"  # the FBX avatar is the last clip case's
+        t += [{"op": "load_clip", "id": "amass_smplh_model", "clip": str(p["clip_smplh"]), "fps": 30.0, "frames": [0, 11], "world_up": "y"}]  # fmt: skip
         for preset in FBX_PRESETS:
-            t += [{"op": "export_fbx", "id": "f", "path": self.out(f"{preset}.fbx"), "preset": preset}]
+            t += [{"op": "export_fbx", "id": "amass_smplh_model", "path": self.out(f"{preset}.fbx"), "preset": preset}]
         for preset in FBX_PRESETS:
             t += [{"op": "import_fbx", "path": self.out(f"{preset}.fbx"), "frames": list(FBX_FRAMES), 
                    "n_verts": 6890, "out": self.out(f"fbx-{preset}.npy")}]  # fmt: skip
