@@ -493,6 +493,10 @@ pub struct ExportSettings {
     /// Shape components as morph targets: N, all or none.
     #[arg(long, default_value = "none")]
     pub shape_morphs: ShapeMorphs,
+    /// Expression components as morph targets: N, all or none (a clip whose
+    /// expression varies adds all of them).
+    #[arg(long, default_value = "none")]
+    pub expression_morphs: ShapeMorphs,
     /// Pose-corrective morph targets: all, none or JOINT,JOINT,...
     #[arg(long, default_value = "all")]
     pub correctives: CorrectiveSel,
@@ -537,6 +541,7 @@ impl ExportSettings {
             frame: None,
             skeleton: SkeletonMode::default(),
             shape_morphs: ShapeMorphs::default(),
+            expression_morphs: ShapeMorphs::default(),
             correctives: CorrectiveSel::default(),
             max_influences: Influences::default(),
             up: Up::Y,
@@ -561,6 +566,7 @@ impl ExportSettings {
         let axes = Axes::new(self.up, world_up, self.units, self.root_motion);
         Ok(AvatarOptions {
             shape_morphs: self.shape_morphs.clone(),
+            expression_targets: self.expression_morphs.clone(),
             correctives: self.correctives.clone(),
             max_influences: self.max_influences.0,
             axes,

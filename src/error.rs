@@ -128,6 +128,8 @@ pub enum Setting {
     Joints,
     /// Shape morph targets.
     ShapeMorphs,
+    /// Expression morph targets.
+    ExpressionMorphs,
     /// Corrective morph targets.
     Correctives,
     /// Influence cap.
@@ -165,6 +167,7 @@ impl std::fmt::Display for Setting {
             Setting::HandPca => "--left-hand-pca/--right-hand-pca",
             Setting::Joints => "--joints",
             Setting::ShapeMorphs => "--shape-morphs",
+            Setting::ExpressionMorphs => "--expression-morphs",
             Setting::Correctives => "--correctives",
             Setting::MaxInfluences => "--max-influences",
             Setting::Up => "--up",
