@@ -9,6 +9,7 @@ pub mod error;
 pub mod eval;
 pub mod export;
 pub mod io;
+pub mod learn;
 pub mod model;
 pub mod motion;
 pub mod pose;

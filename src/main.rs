@@ -184,6 +184,48 @@ enum Command {
         #[arg(long, default_value = "glb")]
         format: String,
     },
+    // --- learn-correctives (issue 16; logic in bodyport::learn) ---
+    /// Learn pose correctives for a model: the linear map from R − I to
+    /// rest-space offsets that brings LBS to dual-quaternion skinning, fitted
+    /// by ridge least squares on clip frames plus random poses.
+    #[command(
+        after_help = "Examples:\n  bodyport learn-correctives base.npz --poses samples/makehuman_walk.npz --held-out samples/makehuman_reach.npz --leave-out thumb_,index_,middle_,ring_,pinky_ --precision f32 --compress -o samples/makehuman.npz\n\nThe held-out error of LBS and of LBS + correctives against the target is printed\n(random poses with seed + 1, and each --held-out clip)."
+    )]
+    LearnCorrectives {
+        /// Model file (.npz or .pkl); its correctives, if any, are replaced.
+        model: PathBuf,
+        /// Training clips (their frames join the random poses).
+        #[arg(long, num_args = 1..)]
+        poses: Vec<PathBuf>,
+        /// Clips measured but not trained on.
+        #[arg(long, num_args = 1..)]
+        held_out: Vec<PathBuf>,
+        /// Random training poses.
+        #[arg(long, default_value_t = 1500)]
+        random: usize,
+        /// Random held-out poses.
+        #[arg(long, default_value_t = 300)]
+        test: usize,
+        /// Seed of the random poses.
+        #[arg(long, default_value_t = 20251215)]
+        seed: u64,
+        /// Ridge weight on the mean normal equations.
+        #[arg(long, default_value_t = 1e-3)]
+        ridge: f64,
+        /// Joint-name prefixes that get no correctives (comma-separated).
+        #[arg(long, value_delimiter = ',')]
+        leave_out: Vec<String>,
+        /// Float width of the written arrays.
+        #[arg(long, value_enum, default_value = "f64")]
+        precision: PrecisionArg,
+        /// Deflate the archive members.
+        #[arg(long)]
+        compress: bool,
+        /// Output .npz.
+        #[arg(short, long)]
+        output: PathBuf,
+    },
+    // --- end learn-correctives ---
 }
 
 /// Convert every clip of a folder tree; exit status says whether any failed.
@@ -643,6 +685,63 @@ fn run(cli: Cli) -> Result<()> {
                 r.seconds * 1e3
             );
         }
+        // --- learn-correctives (issue 16) ---
+        Command::LearnCorrectives {
+            model,
+            poses,
+            held_out,
+            random,
+            test,
+            seed,
+            ridge,
+            leave_out,
+            precision,
+            compress,
+            output,
+        } => {
+            use bodyport::model::bodyfile::{Precision, WriteOptions};
+            let r = bodyport::learn::learn_file(&bodyport::learn::LearnSettings {
+                model,
+                clips: poses,
+                held_out,
+                options: bodyport::learn::LearnOptions {
+                    n_random: random,
+                    n_test: test,
+                    seed,
+                    ridge,
+                    leave_out,
+                    ..Default::default()
+                },
+                write: WriteOptions {
+                    precision: match precision {
+                        PrecisionArg::F64 => Precision::F64,
+                        PrecisionArg::F32 => Precision::F32,
+                    },
+                    compress,
+                },
+                output: output.clone(),
+            })?;
+            eprintln!(
+                "wrote {}: correctives for {} joints on {} vertices, {} poses, {} non-zeros",
+                output.display(),
+                r.fit.joints.len(),
+                r.fit.vertices,
+                r.fit.poses,
+                r.fit.nonzeros
+            );
+            let line = |what: &str, h: &bodyport::learn::HeldOut| {
+                eprintln!(
+                    "held-out {what} ({} poses): LBS max {:.2} mm rms {:.3} mm; LBS + correctives max {:.2} mm rms {:.3} mm ({:.1}x, {:.1}x); worst vertex change {:+.3} mm",
+                    h.poses, h.lbs_max * 1e3, h.lbs_rms * 1e3, h.corrected_max * 1e3, h.corrected_rms * 1e3,
+                    h.max_ratio(), h.rms_ratio(), h.worst_increase * 1e3
+                )
+            };
+            line("random", &r.random);
+            for (p, h) in &r.clips {
+                line(&p.display().to_string(), h);
+            }
+        }
+        // --- end learn-correctives ---
     }
     Ok(())
 }

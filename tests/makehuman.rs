@@ -257,7 +257,8 @@ fn bundled_sample_loads_with_the_expected_counts() {
     assert_eq!(m.family, bodyport::model::Family::Custom);
     assert_eq!(m.joint_names[0], "Root");
     assert!(m.uvs.is_some());
-    assert_eq!(m.n_pose_features(), 0);
+    // Learned correctives (samples/README.md): 9 per non-root joint.
+    assert_eq!(m.n_pose_features(), 9 * 52);
 }
 
 #[test]
@@ -301,22 +302,53 @@ fn bundled_walk_clip_drives_the_sample_without_sinking_or_flying() {
     assert!(z1 - z0 > 2.0, "walked {} m", z1 - z0);
 }
 
+// --- sample rebuild (issue 16: convert, then learn-correctives) ---
+
+/// The learner's command of samples/README.md, on a converted base model.
+fn learn_args(base: &Path, out: &Path) -> Vec<std::ffi::OsString> {
+    let samples = Path::new(env!("CARGO_MANIFEST_DIR")).join("samples");
+    let mut a: Vec<std::ffi::OsString> = vec!["learn-correctives".into(), base.into()];
+    a.push("--poses".into());
+    a.push(samples.join("makehuman_walk.npz").into());
+    a.push("--held-out".into());
+    a.push(samples.join("makehuman_reach.npz").into());
+    for x in [
+        "--leave-out",
+        "thumb_,index_,middle_,ring_,pinky_,clavicle,ball",
+        "--precision",
+        "f32",
+        "--compress",
+        "-o",
+    ] {
+        a.push(x.into());
+    }
+    a.push(out.into());
+    a
+}
+
 #[test]
-fn convert_rebuilds_the_bundled_sample_byte_for_byte() {
-    // The exact command of samples/README.md, on the fetched wheel.
+fn convert_and_learn_rebuild_the_bundled_sample_byte_for_byte() {
+    // The exact commands of samples/README.md, on the fetched wheel.
     let dir = tempfile::tempdir().unwrap();
-    let out = dir.path().join("makehuman.npz");
+    let base = dir.path().join("base.npz");
     let o = std::process::Command::new(env!("CARGO_BIN_EXE_bodyport"))
         .arg("convert")
         .arg(assets())
         .args(["--precision", "f32", "--compress", "-o"])
-        .arg(&out)
+        .arg(&base)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let out = dir.path().join("makehuman.npz");
+    let o = std::process::Command::new(env!("CARGO_BIN_EXE_bodyport"))
+        .args(learn_args(&base, &out))
         .output()
         .unwrap();
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let committed = Path::new(env!("CARGO_MANIFEST_DIR")).join("samples/makehuman.npz");
     assert!(
         std::fs::read(&out).unwrap() == std::fs::read(&committed).unwrap(),
-        "bodyport convert of the anny wheel must reproduce samples/makehuman.npz"
+        "bodyport convert + learn-correctives of the anny wheel must reproduce samples/makehuman.npz"
     );
 }
+// --- end sample rebuild ---

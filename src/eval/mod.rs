@@ -5,6 +5,7 @@
 //! frames are one GEMM each, and the per-frame chain and skinning run in
 //! parallel with rayon.
 
+pub mod dqs;
 pub mod kernels;
 
 use nalgebra::{Matrix3, Vector3};

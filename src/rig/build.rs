@@ -497,7 +497,18 @@ fn build_morphs(model: &BodyModel, opts: &AvatarOptions, source: &[u32]) -> Resu
     let k = model.n_joints();
     let joints: Vec<usize> = match &opts.correctives {
         CorrectiveSel::None => vec![],
-        CorrectiveSel::All => (1..k).collect(),
+        // --- learn (issue 16): `all` skips joints whose correctives are all
+        // zero (a model with learned correctives for some joints only), so
+        // files carry no empty targets.
+        CorrectiveSel::All => (1..k)
+            .filter(|&j| {
+                model.n_pose_features() == 0
+                    || model.posedirs[(j - 1) * 9 * n3..j * 9 * n3]
+                        .iter()
+                        .any(|&x| x != 0.0)
+            })
+            .collect(),
+        // --- end learn ---
         CorrectiveSel::Joints(names) => names
             .iter()
             .map(|n| match model.joint_names.iter().position(|m| m == n) {

@@ -1,0 +1,563 @@
+//! Learned pose correctives: the linear map from the pose feature R − I to
+//! rest-space vertex offsets, fitted by regularised least squares to
+//! examples of how the body should deform, the way SMPL's pose blend
+//! shapes are learned.
+//!
+//! - Target: dual-quaternion skinning of the same rig and weights
+//!   ([`crate::eval::dqs`]), which keeps twisted and bent limbs' volume.
+//! - Examples: the frames of the given clips plus seeded random poses
+//!   within plausible joint ranges ([`poses`]). Each example is brought
+//!   back to rest space through the vertex's own LBS transform
+//!   (`c = M_v⁻¹·(target − t_v) − v`), so LBS of `v + c` is the target.
+//! - Fit: per vertex, the features of the joints whose spatial support
+//!   holds it (a joint acts on the vertices it or its parent influences,
+//!   among vertices with two or more influences — a rigid vertex has
+//!   nothing to correct), ridge-regularised normal equations; vertices
+//!   sharing a joint set share one Cholesky factor. Joints can be left out
+//!   (no correctives, smaller files).
+//! - Everything is seeded and reduced in a fixed order: same inputs, same
+//!   bytes.
+
+pub mod poses;
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use nalgebra::{DMatrix, Matrix3, Vector3};
+use rayon::prelude::*;
+use serde::Serialize;
+
+use crate::error::{Error, Result};
+use crate::eval::dqs::{self, DualQuat};
+use crate::eval::kernels::{self, Rigid};
+use crate::model::bodyfile::{write_model, WriteOptions};
+use crate::model::BodyModel;
+pub use poses::{random_poses, range_of, JointRange, Poses};
+
+/// How to learn.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LearnOptions {
+    /// Random training poses added to the clips' frames.
+    pub n_random: usize,
+    /// Random held-out poses the report is measured on.
+    pub n_test: usize,
+    /// Seed of the random training poses (the held-out ones use seed + 1).
+    pub seed: u64,
+    /// Ridge weight λ on the mean normal equations `(FᵀF/N + λI)·x = Fᵀc/N`.
+    pub ridge: f64,
+    /// Joints whose name starts with one of these get no correctives.
+    pub leave_out: Vec<String>,
+    /// A vertex whose rest-space target offset stays below this (metres)
+    /// on every training pose gets no correctives.
+    pub min_offset: f64,
+    /// Fit only the symmetric part of R − I (6 of 9 coefficients per joint,
+    /// entry (r, c) tied to (c, r)): no first-order response to a small
+    /// rotation, as the target has none. Off by default: on the sample it
+    /// is measured worse (held-out largest error 2.0× closer instead of
+    /// 2.1× with moving clavicles; the antisymmetric terms fit one-sided
+    /// ranges such as the knee's).
+    pub symmetric: bool,
+}
+
+impl Default for LearnOptions {
+    fn default() -> Self {
+        LearnOptions {
+            n_random: 1500,
+            n_test: 300,
+            seed: 20251215,
+            ridge: 1e-3,
+            leave_out: Vec::new(),
+            min_offset: 1e-4,
+            symmetric: false,
+        }
+    }
+}
+
+/// Rest-space target offsets per pose and vertex: the example the fit
+/// learns from. `pose` indexes the [`Poses`] given to [`fit`], `skinning`
+/// holds that pose's A_k, `shaped` the rest vertices.
+pub trait Target: Sync {
+    /// The posed position the corrected LBS should reach for vertex `v`.
+    fn posed(&self, pose: usize, v: usize, skinning: &[Rigid], shaped: &[f64]) -> Vector3<f64>;
+}
+
+/// Dual-quaternion skinning as the target.
+pub struct DqsTarget<'a> {
+    weights: &'a crate::model::SparseRows,
+    dq: Vec<Vec<DualQuat>>,
+}
+
+impl<'a> DqsTarget<'a> {
+    /// Precompute every pose's dual quaternions.
+    pub fn new(model: &'a BodyModel, skinning: &[Vec<Rigid>]) -> DqsTarget<'a> {
+        DqsTarget {
+            weights: &model.weights,
+            dq: skinning
+                .iter()
+                .map(|s| s.iter().map(DualQuat::from_rigid).collect())
+                .collect(),
+        }
+    }
+}
+
+impl Target for DqsTarget<'_> {
+    fn posed(&self, pose: usize, v: usize, _: &[Rigid], shaped: &[f64]) -> Vector3<f64> {
+        let a = dqs::vertex_transform(self.weights, &self.dq[pose], v);
+        a.apply(&Vector3::new(shaped[3 * v], shaped[3 * v + 1], shaped[3 * v + 2]))
+    }
+}
+
+/// The per-pose skinning transforms A_k of `poses` on the rest body (β = 0).
+pub fn pose_skinning(model: &BodyModel, poses: &Poses) -> Vec<Vec<Rigid>> {
+    let j = crate::eval::rest_joints(model, &vec![0.0; model.n_shape_total()]);
+    (0..poses.len())
+        .into_par_iter()
+        .map(|n| kernels::kinematic_chain(&model.parents, poses.pose(n), &j).1)
+        .collect()
+}
+
+/// Which joints learn correctives: all but the root and those whose name
+/// starts with a `leave_out` prefix.
+pub fn learned_joints(model: &BodyModel, leave_out: &[String]) -> Vec<bool> {
+    model
+        .joint_names
+        .iter()
+        .enumerate()
+        .map(|(j, n)| j > 0 && !leave_out.iter().any(|p| n.starts_with(p.as_str())))
+        .collect()
+}
+
+/// The learned joints acting on each vertex (sorted): joints that weight
+/// it or whose parent weights it, for vertices with two or more
+/// influences; none for a rigid vertex.
+pub fn supports(model: &BodyModel, learned: &[bool]) -> Vec<Vec<usize>> {
+    let k = model.n_joints();
+    let mut children = vec![Vec::new(); k];
+    for (c, p) in model.parents.iter().enumerate() {
+        if let Some(p) = *p {
+            children[p].push(c);
+        }
+    }
+    (0..model.n_verts())
+        .map(|v| {
+            let row: Vec<usize> = model
+                .weights
+                .row(v)
+                .filter(|&(_, w)| w > 0.0)
+                .map(|(j, _)| j)
+                .collect();
+            if row.len() < 2 {
+                return Vec::new();
+            }
+            let mut s: Vec<usize> = row
+                .iter()
+                .flat_map(|&j| std::iter::once(j).chain(children[j].iter().copied()))
+                .filter(|&j| learned[j])
+                .collect();
+            s.sort_unstable();
+            s.dedup();
+            s
+        })
+        .collect()
+}
+
+/// The pose features R − I of every pose, (N, P) row-major.
+pub fn features(poses: &Poses) -> Vec<f64> {
+    let p = 9 * (poses.n_joints - 1);
+    let mut f = vec![0.0; poses.len() * p];
+    for (n, row) in f.chunks_exact_mut(p).enumerate() {
+        kernels::pose_features(poses.pose(n), row);
+    }
+    f
+}
+
+/// The fitted coefficients of one joint: each is a list of entries
+/// `3·row + col` of R − I sharing one value (see [`LearnOptions::symmetric`]).
+fn coefficient_entries(symmetric: bool) -> Vec<Vec<usize>> {
+    if symmetric {
+        vec![vec![0], vec![4], vec![8], vec![1, 3], vec![2, 6], vec![5, 7]]
+    } else {
+        (0..9).map(|e| vec![e]).collect()
+    }
+}
+
+/// What a fit did.
+#[derive(Debug, Clone, Serialize)]
+pub struct FitReport {
+    /// Training poses.
+    pub poses: usize,
+    /// Joints with correctives.
+    pub joints: Vec<String>,
+    /// Vertices with at least one non-zero corrective.
+    pub vertices: usize,
+    /// Distinct joint sets (one Cholesky factor each).
+    pub groups: usize,
+    /// Non-zero entries of the basis.
+    pub nonzeros: usize,
+}
+
+/// Fit the corrective basis (feature-major (9·(K−1), 3V), as
+/// [`crate::model::ModelParts::posedirs`]) to `target` on `poses`, for the
+/// joints `learned` marks, on the rest body (β = 0).
+pub fn fit(
+    model: &BodyModel,
+    poses: &Poses,
+    skinning: &[Vec<Rigid>],
+    learned: &[bool],
+    opts: &LearnOptions,
+    target: &dyn Target,
+) -> Result<(Vec<f64>, FitReport)> {
+    let n = poses.len();
+    let k = model.n_joints();
+    let v = model.n_verts();
+    if n == 0 {
+        return Err(Error::Usage("learn-correctives: no training poses".into()));
+    }
+    let shaped = &model.v_template;
+    let entries = coefficient_entries(opts.symmetric);
+    let q = entries.len();
+    // Fit features: per joint, the sums of the R − I entries tied together.
+    let full = features(poses);
+    let p = q * (k - 1);
+    let mut feats = vec![0.0; n * p];
+    for i in 0..n {
+        for j in 0..k - 1 {
+            for (e, list) in entries.iter().enumerate() {
+                feats[i * p + q * j + e] = list.iter().map(|&x| full[i * 9 * (k - 1) + 9 * j + x]).sum();
+            }
+        }
+    }
+    drop(full);
+    let sup = supports(model, learned);
+
+    // Mean Gram matrix of every feature, entries of learned joints only.
+    let cols: Vec<usize> = (1..k)
+        .filter(|&j| learned[j])
+        .flat_map(|j| (0..q).map(move |e| q * (j - 1) + e))
+        .collect();
+    let mut gram = vec![0.0; p * p];
+    {
+        let rows: Vec<Vec<f64>> = cols
+            .par_iter()
+            .map(|&a| {
+                cols.iter()
+                    .map(|&b| (0..n).map(|i| feats[i * p + a] * feats[i * p + b]).sum::<f64>())
+                    .map(|s| s / n as f64)
+                    .collect()
+            })
+            .collect();
+        for (ia, &a) in cols.iter().enumerate() {
+            for (ib, &b) in cols.iter().enumerate() {
+                gram[a * p + b] = rows[ia][ib];
+            }
+        }
+    }
+
+    // One factor per distinct joint set.
+    let mut groups: BTreeMap<&[usize], usize> = BTreeMap::new();
+    for s in sup.iter().filter(|s| !s.is_empty()) {
+        let next = groups.len();
+        groups.entry(s.as_slice()).or_insert(next);
+    }
+    let sets: Vec<&[usize]> = {
+        let mut s = vec![&[][..]; groups.len()];
+        for (set, &g) in &groups {
+            s[g] = set;
+        }
+        s
+    };
+    let factors: Vec<nalgebra::Cholesky<f64, nalgebra::Dyn>> = sets
+        .par_iter()
+        .map(|set| {
+            let idx: Vec<usize> = set
+                .iter()
+                .flat_map(|&j| (0..q).map(move |e| q * (j - 1) + e))
+                .collect();
+            let m = idx.len();
+            let g = DMatrix::from_fn(m, m, |r, c| {
+                gram[idx[r] * p + idx[c]] + if r == c { opts.ridge } else { 0.0 }
+            });
+            g.cholesky().ok_or_else(|| {
+                Error::Usage(format!(
+                    "learn-correctives: the normal equations of joints {:?} are singular (use a ridge > 0 or more poses)",
+                    set.iter().map(|&j| model.joint_names[j].as_str()).collect::<Vec<_>>()
+                ))
+            })
+        })
+        .collect::<Result<_>>()?;
+
+    // Per vertex: rest-space target offsets, right-hand side, solve.
+    let solved: Vec<Option<DMatrix<f64>>> = (0..v)
+        .into_par_iter()
+        .map(|vi| {
+            let set = &sup[vi];
+            if set.is_empty() {
+                return None;
+            }
+            let g = groups[set.as_slice()];
+            let idx: Vec<usize> = set
+                .iter()
+                .flat_map(|&j| (0..q).map(move |e| q * (j - 1) + e))
+                .collect();
+            let mut rhs = DMatrix::<f64>::zeros(idx.len(), 3);
+            let rest = Vector3::new(shaped[3 * vi], shaped[3 * vi + 1], shaped[3 * vi + 2]);
+            let mut largest = 0.0f64;
+            for i in 0..n {
+                let c = match unpose(model, &skinning[i], vi, &target.posed(i, vi, &skinning[i], shaped)) {
+                    Some(x) => x - rest,
+                    None => continue,
+                };
+                largest = largest.max(c.amax());
+                let f = &feats[i * p..(i + 1) * p];
+                for (r, &col) in idx.iter().enumerate() {
+                    let x = f[col];
+                    if x != 0.0 {
+                        for d in 0..3 {
+                            rhs[(r, d)] += x * c[d];
+                        }
+                    }
+                }
+            }
+            if largest < opts.min_offset {
+                return None;
+            }
+            rhs /= n as f64;
+            Some(factors[g].solve(&rhs))
+        })
+        .collect();
+
+    let n3 = 3 * v;
+    let mut basis = vec![0.0; 9 * (k - 1) * n3];
+    let mut vertices = 0;
+    for (vi, x) in solved.iter().enumerate() {
+        let Some(x) = x else { continue };
+        vertices += 1;
+        for (s, &j) in sup[vi].iter().enumerate() {
+            for (e, list) in entries.iter().enumerate() {
+                for &entry in list {
+                    for d in 0..3 {
+                        basis[(9 * (j - 1) + entry) * n3 + 3 * vi + d] = x[(q * s + e, d)];
+                    }
+                }
+            }
+        }
+    }
+    let nonzeros = basis.iter().filter(|&&x| x != 0.0).count();
+    let report = FitReport {
+        poses: n,
+        joints: (1..k)
+            .filter(|&j| learned[j])
+            .map(|j| model.joint_names[j].clone())
+            .collect(),
+        vertices,
+        groups: sets.len(),
+        nonzeros,
+    };
+    Ok((basis, report))
+}
+
+/// The rest-space point whose LBS (without correctives) is `posed`:
+/// `M_v⁻¹·(posed − t_v)`, with `(M_v, t_v) = Σ_k W[v,k]·A_k`. `None` when
+/// the blended matrix is singular.
+pub fn unpose(
+    model: &BodyModel,
+    skinning: &[Rigid],
+    v: usize,
+    posed: &Vector3<f64>,
+) -> Option<Vector3<f64>> {
+    let mut m = Matrix3::zeros();
+    let mut t = Vector3::zeros();
+    for (j, w) in model.weights.row(v) {
+        m += skinning[j].rot * w;
+        t += skinning[j].trans * w;
+    }
+    m.try_inverse().map(|mi| mi * (posed - t))
+}
+
+/// Held-out error of LBS and of LBS + correctives against the target.
+#[derive(Debug, Clone, Copy, Serialize, PartialEq)]
+pub struct HeldOut {
+    /// Poses measured.
+    pub poses: usize,
+    /// Largest vertex distance of LBS from the target (m).
+    pub lbs_max: f64,
+    /// RMS vertex distance of LBS from the target (m).
+    pub lbs_rms: f64,
+    /// Largest vertex distance of LBS + correctives from the target (m).
+    pub corrected_max: f64,
+    /// RMS vertex distance of LBS + correctives from the target (m).
+    pub corrected_rms: f64,
+    /// Largest increase of a vertex's distance by the correctives (m; ≤ 0
+    /// when no vertex gets worse).
+    pub worst_increase: f64,
+}
+
+impl HeldOut {
+    /// How many times closer the correctives bring the largest error.
+    pub fn max_ratio(&self) -> f64 {
+        self.lbs_max / self.corrected_max
+    }
+
+    /// How many times closer the correctives bring the RMS error.
+    pub fn rms_ratio(&self) -> f64 {
+        self.lbs_rms / self.corrected_rms
+    }
+}
+
+/// Poses per batch of [`held_out`] (bounds the posed vertices held at once).
+const CHUNK: usize = 64;
+
+/// Measure `model`'s correctives (evaluated by the ordinary forward pass,
+/// [`crate::eval::evaluate`]) against DQS on `poses`, at β = 0.
+pub fn held_out(model: &BodyModel, poses: &Poses) -> HeldOut {
+    let v = model.n_verts();
+    let k = model.n_joints();
+    let n = poses.len();
+    let n3 = 3 * v;
+    let (mut lbs_max, mut lbs_ss, mut cor_max, mut cor_ss, mut worst) =
+        (0.0f64, 0.0f64, 0.0f64, 0.0f64, f64::NEG_INFINITY);
+    for c0 in (0..n).step_by(CHUNK) {
+        let m = CHUNK.min(n - c0);
+        let chunk = Poses {
+            n_joints: k,
+            rotations: poses.rotations[c0 * k..(c0 + m) * k].to_vec(),
+        };
+        let batch = crate::eval::Batch {
+            n_frames: m,
+            rotations: chunk.rotations.clone(),
+            trans: vec![[0.0; 3]; m],
+            coeffs: crate::eval::Coeffs::Constant(vec![0.0; model.n_shape_total()]),
+        };
+        let corrected = crate::eval::evaluate(model, &batch);
+        let skin = pose_skinning(model, &chunk);
+        let stats: Vec<[f64; 5]> = (0..m)
+            .into_par_iter()
+            .map(|i| {
+                let mut lbs = vec![0.0; n3];
+                let mut tgt = vec![0.0; n3];
+                kernels::skin_lbs(&model.weights, &skin[i], &model.v_template, &[], [0.0; 3], &mut lbs);
+                dqs::skin_dqs(&model.weights, &skin[i], &model.v_template, [0.0; 3], &mut tgt);
+                let cor = &corrected.vertices[i * n3..(i + 1) * n3];
+                let mut s = [0.0, 0.0, 0.0, 0.0, f64::NEG_INFINITY];
+                for vi in 0..v {
+                    let d = |a: &[f64]| {
+                        (0..3)
+                            .map(|c| (a[3 * vi + c] - tgt[3 * vi + c]).powi(2))
+                            .sum::<f64>()
+                            .sqrt()
+                    };
+                    let (el, ec) = (d(&lbs), d(cor));
+                    s[0] = s[0].max(el);
+                    s[1] += el * el;
+                    s[2] = s[2].max(ec);
+                    s[3] += ec * ec;
+                    s[4] = s[4].max(ec - el);
+                }
+                s
+            })
+            .collect();
+        for s in stats {
+            lbs_max = lbs_max.max(s[0]);
+            lbs_ss += s[1];
+            cor_max = cor_max.max(s[2]);
+            cor_ss += s[3];
+            worst = worst.max(s[4]);
+        }
+    }
+    let count = (n * v).max(1) as f64;
+    HeldOut {
+        poses: n,
+        lbs_max,
+        lbs_rms: (lbs_ss / count).sqrt(),
+        corrected_max: cor_max,
+        corrected_rms: (cor_ss / count).sqrt(),
+        worst_increase: worst,
+    }
+}
+
+/// The report of [`learn`].
+#[derive(Debug, Clone, Serialize)]
+pub struct LearnReport {
+    /// The fit.
+    pub fit: FitReport,
+    /// Held-out random poses (seed + 1).
+    pub random: HeldOut,
+    /// Each held-out clip, by file.
+    pub clips: Vec<(PathBuf, HeldOut)>,
+}
+
+/// Learn DQS-targeted correctives for `model` from the frames of `clips`
+/// plus random poses; measure them on random held-out poses and on
+/// `held_out_clips`. The model's own correctives, if any, are replaced.
+pub fn learn(
+    model: &BodyModel,
+    clips: &[Poses],
+    held_out_clips: &[(PathBuf, Poses)],
+    opts: &LearnOptions,
+) -> Result<(BodyModel, LearnReport)> {
+    let mut train = Poses::new(model.n_joints());
+    for c in clips {
+        train.extend(c);
+    }
+    train.extend(&random_poses(model, opts.n_random, opts.seed));
+    let skin = pose_skinning(model, &train);
+    let target = DqsTarget::new(model, &skin);
+    let learned = learned_joints(model, &opts.leave_out);
+    let (basis, fit_report) = fit(model, &train, &skin, &learned, opts, &target)?;
+    drop(target);
+    let mut parts = model.parts().clone();
+    parts.posedirs = basis;
+    let out = BodyModel::new(parts, model.source())?;
+    let random = held_out(&out, &random_poses(model, opts.n_test, opts.seed.wrapping_add(1)));
+    let clips = held_out_clips
+        .iter()
+        .map(|(p, c)| (p.clone(), held_out(&out, c)))
+        .collect();
+    Ok((
+        out,
+        LearnReport {
+            fit: fit_report,
+            random,
+            clips,
+        },
+    ))
+}
+
+/// What `bodyport learn-correctives` does.
+#[derive(Debug, Clone)]
+pub struct LearnSettings {
+    /// Model file.
+    pub model: PathBuf,
+    /// Training clips.
+    pub clips: Vec<PathBuf>,
+    /// Held-out clips (measured, not trained on).
+    pub held_out: Vec<PathBuf>,
+    /// Learner options.
+    pub options: LearnOptions,
+    /// How to write the model.
+    pub write: WriteOptions,
+    /// Output .npz.
+    pub output: PathBuf,
+}
+
+fn read_poses(model: &BodyModel, path: &Path) -> Result<Poses> {
+    Poses::from_clip(model, &crate::motion::read_clip(path)?)
+}
+
+/// Load, learn, write (atomically).
+pub fn learn_file(s: &LearnSettings) -> Result<LearnReport> {
+    let model = crate::model::load(&s.model)?;
+    let clips = s
+        .clips
+        .iter()
+        .map(|p| read_poses(&model, p))
+        .collect::<Result<Vec<_>>>()?;
+    let held = s
+        .held_out
+        .iter()
+        .map(|p| Ok((p.clone(), read_poses(&model, p)?)))
+        .collect::<Result<Vec<_>>>()?;
+    let (out, report) = learn(&model, &clips, &held, &s.options)?;
+    write_model(&out, &s.output, &s.write)?;
+    Ok(report)
+}
