@@ -1,0 +1,217 @@
+//! The corrective learner (bodyport::learn): exact recovery of a known
+//! basis, the held-out figures of the committed sample (samples/README.md)
+//! and its glTF export.
+
+mod common;
+
+use std::path::Path;
+
+use bodyport::eval::kernels::Rigid;
+use bodyport::eval::rodrigues;
+use bodyport::learn::{self, LearnOptions, Poses, Target};
+use bodyport::model::BodyModel;
+use nalgebra::Vector3;
+
+/// A named entry of tests/tolerances.json.
+fn tolerance(key: &str) -> f64 {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/tolerances.json");
+    let v: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap();
+    v[key]
+        .as_f64()
+        .unwrap_or_else(|| panic!("{key} in tests/tolerances.json"))
+}
+
+/// Targets generated from a known basis: LBS of `v + P·f(θ)`.
+struct FromBasis<'a> {
+    model: &'a BodyModel,
+    basis: &'a [f64],
+    feats: Vec<f64>,
+}
+
+impl Target for FromBasis<'_> {
+    fn posed(&self, pose: usize, v: usize, skinning: &[Rigid], shaped: &[f64]) -> Vector3<f64> {
+        let p = 9 * (self.model.n_joints() - 1);
+        let n3 = 3 * self.model.n_verts();
+        let f = &self.feats[pose * p..(pose + 1) * p];
+        let mut x = Vector3::new(shaped[3 * v], shaped[3 * v + 1], shaped[3 * v + 2]);
+        for (e, &fe) in f.iter().enumerate() {
+            for c in 0..3 {
+                x[c] += self.basis[e * n3 + 3 * v + c] * fe;
+            }
+        }
+        let mut out = Vector3::zeros();
+        for (j, w) in self.model.weights.row(v) {
+            out += skinning[j].apply(&x) * w;
+        }
+        out
+    }
+}
+
+fn synthetic_without_correctives() -> BodyModel {
+    let mut parts = common::synth_parts(6, 300, 2, 7);
+    parts.posedirs.clear();
+    BodyModel::new(parts, Path::new("synthetic")).unwrap()
+}
+
+/// Large random rotations, so every R − I entry varies independently.
+fn wide_poses(k: usize, n: usize, seed: u64) -> Poses {
+    let mut rng = common::Rng(seed);
+    Poses {
+        n_joints: k,
+        rotations: (0..n * k)
+            .map(|_| rodrigues([rng.range(-1.5, 1.5), rng.range(-1.5, 1.5), rng.range(-1.5, 1.5)]))
+            .collect(),
+    }
+}
+
+#[test]
+fn least_squares_recovers_a_known_corrective_basis() {
+    let model = synthetic_without_correctives();
+    let (k, v) = (model.n_joints(), model.n_verts());
+    let n3 = 3 * v;
+    let learned = learn::learned_joints(&model, &[]);
+    let sup = learn::supports(&model, &learned);
+    assert!(sup.iter().any(|s| s.is_empty()) && sup.iter().any(|s| s.len() >= 2));
+    // A random basis on the spatial support only.
+    let mut rng = common::Rng(99);
+    let mut truth = vec![0.0; 9 * (k - 1) * n3];
+    for (vi, s) in sup.iter().enumerate() {
+        for &j in s {
+            for e in 0..9 {
+                for c in 0..3 {
+                    truth[(9 * (j - 1) + e) * n3 + 3 * vi + c] = rng.range(-0.02, 0.02);
+                }
+            }
+        }
+    }
+    let poses = wide_poses(k, 400, 5);
+    let skin = learn::pose_skinning(&model, &poses);
+    let target = FromBasis {
+        model: &model,
+        basis: &truth,
+        feats: learn::features(&poses),
+    };
+    let opts = LearnOptions {
+        ridge: 0.0,
+        min_offset: 0.0,
+        ..LearnOptions::default()
+    };
+    let (fitted, report) = learn::fit(&model, &poses, &skin, &learned, &opts, &target).unwrap();
+    assert_eq!(report.poses, 400);
+    common::assert_close(
+        &fitted,
+        &truth,
+        tolerance("learn_recovery_m"),
+        "fitted basis vs the basis the targets came from",
+    );
+    // The comparison can fail: a ridge pulls the solution off the truth.
+    let ridged = LearnOptions {
+        ridge: 1e-2,
+        ..opts.clone()
+    };
+    let (off, _) = learn::fit(&model, &poses, &skin, &learned, &ridged, &target).unwrap();
+    let worst = off
+        .iter()
+        .zip(&truth)
+        .fold(0.0f64, |w, (a, b)| w.max((a - b).abs()));
+    assert!(
+        worst > 1e3 * tolerance("learn_recovery_m"),
+        "ridge moved the fit by only {worst}"
+    );
+}
+
+#[test]
+fn a_singular_fit_is_an_error_not_a_panic() {
+    // Every pose at rest: all features are zero, the normal equations are
+    // singular without a ridge.
+    let model = synthetic_without_correctives();
+    let k = model.n_joints();
+    let poses = Poses {
+        n_joints: k,
+        rotations: vec![nalgebra::Matrix3::identity(); 10 * k],
+    };
+    let skin = learn::pose_skinning(&model, &poses);
+    let learned = learn::learned_joints(&model, &[]);
+    let target = FromBasis {
+        model: &model,
+        basis: &vec![0.0; 9 * (k - 1) * 3 * model.n_verts()],
+        feats: learn::features(&poses),
+    };
+    let opts = LearnOptions {
+        ridge: 0.0,
+        min_offset: 0.0,
+        ..LearnOptions::default()
+    };
+    let err = learn::fit(&model, &poses, &skin, &learned, &opts, &target).unwrap_err();
+    assert!(err.to_string().contains("singular"), "{err}");
+}
+
+fn sample() -> BodyModel {
+    bodyport::model::load(&Path::new(env!("CARGO_MANIFEST_DIR")).join("samples/makehuman.npz"))
+        .unwrap()
+}
+
+fn assert_figures(h: &learn::HeldOut, what: &str) {
+    let min = tolerance("learn_min_improvement");
+    eprintln!("{what}: {h:?}");
+    assert!(h.max_ratio() >= min, "{what}: largest error only {:.2}x closer", h.max_ratio());
+    assert!(h.rms_ratio() >= min, "{what}: RMS error only {:.2}x closer", h.rms_ratio());
+    assert!(
+        h.worst_increase <= tolerance("learn_worst_increase_m"),
+        "{what}: a vertex got {:.2} mm worse",
+        h.worst_increase * 1e3
+    );
+}
+
+#[test]
+fn sample_correctives_bring_held_out_random_poses_closer_to_the_target() {
+    let m = sample();
+    // Seed + 1 of the training seed: poses the learner never saw.
+    let seed = LearnOptions::default().seed + 1;
+    let h = learn::held_out(&m, &learn::random_poses(&m, 100, seed));
+    assert_figures(&h, "random held-out poses");
+}
+
+#[test]
+fn sample_correctives_bring_the_held_out_clip_closer_to_the_target() {
+    let m = sample();
+    let clip = bodyport::motion::read_clip(
+        &Path::new(env!("CARGO_MANIFEST_DIR")).join("samples/makehuman_reach.npz"),
+    )
+    .unwrap();
+    let h = learn::held_out(&m, &Poses::from_clip(&m, &clip).unwrap());
+    assert_figures(&h, "held-out reach clip");
+    // Without correctives the same measure shows the LBS error unchanged.
+    let mut parts = m.parts().clone();
+    parts.posedirs.clear();
+    let plain = BodyModel::new(parts, Path::new("plain")).unwrap();
+    let h0 = learn::held_out(&plain, &Poses::from_clip(&m, &clip).unwrap());
+    assert!((h0.corrected_max - h0.lbs_max).abs() < tolerance("vertex_m"));
+}
+
+#[test]
+fn sample_export_carries_the_corrective_targets_and_map() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("avatar.glb");
+    let o = std::process::Command::new(common::bin())
+        .args(["export", "-o"])
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let bytes = std::fs::read(&out).unwrap();
+    assert!(bytes.len() < 12_000_000, "{} bytes", bytes.len());
+    let g = gltf::Gltf::from_slice(&bytes).unwrap();
+    let mesh = g.meshes().next().unwrap();
+    let n_targets = mesh.primitives().next().unwrap().morph_targets().count();
+    let extras: serde_json::Value =
+        serde_json::from_str(mesh.extras().as_ref().unwrap().get()).unwrap();
+    let names = extras["targetNames"].as_array().unwrap();
+    let map = extras["bodyport"]["correctives"]["targets"].as_array().unwrap();
+    // 9 targets per joint with learned correctives (samples/README.md).
+    assert_eq!(n_targets, 9 * 18);
+    assert_eq!(map.len(), n_targets);
+    assert!(names.iter().any(|n| n == "lowerarm_l_r01"), "{names:?}");
+    assert!(!names.iter().any(|n| n.as_str().unwrap().starts_with("index_")));
+}
