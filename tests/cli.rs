@@ -387,7 +387,8 @@ fn info_without_a_model_describes_the_bundled_sample() {
     assert_eq!(v["family"], "custom");
     assert_eq!(v["vertices"], 13380);
     assert_eq!(v["joints"], 53);
-    assert_eq!(v["corrective_dims"], 0, "MakeHuman has no pose correctives");
+    // learn (issue 16): the sample carries learned correctives.
+    assert_eq!(v["corrective_dims"], 9 * 52, "learned pose correctives");
     assert_eq!(v["uvs"], true);
     assert!(v["path"].as_str().unwrap().ends_with("makehuman.npz"));
 }

@@ -5,8 +5,10 @@
 MESH_DIR holds {forearm,knee}_{lbs,target,corrected}.obj written by
 `cargo run --release --example correctives_figure`. Each figure shows LBS,
 the dual-quaternion target and LBS + learned correctives side by side
-(Workbench, orthographic), coloured by each vertex's distance from the
-target: grey 0, red 1 cm or more. Writes OUT_DIR/correctives-<pose>.png.
+(Workbench, orthographic), cropped to the region LBS gets wrong and
+coloured by each vertex's distance from the target: grey 0, red at the
+figure's scale (5 mm forearm, 2 cm knee) or more. Writes
+OUT_DIR/correctives-<pose>.png.
 """
 
 import sys
@@ -14,9 +16,6 @@ from pathlib import Path
 
 import bpy
 import numpy as np
-
-SCALE_M = 0.01  # distance shown fully red
-
 
 def read_obj(path):
     v, f = [], []
@@ -30,12 +29,12 @@ def read_obj(path):
     return np.stack([v[:, 0], -v[:, 2], v[:, 1]], axis=1), f
 
 
-def add_mesh(name, verts, faces, err):
+def add_mesh(name, verts, faces, err, scale):
     me = bpy.data.meshes.new(name)
     me.from_pydata(verts.tolist(), [], faces)
     me.update()
     attr = me.color_attributes.new("err", "FLOAT_COLOR", "POINT")
-    t = np.clip(err / SCALE_M, 0.0, 1.0)
+    t = np.clip(err / scale, 0.0, 1.0)
     grey = np.array([0.75, 0.75, 0.75])
     red = np.array([0.85, 0.05, 0.02])
     cols = (1 - t)[:, None] * grey + t[:, None] * red
@@ -48,7 +47,7 @@ def add_mesh(name, verts, faces, err):
     return ob
 
 
-def render(mesh_dir, out_dir, pose, view):
+def render(mesh_dir, out_dir, pose, view, scale):
     bpy.ops.wm.read_factory_settings(use_empty=True)
     scene = bpy.context.scene
     meshes = {k: read_obj(Path(mesh_dir) / f"{pose}_{k}.obj") for k in ("lbs", "target", "corrected")}
@@ -58,15 +57,19 @@ def render(mesh_dir, out_dir, pose, view):
     roi = target[errs["lbs"] > 1e-3]
     lo, hi = roi.min(axis=0) - 0.05, roi.max(axis=0) + 0.05
     centre = (lo + hi) / 2
+    # Keep only the faces inside the box (the rest of the body would overlap
+    # the copy beside it).
+    inside = np.all((target >= lo) & (target <= hi), axis=1)
     # Screen axes: `side` runs left to right, `up` is Blender Z.
-    side = np.array([1.0, 0.0, 0.0]) if view == "front" else np.array([0.0, -1.0, 0.0])
+    side = np.array([1.0, 0.0, 0.0]) if view == "front" else np.array([0.0, 1.0, 0.0])
     look = np.array([0.0, 1.0, 0.0]) if view == "front" else np.array([-1.0, 0.0, 0.0])
     width = float(np.dot(hi - lo, np.abs(side)))
     height = float(hi[2] - lo[2])
     gap = width * 1.15
     for i, k in enumerate(("lbs", "target", "corrected")):
         v, f = meshes[k]
-        add_mesh(k, v + side * gap * (i - 1), f, errs[k])
+        kept = [t for t in f if inside[t].all()]
+        add_mesh(k, v + side * gap * (i - 1), kept, errs[k], scale)
     cam_data = bpy.data.cameras.new("cam")
     cam_data.type = "ORTHO"
     vis_w, vis_h = 3 * gap, height * 1.2
@@ -102,8 +105,8 @@ def render(mesh_dir, out_dir, pose, view):
 def main():
     mesh_dir, out_dir = sys.argv[1], sys.argv[2]
     Path(out_dir).mkdir(parents=True, exist_ok=True)
-    render(mesh_dir, out_dir, "forearm", "front")
-    render(mesh_dir, out_dir, "knee", "side")
+    render(mesh_dir, out_dir, "forearm", "front", 0.005)
+    render(mesh_dir, out_dir, "knee", "side", 0.02)
 
 
 if __name__ == "__main__":
