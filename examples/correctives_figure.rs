@@ -42,8 +42,14 @@ fn main() -> anyhow::Result<()> {
     let j = rest_joints(&model, &vec![0.0; model.n_shape_total()]);
     let forearm = (j[find("hand_l")?] - j[find("lowerarm_l")?]).normalize() * 1.3;
     let poses: [(&str, Vec<(&str, [f64; 3])>); 2] = [
-        ("forearm", vec![("hand_l", [forearm.x, forearm.y, forearm.z])]),
-        ("knee", vec![("thigh_l", [-1.2, 0.0, 0.0]), ("calf_l", [2.0, 0.0, 0.0])]),
+        (
+            "forearm",
+            vec![("hand_l", [forearm.x, forearm.y, forearm.z])],
+        ),
+        (
+            "knee",
+            vec![("thigh_l", [-1.2, 0.0, 0.0]), ("calf_l", [2.0, 0.0, 0.0])],
+        ),
     ];
     for (name, joints) in poses {
         let mut rots = vec![nalgebra::Matrix3::identity(); k];
@@ -54,7 +60,14 @@ fn main() -> anyhow::Result<()> {
         let n3 = 3 * model.n_verts();
         let mut lbs = vec![0.0; n3];
         let mut tgt = vec![0.0; n3];
-        kernels::skin_lbs(&model.weights, &skin, &model.v_template, &[], [0.0; 3], &mut lbs);
+        kernels::skin_lbs(
+            &model.weights,
+            &skin,
+            &model.v_template,
+            &[],
+            [0.0; 3],
+            &mut lbs,
+        );
         dqs::skin_dqs(&model.weights, &skin, &model.v_template, [0.0; 3], &mut tgt);
         let batch = bodyport::eval::Batch {
             n_frames: 1,
@@ -66,7 +79,9 @@ fn main() -> anyhow::Result<()> {
         let err = |a: &[f64]| {
             a.chunks_exact(3)
                 .zip(tgt.chunks_exact(3))
-                .map(|(p, q)| ((p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2) + (p[2] - q[2]).powi(2)).sqrt())
+                .map(|(p, q)| {
+                    ((p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2) + (p[2] - q[2]).powi(2)).sqrt()
+                })
                 .fold(0.0f64, f64::max)
         };
         println!(

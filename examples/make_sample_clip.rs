@@ -61,14 +61,23 @@ fn reach(p: f64, hand_axis: [[f64; 3]; 2]) -> Vec<(&'static str, [f64; 3])> {
     let mut out = Vec::new();
     for (i, s) in [1.0f64, -1.0].into_iter().enumerate() {
         let name = |l: &'static str, r: &'static str| if s > 0.0 { l } else { r };
-        out.push((name("thigh_l", "thigh_r"), [-1.3 * squat, 0.0, 0.1 * s * squat]));
+        out.push((
+            name("thigh_l", "thigh_r"),
+            [-1.3 * squat, 0.0, 0.1 * s * squat],
+        ));
         out.push((name("calf_l", "calf_r"), [2.0 * squat, 0.0, 0.0]));
         out.push((name("foot_l", "foot_r"), [-0.6 * squat, 0.0, 0.0]));
-        out.push((name("upperarm_l", "upperarm_r"), [-1.0 * squat, 0.0, -0.2 * s]));
+        out.push((
+            name("upperarm_l", "upperarm_r"),
+            [-1.0 * squat, 0.0, -0.2 * s],
+        ));
         out.push((name("lowerarm_l", "lowerarm_r"), [-0.4 * squat, 0.0, 0.0]));
         let twist = 1.2 * (2.0 * p).sin() * s;
         let a = hand_axis[i];
-        out.push((name("hand_l", "hand_r"), [twist * a[0], twist * a[1], twist * a[2]]));
+        out.push((
+            name("hand_l", "hand_r"),
+            [twist * a[0], twist * a[1], twist * a[2]],
+        ));
     }
     out.push(("neck_01", [0.0, 0.6 * p.sin(), 0.0]));
     out.push(("spine_02", [0.2 * squat, 0.3 * p.sin(), 0.0]));
@@ -115,7 +124,11 @@ fn main() -> anyhow::Result<()> {
         let mut npz = NpzWriter::new();
         npz.add_f64("poses", &[frames, 3 * k], &poses);
         npz.add_f64("trans", &[frames, 3], &vec![0.0; 3 * frames]);
-        npz.add_f64("betas", &[model.n_shape_total()], &vec![0.0; model.n_shape_total()]);
+        npz.add_f64(
+            "betas",
+            &[model.n_shape_total()],
+            &vec![0.0; model.n_shape_total()],
+        );
         npz.add_f64("mocap_framerate", &[], &[FPS]);
         npz.add_str("gender", &[], &["neutral".to_string()]);
         npz.write(&PathBuf::from(out))?;

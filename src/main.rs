@@ -740,8 +740,8 @@ fn run(cli: Cli) -> Result<()> {
             for (p, h) in &r.clips {
                 line(&p.display().to_string(), h);
             }
+            // --- end learn-correctives ---
         }
-        // --- end learn-correctives ---
     }
     Ok(())
 }

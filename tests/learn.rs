@@ -60,7 +60,13 @@ fn wide_poses(k: usize, n: usize, seed: u64) -> Poses {
     Poses {
         n_joints: k,
         rotations: (0..n * k)
-            .map(|_| rodrigues([rng.range(-1.5, 1.5), rng.range(-1.5, 1.5), rng.range(-1.5, 1.5)]))
+            .map(|_| {
+                rodrigues([
+                    rng.range(-1.5, 1.5),
+                    rng.range(-1.5, 1.5),
+                    rng.range(-1.5, 1.5),
+                ])
+            })
             .collect(),
     }
 }
@@ -155,8 +161,16 @@ fn sample() -> BodyModel {
 fn assert_figures(h: &learn::HeldOut, what: &str) {
     let min = tolerance("learn_min_improvement");
     eprintln!("{what}: {h:?}");
-    assert!(h.max_ratio() >= min, "{what}: largest error only {:.2}x closer", h.max_ratio());
-    assert!(h.rms_ratio() >= min, "{what}: RMS error only {:.2}x closer", h.rms_ratio());
+    assert!(
+        h.max_ratio() >= min,
+        "{what}: largest error only {:.2}x closer",
+        h.max_ratio()
+    );
+    assert!(
+        h.rms_ratio() >= min,
+        "{what}: RMS error only {:.2}x closer",
+        h.rms_ratio()
+    );
     assert!(
         h.worst_increase <= tolerance("learn_worst_increase_m"),
         "{what}: a vertex got {:.2} mm worse",
@@ -208,10 +222,14 @@ fn sample_export_carries_the_corrective_targets_and_map() {
     let extras: serde_json::Value =
         serde_json::from_str(mesh.extras().as_ref().unwrap().get()).unwrap();
     let names = extras["targetNames"].as_array().unwrap();
-    let map = extras["bodyport"]["correctives"]["targets"].as_array().unwrap();
+    let map = extras["bodyport"]["correctives"]["targets"]
+        .as_array()
+        .unwrap();
     // 9 targets per joint with learned correctives (samples/README.md).
     assert_eq!(n_targets, 9 * 18);
     assert_eq!(map.len(), n_targets);
     assert!(names.iter().any(|n| n == "lowerarm_l_r01"), "{names:?}");
-    assert!(!names.iter().any(|n| n.as_str().unwrap().starts_with("index_")));
+    assert!(!names
+        .iter()
+        .any(|n| n.as_str().unwrap().starts_with("index_")));
 }

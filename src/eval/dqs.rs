@@ -149,7 +149,13 @@ mod tests {
         };
         let w = SparseRows::from_dense(1, 2, &[0.3, 0.7]);
         let mut out = [0.0; 3];
-        skin_dqs(&w, &[Rigid::identity(), a], &[0.0, 1.0, 0.0], [0.0; 3], &mut out);
+        skin_dqs(
+            &w,
+            &[Rigid::identity(), a],
+            &[0.0, 1.0, 0.0],
+            [0.0; 3],
+            &mut out,
+        );
         assert!((out[0]).abs() < 1e-14 && (out[1] - 1.0).abs() < 1e-14 && out[2].abs() < 1e-14);
     }
 

@@ -103,7 +103,11 @@ impl<'a> DqsTarget<'a> {
 impl Target for DqsTarget<'_> {
     fn posed(&self, pose: usize, v: usize, _: &[Rigid], shaped: &[f64]) -> Vector3<f64> {
         let a = dqs::vertex_transform(self.weights, &self.dq[pose], v);
-        a.apply(&Vector3::new(shaped[3 * v], shaped[3 * v + 1], shaped[3 * v + 2]))
+        a.apply(&Vector3::new(
+            shaped[3 * v],
+            shaped[3 * v + 1],
+            shaped[3 * v + 2],
+        ))
     }
 }
 
@@ -175,7 +179,14 @@ pub fn features(poses: &Poses) -> Vec<f64> {
 /// `3·row + col` of R − I sharing one value (see [`LearnOptions::symmetric`]).
 fn coefficient_entries(symmetric: bool) -> Vec<Vec<usize>> {
     if symmetric {
-        vec![vec![0], vec![4], vec![8], vec![1, 3], vec![2, 6], vec![5, 7]]
+        vec![
+            vec![0],
+            vec![4],
+            vec![8],
+            vec![1, 3],
+            vec![2, 6],
+            vec![5, 7],
+        ]
     } else {
         (0..9).map(|e| vec![e]).collect()
     }
@@ -223,7 +234,10 @@ pub fn fit(
     for i in 0..n {
         for j in 0..k - 1 {
             for (e, list) in entries.iter().enumerate() {
-                feats[i * p + q * j + e] = list.iter().map(|&x| full[i * 9 * (k - 1) + 9 * j + x]).sum();
+                feats[i * p + q * j + e] = list
+                    .iter()
+                    .map(|&x| full[i * 9 * (k - 1) + 9 * j + x])
+                    .sum();
             }
         }
     }
@@ -241,7 +255,11 @@ pub fn fit(
             .par_iter()
             .map(|&a| {
                 cols.iter()
-                    .map(|&b| (0..n).map(|i| feats[i * p + a] * feats[i * p + b]).sum::<f64>())
+                    .map(|&b| {
+                        (0..n)
+                            .map(|i| feats[i * p + a] * feats[i * p + b])
+                            .sum::<f64>()
+                    })
                     .map(|s| s / n as f64)
                     .collect()
             })
@@ -303,7 +321,12 @@ pub fn fit(
             let rest = Vector3::new(shaped[3 * vi], shaped[3 * vi + 1], shaped[3 * vi + 2]);
             let mut largest = 0.0f64;
             for i in 0..n {
-                let c = match unpose(model, &skinning[i], vi, &target.posed(i, vi, &skinning[i], shaped)) {
+                let c = match unpose(
+                    model,
+                    &skinning[i],
+                    vi,
+                    &target.posed(i, vi, &skinning[i], shaped),
+                ) {
                     Some(x) => x - rest,
                     None => continue,
                 };
@@ -435,8 +458,21 @@ pub fn held_out(model: &BodyModel, poses: &Poses) -> HeldOut {
             .map(|i| {
                 let mut lbs = vec![0.0; n3];
                 let mut tgt = vec![0.0; n3];
-                kernels::skin_lbs(&model.weights, &skin[i], &model.v_template, &[], [0.0; 3], &mut lbs);
-                dqs::skin_dqs(&model.weights, &skin[i], &model.v_template, [0.0; 3], &mut tgt);
+                kernels::skin_lbs(
+                    &model.weights,
+                    &skin[i],
+                    &model.v_template,
+                    &[],
+                    [0.0; 3],
+                    &mut lbs,
+                );
+                dqs::skin_dqs(
+                    &model.weights,
+                    &skin[i],
+                    &model.v_template,
+                    [0.0; 3],
+                    &mut tgt,
+                );
                 let cor = &corrected.vertices[i * n3..(i + 1) * n3];
                 let mut s = [0.0, 0.0, 0.0, 0.0, f64::NEG_INFINITY];
                 for vi in 0..v {
@@ -508,7 +544,10 @@ pub fn learn(
     let mut parts = model.parts().clone();
     parts.posedirs = basis;
     let out = BodyModel::new(parts, model.source())?;
-    let random = held_out(&out, &random_poses(model, opts.n_test, opts.seed.wrapping_add(1)));
+    let random = held_out(
+        &out,
+        &random_poses(model, opts.n_test, opts.seed.wrapping_add(1)),
+    );
     let clips = held_out_clips
         .iter()
         .map(|(p, c)| (p.clone(), held_out(&out, c)))

@@ -172,8 +172,7 @@ pub fn random_poses(model: &BodyModel, n: usize, seed: u64) -> Poses {
     let k = model.n_joints();
     let j = crate::eval::rest_joints(model, &vec![0.0; model.n_shape_total()]);
     let axes = joint_axes(model, &j);
-    let ranges: Vec<Option<JointRange>> =
-        model.joint_names.iter().map(|n| range_of(n)).collect();
+    let ranges: Vec<Option<JointRange>> = model.joint_names.iter().map(|n| range_of(n)).collect();
     let mirror: Vec<f64> = model
         .joint_names
         .iter()
