@@ -189,7 +189,7 @@ enum Command {
     /// rest-space offsets that brings LBS to dual-quaternion skinning, fitted
     /// by ridge least squares on clip frames plus random poses.
     #[command(
-        after_help = "Examples:\n  bodyport learn-correctives base.npz --poses samples/makehuman_walk.npz --held-out samples/makehuman_reach.npz --leave-out thumb_,index_,middle_,ring_,pinky_ --precision f32 --compress -o samples/makehuman.npz\n\nThe held-out error of LBS and of LBS + correctives against the target is printed\n(random poses with seed + 1, and each --held-out clip)."
+        after_help = "Examples:\n  bodyport learn-correctives base.npz --poses samples/makehuman_walk.npz --held-out samples/makehuman_reach.npz --leave-out thumb_,index_,middle_,ring_,pinky_,clavicle,ball --precision f32 --compress -o samples/makehuman.npz\n\nThe held-out error of LBS and of LBS + correctives against the target is printed\n(random poses with seed + 1, and each --held-out clip)."
     )]
     LearnCorrectives {
         /// Model file (.npz or .pkl); its correctives, if any, are replaced.
