@@ -10,6 +10,9 @@ use std::path::{Path, PathBuf};
 use bodyport::eval::{dqs, kernels, rest_joints, rodrigues};
 use bodyport::model::BodyModel;
 
+/// A joint name and its axis-angle rotation.
+type JointRotation = (&'static str, [f64; 3]);
+
 fn write_obj(path: &Path, model: &BodyModel, verts: &[f64]) -> anyhow::Result<()> {
     let mut s = String::new();
     for p in verts.chunks_exact(3) {
@@ -41,7 +44,7 @@ fn main() -> anyhow::Result<()> {
     };
     let j = rest_joints(&model, &vec![0.0; model.n_shape_total()]);
     let forearm = (j[find("hand_l")?] - j[find("lowerarm_l")?]).normalize() * 1.3;
-    let poses: [(&str, Vec<(&str, [f64; 3])>); 2] = [
+    let poses: [(&str, Vec<JointRotation>); 2] = [
         (
             "forearm",
             vec![("hand_l", [forearm.x, forearm.y, forearm.z])],

@@ -67,10 +67,7 @@ fn reach(p: f64, hand_axis: [[f64; 3]; 2]) -> Vec<(&'static str, [f64; 3])> {
         ));
         out.push((name("calf_l", "calf_r"), [2.0 * squat, 0.0, 0.0]));
         out.push((name("foot_l", "foot_r"), [-0.6 * squat, 0.0, 0.0]));
-        out.push((
-            name("upperarm_l", "upperarm_r"),
-            [-1.0 * squat, 0.0, -0.2 * s],
-        ));
+        out.push((name("upperarm_l", "upperarm_r"), [-squat, 0.0, -0.2 * s]));
         out.push((name("lowerarm_l", "lowerarm_r"), [-0.4 * squat, 0.0, 0.0]));
         let twist = 1.2 * (2.0 * p).sin() * s;
         let a = hand_axis[i];
