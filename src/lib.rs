@@ -8,6 +8,7 @@ pub mod app;
 pub mod error;
 pub mod eval;
 pub mod export;
+pub mod fit;
 pub mod io;
 pub mod model;
 pub mod motion;

@@ -184,6 +184,9 @@ enum Command {
         #[arg(long, default_value = "glb")]
         format: String,
     },
+    // fit: `bodyport fit` / `bodyport map` (block at the end of this file).
+    #[command(flatten)]
+    Fit(FitCommand),
 }
 
 /// Convert every clip of a folder tree; exit status says whether any failed.
@@ -643,6 +646,8 @@ fn run(cli: Cli) -> Result<()> {
                 r.seconds * 1e3
             );
         }
+        // fit: `bodyport fit` / `bodyport map` (block at the end of this file).
+        Command::Fit(c) => run_fit(c)?,
     }
     Ok(())
 }
@@ -655,4 +660,186 @@ fn main() -> ExitCode {
             ExitCode::FAILURE
         }
     }
+}
+
+// ---- fit: `bodyport fit` and `bodyport map` (src/fit/) --------------------------------
+
+#[derive(Subcommand)]
+enum FitCommand {
+    /// Fit the model to meshes (or joints): vertex positions per frame become
+    /// an AMASS-style clip (poses, trans, betas, expression, dmpls) that
+    /// `pose`, `export` and `bake` read.
+    #[command(
+        after_help = "Examples:\n  bodyport fit SMPL_NEUTRAL.npz --target seq.npy --fps 30 -o clip.npz --report fit.json\n  bodyport fit SMPLX_NEUTRAL.npz --target frames/ --shape per-frame -o scans.npz\n  bodyport fit model.npz --target walk.exr -o walk_fit.npz          (a bodyport VAT + sidecar)\n  bodyport fit SMPL_NEUTRAL.npz --joints joints.npy --shape fixed --betas 0.5,-1 -o ik.npz\n  bodyport map SMPL_NEUTRAL.npz SMPLX_NEUTRAL.npz -o smpl_to_smplx.npz\n  bodyport fit SMPLX_NEUTRAL.npz --target smpl_seq.npy --map smpl_to_smplx.npz -o clip_smplx.npz\n\nThe residual per frame (max, RMS) is printed on stderr and, with --report, written as JSON."
+    )]
+    Fit {
+        /// Model file (.pkl or .npz); the bundled sample when omitted.
+        model: Option<PathBuf>,
+        /// Vertices: .npy (V, 3) or (F, V, 3), .obj, .ply, a folder of .obj frames, or a bodyport VAT .exr.
+        #[arg(long, conflicts_with = "joints")]
+        target: Option<PathBuf>,
+        /// Joint positions (F, K, 3) .npy: fit the skeleton alone (inverse kinematics).
+        #[arg(long)]
+        joints: Option<PathBuf>,
+        /// Vertex map (scipy CSR .npz, V_model × V_target) for a target of another topology.
+        #[arg(long)]
+        map: Option<PathBuf>,
+        /// DMPL components (dmpls.npz with `eigvec`) to append to the model.
+        #[arg(long)]
+        dmpl: Option<PathBuf>,
+        /// Fit DMPL coefficients per frame (needs --dmpl).
+        #[arg(long)]
+        fit_dmpl: bool,
+        /// Frame rate of the target, written to the clip.
+        #[arg(long)]
+        fps: Option<f64>,
+        /// Target frames to fit, A:B[:STEP].
+        #[arg(long)]
+        frames: Option<String>,
+        /// β: one for the sequence, one per frame, or held at --betas.
+        #[arg(long, value_enum, default_value = "shared")]
+        shape: FitShapeArg,
+        /// β values: held (--shape fixed) or the starting point.
+        #[arg(long, value_delimiter = ',', allow_negative_numbers = true)]
+        betas: Option<Vec<f64>>,
+        /// β components to fit (default 16, or the model's count if fewer).
+        #[arg(long)]
+        num_betas: Option<usize>,
+        /// Expression components to fit per frame, SMPL-X (default 10).
+        #[arg(long)]
+        num_expression: Option<usize>,
+        /// Robust loss on each vertex distance: l2, huber or cauchy.
+        #[arg(long, value_enum, default_value = "l2")]
+        loss: FitLossArg,
+        /// Scale of the robust loss in metres.
+        #[arg(long, default_value_t = 0.01)]
+        loss_scale: f64,
+        /// Output clip (.npz).
+        #[arg(short, long)]
+        output: PathBuf,
+        /// Per-frame residual report (.json).
+        #[arg(long)]
+        report: Option<PathBuf>,
+    },
+    /// Build a vertex map from SRC_MODEL's topology to DST_MODEL's by projecting
+    /// DST's rest vertices onto SRC's rest surface (closest point, barycentric).
+    #[command(
+        after_help = "Example:\n  bodyport map SMPL_NEUTRAL.npz SMPLX_NEUTRAL.npz -o smpl_to_smplx.npz\n\nBoth rest meshes must stand in the same frame and units. The map is a scipy CSR\nmatrix (scipy.sparse.load_npz reads it): DST vertices × SRC vertices."
+    )]
+    Map {
+        /// Model whose topology the targets have.
+        src_model: PathBuf,
+        /// Model to fit.
+        dst_model: PathBuf,
+        /// Output map (.npz).
+        #[arg(short, long)]
+        output: PathBuf,
+    },
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+enum FitShapeArg {
+    Shared,
+    PerFrame,
+    Fixed,
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+enum FitLossArg {
+    L2,
+    Huber,
+    Cauchy,
+}
+
+fn run_fit(c: FitCommand) -> Result<()> {
+    use bodyport::fit;
+    match c {
+        FitCommand::Fit {
+            model,
+            target,
+            joints,
+            map,
+            dmpl,
+            fit_dmpl,
+            fps,
+            frames,
+            shape,
+            betas,
+            num_betas,
+            num_expression,
+            loss,
+            loss_scale,
+            output,
+            report,
+        } => {
+            if !(loss_scale.is_finite() && loss_scale > 0.0) {
+                return Err(anyhow!("--loss-scale must be a positive number of metres, got {loss_scale}"));
+            }
+            let settings = fit::FitSettings {
+                model,
+                dmpl,
+                target,
+                joints,
+                map,
+                fps,
+                frames: parse_frames(frames.as_deref())?.unwrap_or_default(),
+                shape: match shape {
+                    FitShapeArg::Shared => fit::ShapeMode::Shared,
+                    FitShapeArg::PerFrame => fit::ShapeMode::PerFrame,
+                    FitShapeArg::Fixed => fit::ShapeMode::Fixed,
+                },
+                betas,
+                num_betas,
+                num_expression,
+                fit_dmpl,
+                loss: match loss {
+                    FitLossArg::L2 => fit::Loss::L2,
+                    FitLossArg::Huber => fit::Loss::Huber(loss_scale),
+                    FitLossArg::Cauchy => fit::Loss::Cauchy(loss_scale),
+                },
+                output,
+                report,
+            };
+            let r = fit::fit(&settings)?;
+            for w in &r.warnings {
+                eprintln!("warning: {w}");
+            }
+            for f in &r.frames {
+                eprintln!(
+                    "frame {:5}: max {:.3e} m, rms {:.3e} m, {} iterations",
+                    f.frame, f.max_m, f.rms_m, f.iterations
+                );
+            }
+            eprintln!(
+                "fitted {} frames of {} {} ({} β, shape {}) in {:.2} s ({:.1} frames/s): max {:.3e} m, rms {:.3e} m; wrote {}",
+                r.frames.len(),
+                r.points,
+                r.kind,
+                r.betas.len(),
+                r.shape,
+                r.seconds,
+                r.frames_per_second,
+                r.max_m,
+                r.rms_m,
+                r.output.display()
+            );
+        }
+        FitCommand::Map {
+            src_model,
+            dst_model,
+            output,
+        } => {
+            let r = fit::map_models(&src_model, &dst_model, &output)?;
+            eprintln!(
+                "map {} × {}: projection distance max {:.3e} m, mean {:.3e} m, rms {:.3e} m; wrote {}",
+                r.map.rows,
+                r.map.cols,
+                r.map.max_distance_m,
+                r.map.mean_distance_m,
+                r.map.rms_distance_m,
+                r.output.display()
+            );
+        }
+    }
+    Ok(())
 }

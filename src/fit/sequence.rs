@@ -1,0 +1,328 @@
+//! Fitting a sequence of frames: warm starts, frames in parallel, and the
+//! shared shape solved jointly with every frame's pose.
+//!
+//! Shared β is solved as one block-sparse Levenberg–Marquardt problem:
+//! each frame's parameters couple only with β, so the normal matrix is
+//! block-arrow shaped, and every step eliminates the frame blocks (Schur
+//! complement) to a β system the size of β, then back-substitutes each
+//! frame. Frames are independent given β and run in parallel.
+
+use nalgebra::{DMatrix, DVector};
+use rayon::prelude::*;
+
+use super::init;
+use super::solver::{self, Active, FrameFit, FrameParams, Layout, LmOptions, Points};
+
+/// How the shape coefficients β are treated over a sequence.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum ShapeMode {
+    /// One β for the whole sequence, fitted jointly.
+    #[default]
+    Shared,
+    /// A β per frame (registrations of different bodies).
+    PerFrame,
+    /// β given and held.
+    Fixed,
+}
+
+/// What to fit over a sequence.
+#[derive(Debug, Clone)]
+pub struct SeqOptions {
+    /// Treatment of β.
+    pub shape: ShapeMode,
+    /// Coefficient columns of β that are fitted (shared or per frame).
+    pub beta_cols: Vec<usize>,
+    /// Coefficient columns free in every frame (expression, DMPL).
+    pub frame_cols: Vec<usize>,
+    /// Starting (or fixed) values of all S coefficients.
+    pub coeffs: Vec<f64>,
+    /// Levenberg–Marquardt settings.
+    pub lm: LmOptions,
+    /// Joint (block-sparse) iterations for shared β.
+    pub shared_iter: usize,
+    /// Frames per warm-started run; runs are fitted in parallel. Fixed so
+    /// that the result does not depend on the number of threads.
+    pub chunk: usize,
+    /// Inverse kinematics (the points are joints).
+    pub ik: bool,
+    /// A warm start whose fit ends with an RMS residual above this
+    /// (metres) is retried from the Kabsch start.
+    pub restart_rms: f64,
+}
+
+impl Default for SeqOptions {
+    fn default() -> Self {
+        SeqOptions {
+            shape: ShapeMode::Shared,
+            beta_cols: Vec::new(),
+            frame_cols: Vec::new(),
+            coeffs: Vec::new(),
+            lm: LmOptions::default(),
+            shared_iter: 30,
+            chunk: 32,
+            ik: false,
+            restart_rms: 0.01,
+        }
+    }
+}
+
+/// A fitted sequence.
+#[derive(Debug, Clone)]
+pub struct SeqFit {
+    /// Per frame.
+    pub frames: Vec<FrameFit>,
+    /// Joint iterations of the shared-β solve (0 otherwise).
+    pub shared_iterations: usize,
+}
+
+fn rms(pts: &Points<'_>, p: &FrameParams, target: &[f64]) -> f64 {
+    let ev = solver::evaluate(pts, p, None);
+    (solver::cost(&ev.posed, target, solver::Loss::L2) / pts.n() as f64).sqrt()
+}
+
+/// Fit frames one after the other within runs of `opts.chunk` frames,
+/// runs in parallel: the first frame of a run from the Kabsch start,
+/// the others warm-started from their predecessor.
+fn fit_runs(
+    pts: &Points<'_>,
+    layout: &Layout,
+    sets: &[Vec<usize>],
+    targets: &[Vec<f64>],
+    coeffs: &[f64],
+    opts: &SeqOptions,
+) -> Vec<FrameFit> {
+    let chunk = opts.chunk.max(1);
+    let runs: Vec<(usize, usize)> = (0..targets.len())
+        .step_by(chunk)
+        .map(|a| (a, (a + chunk).min(targets.len())))
+        .collect();
+    let out: Vec<Vec<FrameFit>> = runs
+        .par_iter()
+        .map(|&(a, b)| {
+            let mut fits: Vec<FrameFit> = Vec::with_capacity(b - a);
+            for f in a..b {
+                let target = &targets[f];
+                let cold = || {
+                    let start = init::kabsch_start(pts, layout, sets, coeffs, target, &opts.lm);
+                    solver::fit_frame(pts, layout, start, target, &opts.lm, Active::All)
+                };
+                let fit = match fits.last() {
+                    None => cold(),
+                    Some(prev) => {
+                        let mut start = prev.params.clone();
+                        // Held coefficients come from the caller, not the
+                        // previous frame.
+                        for (c, x) in start.coeffs.iter_mut().enumerate() {
+                            if !layout.frame_coeffs.contains(&c) {
+                                *x = coeffs[c];
+                            }
+                        }
+                        let warm =
+                            solver::fit_frame(pts, layout, start, target, &opts.lm, Active::All);
+                        if rms(pts, &warm.params, target) > opts.restart_rms {
+                            let c = cold();
+                            if c.cost < warm.cost {
+                                c
+                            } else {
+                                warm
+                            }
+                        } else {
+                            warm
+                        }
+                    }
+                };
+                fits.push(fit);
+            }
+            fits
+        })
+        .collect();
+    out.into_iter().flatten().collect()
+}
+
+/// Fit `targets` (each (N, 3) flattened, in point order).
+pub fn fit_sequence(pts: &Points<'_>, targets: &[Vec<f64>], opts: &SeqOptions) -> SeqFit {
+    let sets = init::dominant_sets(pts, opts.ik);
+    let mut coeffs = opts.coeffs.clone();
+    match opts.shape {
+        ShapeMode::Fixed => {
+            let layout = Layout {
+                frame_coeffs: opts.frame_cols.clone(),
+                shared_coeffs: Vec::new(),
+            };
+            SeqFit {
+                frames: fit_runs(pts, &layout, &sets, targets, &coeffs, opts),
+                shared_iterations: 0,
+            }
+        }
+        ShapeMode::PerFrame => {
+            let mut cols = opts.beta_cols.clone();
+            cols.extend(&opts.frame_cols);
+            let layout = Layout {
+                frame_coeffs: cols,
+                shared_coeffs: Vec::new(),
+            };
+            SeqFit {
+                frames: fit_runs(pts, &layout, &sets, targets, &coeffs, opts),
+                shared_iterations: 0,
+            }
+        }
+        ShapeMode::Shared => {
+            // β from the first frame, then every frame with β held, then
+            // the joint problem.
+            let mut cols = opts.beta_cols.clone();
+            cols.extend(&opts.frame_cols);
+            let first = Layout {
+                frame_coeffs: cols,
+                shared_coeffs: Vec::new(),
+            };
+            let start = init::kabsch_start(pts, &first, &sets, &coeffs, &targets[0], &opts.lm);
+            let f0 = solver::fit_frame(pts, &first, start, &targets[0], &opts.lm, Active::All);
+            for &c in &opts.beta_cols {
+                coeffs[c] = f0.params.coeffs[c];
+            }
+            let held = Layout {
+                frame_coeffs: opts.frame_cols.clone(),
+                shared_coeffs: Vec::new(),
+            };
+            let mut frames = fit_runs(pts, &held, &sets, targets, &coeffs, opts);
+            let joint = Layout {
+                frame_coeffs: opts.frame_cols.clone(),
+                shared_coeffs: opts.beta_cols.clone(),
+            };
+            let iterations = if opts.beta_cols.is_empty() {
+                0
+            } else {
+                joint_lm(pts, &joint, &mut frames, targets, opts)
+            };
+            SeqFit {
+                frames,
+                shared_iterations: iterations,
+            }
+        }
+    }
+}
+
+/// Block-sparse LM over all frames and the shared coefficients; returns
+/// the accepted iterations. `frames` hold the start and receive the result.
+fn joint_lm(
+    pts: &Points<'_>,
+    layout: &Layout,
+    frames: &mut [FrameFit],
+    targets: &[Vec<f64>],
+    opts: &SeqOptions,
+) -> usize {
+    let k = pts.k();
+    let nf = layout.n_frame(k);
+    let ns = layout.shared_coeffs.len();
+    let loss = opts.lm.loss;
+    let per_frame_shape = !layout.frame_coeffs.is_empty();
+    let eval_all = |params: &[FrameParams]| -> Vec<(solver::Evaluated, f64)> {
+        let shape = (!per_frame_shape).then(|| solver::shaped(pts, &params[0].coeffs));
+        params
+            .par_iter()
+            .zip(targets)
+            .map(|(p, t)| {
+                let ev = solver::evaluate(pts, p, shape.as_ref());
+                let c = solver::cost(&ev.posed, t, loss);
+                (ev, c)
+            })
+            .collect()
+    };
+    let mut params: Vec<FrameParams> = frames.iter().map(|f| f.params.clone()).collect();
+    let mut evs = eval_all(&params);
+    let mut total: f64 = evs.iter().map(|e| e.1).sum();
+    let mut lambda = 1e-4;
+    let mut accepted = 0;
+    for _ in 0..opts.shared_iter {
+        if total == 0.0 {
+            break;
+        }
+        let normals: Vec<solver::Normal> = params
+            .par_iter()
+            .zip(&evs)
+            .zip(targets)
+            .map(|((p, (ev, _)), t)| {
+                solver::normal_equations(pts, layout, p, ev, t, loss, Active::All)
+            })
+            .collect();
+        let mut hss = DMatrix::<f64>::zeros(ns, ns);
+        let mut gs = DVector::<f64>::zeros(ns);
+        for ne in &normals {
+            hss += ne.h.view((nf, nf), (ns, ns));
+            gs += ne.g.rows(nf, ns);
+        }
+        let mut step_ok = false;
+        for _ in 0..10 {
+            // Per frame: (H_ff + λD)⁻¹ [H_fs | g_f].
+            let elim: Vec<Option<(DMatrix<f64>, DVector<f64>, DMatrix<f64>)>> = normals
+                .par_iter()
+                .map(|ne| {
+                    let mut hff = ne.h.view((0, 0), (nf, nf)).into_owned();
+                    let scale = (0..nf).map(|i| hff[(i, i)]).fold(0.0f64, f64::max);
+                    for i in 0..nf {
+                        hff[(i, i)] += lambda * hff[(i, i)] + 1e-12 * scale.max(1e-300);
+                    }
+                    let ch = nalgebra::Cholesky::new(hff)?;
+                    let hfs = ne.h.view((0, nf), (nf, ns)).into_owned();
+                    let gf = ne.g.rows(0, nf).into_owned();
+                    let xs = ch.solve(&hfs);
+                    let xg = ch.solve(&gf);
+                    Some((xs, xg, hfs))
+                })
+                .collect();
+            if elim.iter().any(|e| e.is_none()) {
+                lambda *= 10.0;
+                continue;
+            }
+            let mut s = hss.clone();
+            let scale = (0..ns).map(|i| hss[(i, i)]).fold(0.0f64, f64::max);
+            for i in 0..ns {
+                s[(i, i)] += lambda * hss[(i, i)] + 1e-12 * scale.max(1e-300);
+            }
+            let mut rhs = gs.clone();
+            for (xs, xg, hfs) in elim.iter().flatten() {
+                s -= hfs.transpose() * xs;
+                rhs -= hfs.transpose() * xg;
+            }
+            let Some(ch) = nalgebra::Cholesky::new(s) else {
+                lambda *= 10.0;
+                continue;
+            };
+            let ds = -ch.solve(&rhs);
+            let trial: Vec<FrameParams> = params
+                .par_iter()
+                .zip(&elim)
+                .map(|(p, e)| {
+                    let (xs, xg, _) = e.as_ref().expect("checked above");
+                    let df = -(xg + xs * &ds);
+                    let mut q = solver::apply_step(layout, p, df.as_slice());
+                    for (si, &c) in layout.shared_coeffs.iter().enumerate() {
+                        q.coeffs[c] += ds[si];
+                    }
+                    q
+                })
+                .collect();
+            let evs_t = eval_all(&trial);
+            let total_t: f64 = evs_t.iter().map(|e| e.1).sum();
+            if total_t < total {
+                let drop = (total - total_t) / total;
+                params = trial;
+                evs = evs_t;
+                total = total_t;
+                lambda = (lambda / 10.0).max(1e-12);
+                accepted += 1;
+                step_ok = drop >= opts.lm.rel_tol;
+                break;
+            }
+            lambda *= 10.0;
+        }
+        if !step_ok {
+            break;
+        }
+    }
+    for ((f, p), (_, c)) in frames.iter_mut().zip(params).zip(&evs) {
+        f.params = p;
+        f.cost = *c;
+    }
+    accepted
+}

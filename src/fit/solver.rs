@@ -1,0 +1,768 @@
+//! The fitting maths: a model in *point form* (rest points that blend
+//! shapes move, skinning weights, pose correctives, regressed joints), its
+//! forward pass, its analytic Jacobian, and damped Gauss–Newton
+//! (Levenberg–Marquardt) on the point residual.
+//!
+//! Parameters of a frame: θ (axis-angle per joint, local to the parent),
+//! the translation t, and the shape-basis coefficients (β, ψ, DMPL), some
+//! free per frame, some shared by a sequence, the rest fixed.
+//!
+//! Jacobian of a posed point `v_i = Σ_k W_ik·A_k·(s_i + c_i) + t`:
+//! - θ_j through the chain: every point of joint j's subtree turns about
+//!   the posed joint o_j, so `∂v_i/∂θ_j = −[Σ_{k ⊂ j} W_ik (y_ik − o_j)]×
+//!   · R^G_parent(j) · J_l(θ_j)`, with y_ik = A_k (s_i + c_i) and J_l the
+//!   left Jacobian of the SO(3) exponential (the derivative of Rodrigues:
+//!   `R(θ + dθ) = exp([J_l(θ) dθ]×) R(θ)`);
+//! - θ_j through the correctives: `M_i · P_ij · ∂vec(R_j − I)/∂θ_j`, with
+//!   M_i = Σ_k W_ik R^G_k and P_ij the 3×9 corrective block of the point;
+//! - a coefficient c: `M_i S_ic + Σ_k W_ik U_kc`, where U_kc is how the
+//!   skinning translation of joint k moves with the joints J(c):
+//!   `U_k = U_parent + (R^G_parent − R^G_k)·∂J_k/∂c`;
+//! - t: the identity.
+//!
+//! Each point's Jacobian row block is sparse (the ancestors of its
+//! influences, the joints whose corrective block is non-zero on it, t and
+//! the coefficient columns), so the normal equations are accumulated point
+//! by point in O(V·m²) with m ≈ 30–60, never as a dense 3V × n product.
+
+use std::borrow::Cow;
+
+use nalgebra::{DMatrix, DVector, Matrix3, Vector3};
+
+use crate::eval::kernels::{rodrigues, Rigid};
+use crate::model::SparseRows;
+
+/// A skinned point set: the rest points `base + Σ_c coeff_c · basis_c`,
+/// skinned by `weights` after the pose correctives, with joints
+/// `joints_base + Σ_c coeff_c · joints_basis_c`. Model vertices for mesh
+/// fits, the joints themselves (one weight each, no correctives) for IK.
+#[derive(Debug, Clone)]
+pub struct Points<'a> {
+    /// Rest points (N, 3), model space.
+    pub base: Cow<'a, [f64]>,
+    /// Shape basis, component-major (S, 3N).
+    pub basis: Cow<'a, [f64]>,
+    /// Skinning weights (N, K).
+    pub weights: Cow<'a, SparseRows>,
+    /// Parents (parents before children).
+    pub parents: Cow<'a, [Option<usize>]>,
+    /// Rest joints of the base (K).
+    pub joints_base: Vec<Vector3<f64>>,
+    /// Joint basis (S, K, 3): how each coefficient moves each rest joint.
+    pub joints_basis: Vec<f64>,
+    /// Corrective blocks per point, CSR over points: `corr_ptr` (N + 1),
+    /// the joint of each block and its 27 values `[9·c + e]` = offset of
+    /// coordinate c per unit of feature e = 3·row + col of R_j − I.
+    pub corr_ptr: Vec<usize>,
+    /// Joint of each corrective block.
+    pub corr_joint: Vec<u32>,
+    /// Values of each corrective block.
+    pub corr_vals: Vec<[f64; 27]>,
+}
+
+impl<'a> Points<'a> {
+    /// Number of points N.
+    pub fn n(&self) -> usize {
+        self.base.len() / 3
+    }
+    /// Number of joints K.
+    pub fn k(&self) -> usize {
+        self.parents.len()
+    }
+    /// Number of basis components S.
+    pub fn s(&self) -> usize {
+        self.joints_basis.len() / (3 * self.k().max(1))
+    }
+
+    /// Vertex form of a body model: its vertices, shape basis and
+    /// correctives (blocks that are exactly zero on a vertex are dropped;
+    /// the Jacobian stays exact).
+    pub fn of_model(model: &'a crate::model::BodyModel) -> Points<'a> {
+        let v = model.n_verts();
+        let k = model.n_joints();
+        let s = model.n_shape_total();
+        let n3 = 3 * v;
+        let joints_base =
+            crate::eval::kernels::regress_joints(&model.joint_regressor, &model.v_template);
+        let mut joints_basis = vec![0.0; s * k * 3];
+        for c in 0..s {
+            let j = crate::eval::kernels::regress_joints(
+                &model.joint_regressor,
+                &model.shapedirs[c * n3..(c + 1) * n3],
+            );
+            for (kk, jv) in j.iter().enumerate() {
+                for d in 0..3 {
+                    joints_basis[(c * k + kk) * 3 + d] = jv[d];
+                }
+            }
+        }
+        let mut corr_ptr = vec![0];
+        let mut corr_joint = Vec::new();
+        let mut corr_vals = Vec::new();
+        let pd = &model.posedirs;
+        if !pd.is_empty() {
+            for i in 0..v {
+                for j in 1..k {
+                    let mut blk = [0.0; 27];
+                    let mut any = false;
+                    for e in 0..9 {
+                        let row = &pd[((j - 1) * 9 + e) * n3..];
+                        for c in 0..3 {
+                            let x = row[3 * i + c];
+                            blk[9 * c + e] = x;
+                            any |= x != 0.0;
+                        }
+                    }
+                    if any {
+                        corr_joint.push(j as u32);
+                        corr_vals.push(blk);
+                    }
+                }
+                corr_ptr.push(corr_joint.len());
+            }
+        } else {
+            corr_ptr.resize(v + 1, 0);
+        }
+        Points {
+            base: Cow::Borrowed(&model.v_template),
+            basis: Cow::Borrowed(&model.shapedirs),
+            weights: Cow::Borrowed(&model.weights),
+            parents: Cow::Borrowed(&model.parents),
+            joints_base,
+            joints_basis,
+            corr_ptr,
+            corr_joint,
+            corr_vals,
+        }
+    }
+
+    /// Joint form of a model, for inverse kinematics: the posed joints are
+    /// the points (`A_k J_k + t`), with no correctives.
+    pub fn joints_of(vertex_form: &Points<'_>) -> Points<'static> {
+        let k = vertex_form.k();
+        let s = vertex_form.s();
+        let mut base = Vec::with_capacity(3 * k);
+        for j in &vertex_form.joints_base {
+            base.extend_from_slice(&[j.x, j.y, j.z]);
+        }
+        let mut dense = vec![0.0; k * k];
+        for j in 0..k {
+            dense[j * k + j] = 1.0;
+        }
+        Points {
+            base: Cow::Owned(base),
+            basis: Cow::Owned(vertex_form.joints_basis.clone()),
+            weights: Cow::Owned(SparseRows::from_dense(k, k, &dense)),
+            parents: Cow::Owned(vertex_form.parents.to_vec()),
+            joints_base: vertex_form.joints_base.clone(),
+            joints_basis: vertex_form.joints_basis.clone(),
+            corr_ptr: vec![0; k + 1],
+            corr_joint: Vec::new(),
+            corr_vals: Vec::new(),
+        }
+        .checked_s(s)
+    }
+
+    fn checked_s(self, s: usize) -> Self {
+        debug_assert_eq!(self.s(), s);
+        self
+    }
+}
+
+/// Parameters of one frame.
+#[derive(Debug, Clone, PartialEq)]
+pub struct FrameParams {
+    /// Axis-angle per joint (K).
+    pub theta: Vec<[f64; 3]>,
+    /// Translation added after skinning.
+    pub trans: [f64; 3],
+    /// All S basis coefficients (free and fixed).
+    pub coeffs: Vec<f64>,
+}
+
+impl FrameParams {
+    /// The rest pose with coefficients `coeffs`.
+    pub fn rest(k: usize, coeffs: Vec<f64>) -> FrameParams {
+        FrameParams {
+            theta: vec![[0.0; 3]; k],
+            trans: [0.0; 3],
+            coeffs,
+        }
+    }
+}
+
+/// Which basis coefficients are free, per frame and shared by all frames.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Layout {
+    /// Components free in every frame (expression, DMPL, per-frame β).
+    pub frame_coeffs: Vec<usize>,
+    /// Components shared by the sequence (β with `--shape shared`).
+    pub shared_coeffs: Vec<usize>,
+}
+
+impl Layout {
+    /// Free parameters of one frame: 3K + 3 + per-frame coefficients.
+    pub fn n_frame(&self, k: usize) -> usize {
+        3 * k + 3 + self.frame_coeffs.len()
+    }
+}
+
+/// Robust loss on a point's residual distance.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub enum Loss {
+    /// Plain least squares.
+    #[default]
+    L2,
+    /// Huber with the given scale (metres): quadratic below, linear above.
+    Huber(f64),
+    /// Cauchy (Lorentzian) with the given scale (metres).
+    Cauchy(f64),
+}
+
+impl Loss {
+    /// (ρ(d²), IRLS weight ρ'(d²)) for a squared distance `d2`.
+    pub fn eval(self, d2: f64) -> (f64, f64) {
+        match self {
+            Loss::L2 => (d2, 1.0),
+            Loss::Huber(s) => {
+                if d2 <= s * s {
+                    (d2, 1.0)
+                } else {
+                    let d = d2.sqrt();
+                    (2.0 * s * d - s * s, s / d)
+                }
+            }
+            Loss::Cauchy(s) => {
+                let s2 = s * s;
+                (s2 * (1.0 + d2 / s2).ln(), 1.0 / (1.0 + d2 / s2))
+            }
+        }
+    }
+}
+
+/// The left Jacobian of the SO(3) exponential at θ.
+pub fn left_jacobian(r: [f64; 3]) -> Matrix3<f64> {
+    let v = Vector3::new(r[0], r[1], r[2]);
+    let a2 = v.norm_squared();
+    let k = skew(&v);
+    if a2 < 1e-12 {
+        return Matrix3::identity() + k * 0.5 + k * k * (1.0 / 6.0);
+    }
+    let a = a2.sqrt();
+    Matrix3::identity() + k * ((1.0 - a.cos()) / a2) + k * k * ((a - a.sin()) / (a2 * a))
+}
+
+/// The skew (cross-product) matrix of `v`.
+pub fn skew(v: &Vector3<f64>) -> Matrix3<f64> {
+    Matrix3::new(0.0, -v.z, v.y, v.z, 0.0, -v.x, -v.y, v.x, 0.0)
+}
+
+/// Rotation vector of a rotation matrix (angle in [0, π]).
+pub fn log_rotation(r: &Matrix3<f64>) -> [f64; 3] {
+    let rot = nalgebra::Rotation3::from_matrix_unchecked(*r);
+    let q = nalgebra::UnitQuaternion::from_rotation_matrix(&rot);
+    let v = q.scaled_axis();
+    [v.x, v.y, v.z]
+}
+
+/// A frame evaluated: everything the Jacobian needs.
+#[derive(Debug, Clone)]
+pub struct Evaluated {
+    /// Local rotations R_k.
+    pub rots: Vec<Matrix3<f64>>,
+    /// `model_from_joint` G_k.
+    pub global: Vec<Rigid>,
+    /// Skinning transforms A_k.
+    pub skinning: Vec<Rigid>,
+    /// Rest joints J_k for the frame's coefficients.
+    pub joints: Vec<Vector3<f64>>,
+    /// Shaped + corrected rest points s + c (N, 3).
+    pub rest: Vec<f64>,
+    /// Posed points including t (N, 3).
+    pub posed: Vec<f64>,
+}
+
+/// Shaped rest points and rest joints for coefficients `coeffs`.
+pub fn shaped(pts: &Points<'_>, coeffs: &[f64]) -> (Vec<f64>, Vec<Vector3<f64>>) {
+    let n3 = pts.base.len();
+    let k = pts.k();
+    let mut s = pts.base.to_vec();
+    let mut j = pts.joints_base.clone();
+    for (c, &x) in coeffs.iter().enumerate() {
+        if x == 0.0 {
+            continue;
+        }
+        for (o, b) in s.iter_mut().zip(&pts.basis[c * n3..(c + 1) * n3]) {
+            *o += x * b;
+        }
+        for (kk, jk) in j.iter_mut().enumerate() {
+            let o = (c * k + kk) * 3;
+            *jk += Vector3::new(
+                pts.joints_basis[o],
+                pts.joints_basis[o + 1],
+                pts.joints_basis[o + 2],
+            ) * x;
+        }
+    }
+    (s, j)
+}
+
+/// Evaluate one frame. `shape` (the shaped points and joints of the
+/// frame's coefficients) may be passed when it is known.
+pub fn evaluate(
+    pts: &Points<'_>,
+    p: &FrameParams,
+    shape: Option<&(Vec<f64>, Vec<Vector3<f64>>)>,
+) -> Evaluated {
+    let owned;
+    let (shaped_pts, joints) = match shape {
+        Some(s) => (&s.0, &s.1),
+        None => {
+            owned = shaped(pts, &p.coeffs);
+            (&owned.0, &owned.1)
+        }
+    };
+    let rots: Vec<Matrix3<f64>> = p.theta.iter().map(|&r| rodrigues(r)).collect();
+    let (global, skinning) = crate::eval::kernels::kinematic_chain(&pts.parents, &rots, joints);
+    let n = pts.n();
+    let mut rest = shaped_pts.clone();
+    let mut feats = vec![[0.0; 9]; pts.k()];
+    for (j, r) in rots.iter().enumerate().skip(1) {
+        for row in 0..3 {
+            for col in 0..3 {
+                feats[j][3 * row + col] = r[(row, col)] - if row == col { 1.0 } else { 0.0 };
+            }
+        }
+    }
+    for i in 0..n {
+        for b in pts.corr_ptr[i]..pts.corr_ptr[i + 1] {
+            let f = &feats[pts.corr_joint[b] as usize];
+            let blk = &pts.corr_vals[b];
+            for c in 0..3 {
+                let mut acc = 0.0;
+                for e in 0..9 {
+                    acc += blk[9 * c + e] * f[e];
+                }
+                rest[3 * i + c] += acc;
+            }
+        }
+    }
+    let mut posed = vec![0.0; 3 * n];
+    let w = &pts.weights;
+    for i in 0..n {
+        let x = Vector3::new(rest[3 * i], rest[3 * i + 1], rest[3 * i + 2]);
+        let mut y = Vector3::new(p.trans[0], p.trans[1], p.trans[2]);
+        for (k, wk) in w.row(i) {
+            y += skinning[k].apply(&x) * wk;
+        }
+        posed[3 * i..3 * i + 3].copy_from_slice(&[y.x, y.y, y.z]);
+    }
+    Evaluated {
+        rots,
+        global,
+        skinning,
+        joints: joints.clone(),
+        rest,
+        posed,
+    }
+}
+
+/// Cost Σ_i ρ(|v_i − target_i|²) of an evaluated frame.
+pub fn cost(posed: &[f64], target: &[f64], loss: Loss) -> f64 {
+    posed
+        .chunks_exact(3)
+        .zip(target.chunks_exact(3))
+        .map(|(a, b)| {
+            let d2 = (a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2);
+            loss.eval(d2).0
+        })
+        .sum()
+}
+
+/// Normal equations of one frame over [frame parameters | shared
+/// coefficients]: `h` (n × n, upper triangle filled, then mirrored) and the
+/// gradient `g` = Jᵀ W r.
+pub struct Normal {
+    /// Gauss–Newton matrix JᵀWJ.
+    pub h: DMatrix<f64>,
+    /// JᵀWr.
+    pub g: DVector<f64>,
+}
+
+/// Which columns take part: all, or only t and the coefficients (the
+/// linear solve of the initialisation).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Active {
+    /// Every parameter.
+    All,
+    /// Translation and coefficients only (θ held).
+    Linear,
+}
+
+/// Per-frame pieces shared by all points of the Jacobian.
+struct FrameJac {
+    /// R^G_parent(j) · J_l(θ_j).
+    wrot: Vec<Matrix3<f64>>,
+    /// ∂vec(R_j)/∂θ_j, m-th column as a 3×3 matrix.
+    drot: Vec<[Matrix3<f64>; 3]>,
+    /// U_k for every coefficient column (K × n_coeff columns).
+    u: Vec<Vector3<f64>>,
+}
+
+fn frame_jac(pts: &Points<'_>, p: &FrameParams, ev: &Evaluated, cols: &[usize]) -> FrameJac {
+    let k = pts.k();
+    let mut wrot = Vec::with_capacity(k);
+    let mut drot = Vec::with_capacity(k);
+    for j in 0..k {
+        let jl = left_jacobian(p.theta[j]);
+        let parent_rot = pts.parents[j].map_or(Matrix3::identity(), |q| ev.global[q].rot);
+        wrot.push(parent_rot * jl);
+        let mut d = [Matrix3::zeros(); 3];
+        for (m, dm) in d.iter_mut().enumerate() {
+            let w = jl.column(m).into_owned();
+            *dm = skew(&w) * ev.rots[j];
+        }
+        drot.push(d);
+    }
+    let nc = cols.len();
+    let mut u = vec![Vector3::zeros(); k * nc];
+    for j in 0..k {
+        let parent_rot = pts.parents[j].map_or(Matrix3::identity(), |q| ev.global[q].rot);
+        let diff = parent_rot - ev.global[j].rot;
+        for (ci, &c) in cols.iter().enumerate() {
+            let o = (c * k + j) * 3;
+            let dj = Vector3::new(
+                pts.joints_basis[o],
+                pts.joints_basis[o + 1],
+                pts.joints_basis[o + 2],
+            );
+            let up = pts.parents[j].map_or(Vector3::zeros(), |q| u[q * nc + ci]);
+            u[j * nc + ci] = up + diff * dj;
+        }
+    }
+    FrameJac { wrot, drot, u }
+}
+
+/// Build the normal equations of one frame. Columns: 3K θ, 3 t, the
+/// layout's frame coefficients, then its shared coefficients.
+pub fn normal_equations(
+    pts: &Points<'_>,
+    layout: &Layout,
+    p: &FrameParams,
+    ev: &Evaluated,
+    target: &[f64],
+    loss: Loss,
+    active: Active,
+) -> Normal {
+    let k = pts.k();
+    let nf = layout.n_frame(k);
+    let cols: Vec<usize> = layout
+        .frame_coeffs
+        .iter()
+        .chain(&layout.shared_coeffs)
+        .copied()
+        .collect();
+    let n = nf + layout.shared_coeffs.len();
+    let fj = frame_jac(pts, p, ev, &cols);
+    let n3 = pts.base.len();
+    let mut h = DMatrix::<f64>::zeros(n, n);
+    let mut g = DVector::<f64>::zeros(n);
+    // Scratch per point: slots of the joints it depends on.
+    let mut slot = vec![usize::MAX; k];
+    let mut anc: Vec<usize> = Vec::with_capacity(k);
+    let mut ysum: Vec<Vector3<f64>> = Vec::with_capacity(k);
+    let mut wsum: Vec<f64> = Vec::with_capacity(k);
+    let mut corr_of: Vec<usize> = Vec::with_capacity(k);
+    // Compact Jacobian of a point: column index and its 3 entries.
+    let mut jc: Vec<(usize, [f64; 3])> = Vec::with_capacity(3 * k + 3 + cols.len());
+    let theta_cols = active == Active::All;
+    for i in 0..pts.n() {
+        let r = Vector3::new(
+            ev.posed[3 * i] - target[3 * i],
+            ev.posed[3 * i + 1] - target[3 * i + 1],
+            ev.posed[3 * i + 2] - target[3 * i + 2],
+        );
+        let (_, wl) = loss.eval(r.norm_squared());
+        let x = Vector3::new(ev.rest[3 * i], ev.rest[3 * i + 1], ev.rest[3 * i + 2]);
+        let mut m_i = Matrix3::zeros();
+        anc.clear();
+        ysum.clear();
+        wsum.clear();
+        corr_of.clear();
+        for (kk, w) in pts.weights.row(i) {
+            m_i += ev.skinning[kk].rot * w;
+            if !theta_cols {
+                continue;
+            }
+            let y = ev.skinning[kk].apply(&x) * w;
+            let mut j = kk;
+            loop {
+                if slot[j] == usize::MAX {
+                    slot[j] = anc.len();
+                    anc.push(j);
+                    ysum.push(Vector3::zeros());
+                    wsum.push(0.0);
+                    corr_of.push(usize::MAX);
+                }
+                ysum[slot[j]] += y;
+                wsum[slot[j]] += w;
+                match pts.parents[j] {
+                    Some(q) => j = q,
+                    None => break,
+                }
+            }
+        }
+        jc.clear();
+        if theta_cols {
+            for b in pts.corr_ptr[i]..pts.corr_ptr[i + 1] {
+                let j = pts.corr_joint[b] as usize;
+                if slot[j] == usize::MAX {
+                    slot[j] = anc.len();
+                    anc.push(j);
+                    ysum.push(Vector3::zeros());
+                    wsum.push(0.0);
+                    corr_of.push(usize::MAX);
+                }
+                corr_of[slot[j]] = b;
+            }
+            for (si, &j) in anc.iter().enumerate() {
+                let d = ysum[si] - ev.global[j].trans * wsum[si];
+                let mut blk = -skew(&d) * fj.wrot[j];
+                let b = corr_of[si];
+                if b != usize::MAX {
+                    // M_i · P_ij · ∂vec(R_j − I)/∂θ_j.
+                    let pv = &pts.corr_vals[b];
+                    let mut pd = Matrix3::zeros();
+                    for m in 0..3 {
+                        let dr = &fj.drot[j][m];
+                        for c in 0..3 {
+                            let mut acc = 0.0;
+                            for e in 0..9 {
+                                acc += pv[9 * c + e] * dr[(e / 3, e % 3)];
+                            }
+                            pd[(c, m)] = acc;
+                        }
+                    }
+                    blk += m_i * pd;
+                }
+                for m in 0..3 {
+                    jc.push((3 * j + m, [blk[(0, m)], blk[(1, m)], blk[(2, m)]]));
+                }
+                slot[j] = usize::MAX;
+            }
+        }
+        for m in 0..3 {
+            let mut e = [0.0; 3];
+            e[m] = 1.0;
+            jc.push((3 * k + m, e));
+        }
+        for (ci, &c) in cols.iter().enumerate() {
+            let sv = Vector3::new(
+                pts.basis[c * n3 + 3 * i],
+                pts.basis[c * n3 + 3 * i + 1],
+                pts.basis[c * n3 + 3 * i + 2],
+            );
+            let mut col = m_i * sv;
+            for (kk, w) in pts.weights.row(i) {
+                col += fj.u[kk * cols.len() + ci] * w;
+            }
+            jc.push((3 * k + 3 + ci, [col.x, col.y, col.z]));
+        }
+        for (a, (ca, va)) in jc.iter().enumerate() {
+            g[*ca] += wl * (va[0] * r.x + va[1] * r.y + va[2] * r.z);
+            for (cb, vb) in &jc[a..] {
+                let dot = va[0] * vb[0] + va[1] * vb[1] + va[2] * vb[2];
+                let (lo, hi) = if ca <= cb { (*ca, *cb) } else { (*cb, *ca) };
+                h[(lo, hi)] += wl * dot;
+            }
+        }
+    }
+    for a in 0..n {
+        for b in 0..a {
+            h[(a, b)] = h[(b, a)];
+        }
+    }
+    Normal { h, g }
+}
+
+/// The full dense Jacobian (3N × n) of one frame, column order as in
+/// [`normal_equations`]; for tests and small problems.
+pub fn jacobian_dense(
+    pts: &Points<'_>,
+    layout: &Layout,
+    p: &FrameParams,
+) -> DMatrix<f64> {
+    // Rebuild from the normal-equation code path would hide errors in it:
+    // instead, each column is JᵀW r with r a unit residual, i.e. the same
+    // kernel applied to 3N unit targets. That is slow but exact and
+    // exercises the code under test, which is what the finite-difference
+    // test needs.
+    let ev = evaluate(pts, p, None);
+    let n3 = pts.base.len();
+    let n = layout.n_frame(pts.k()) + layout.shared_coeffs.len();
+    let mut jac = DMatrix::zeros(n3, n);
+    for row in 0..n3 {
+        let mut target = ev.posed.clone();
+        target[row] -= 1.0; // residual e_row
+        let ne = normal_equations(pts, layout, p, &ev, &target, Loss::L2, Active::All);
+        for c in 0..n {
+            jac[(row, c)] = ne.g[c];
+        }
+    }
+    jac
+}
+
+/// Apply a step to a frame: θ, t, frame coefficients from `dx[..nf]`.
+pub fn apply_step(layout: &Layout, p: &FrameParams, dx: &[f64]) -> FrameParams {
+    let k = p.theta.len();
+    let mut q = p.clone();
+    for j in 0..k {
+        let mut r = [0.0; 3];
+        for m in 0..3 {
+            r[m] = p.theta[j][m] + dx[3 * j + m];
+        }
+        // Keep the angle in [0, π]: the same rotation, away from the 2π
+        // singularity of the axis-angle map.
+        let a = (r[0] * r[0] + r[1] * r[1] + r[2] * r[2]).sqrt();
+        if a > std::f64::consts::PI {
+            let s = 1.0 - 2.0 * std::f64::consts::PI / a;
+            for x in &mut r {
+                *x *= s;
+            }
+        }
+        q.theta[j] = r;
+    }
+    for m in 0..3 {
+        q.trans[m] += dx[3 * k + m];
+    }
+    for (ci, &c) in layout.frame_coeffs.iter().enumerate() {
+        q.coeffs[c] += dx[3 * k + 3 + ci];
+    }
+    q
+}
+
+/// Solve `(H + λ·diag(H) + ε) x = −g` by Cholesky; `None` if not positive definite.
+pub fn damped_solve(h: &DMatrix<f64>, g: &DVector<f64>, lambda: f64) -> Option<DVector<f64>> {
+    let mut a = h.clone();
+    let scale = (0..h.nrows()).map(|i| h[(i, i)]).fold(0.0f64, f64::max).max(1e-300);
+    for i in 0..h.nrows() {
+        a[(i, i)] += lambda * h[(i, i)] + 1e-12 * scale;
+    }
+    let ch = nalgebra::Cholesky::new(a)?;
+    Some(-ch.solve(g))
+}
+
+/// Options of the Levenberg–Marquardt loop.
+#[derive(Debug, Clone, Copy)]
+pub struct LmOptions {
+    /// Iteration limit.
+    pub max_iter: usize,
+    /// Stop when the cost falls by less than this fraction.
+    pub rel_tol: f64,
+    /// Robust loss.
+    pub loss: Loss,
+}
+
+impl Default for LmOptions {
+    fn default() -> Self {
+        LmOptions {
+            max_iter: 60,
+            rel_tol: 1e-13,
+            loss: Loss::L2,
+        }
+    }
+}
+
+/// Result of fitting one frame.
+#[derive(Debug, Clone)]
+pub struct FrameFit {
+    /// Fitted parameters.
+    pub params: FrameParams,
+    /// Final cost.
+    pub cost: f64,
+    /// Accepted iterations.
+    pub iterations: usize,
+}
+
+/// Levenberg–Marquardt on one frame's free parameters (the layout's
+/// shared coefficients are held). `active` restricts to t and coefficients.
+pub fn fit_frame(
+    pts: &Points<'_>,
+    layout: &Layout,
+    start: FrameParams,
+    target: &[f64],
+    opts: &LmOptions,
+    active: Active,
+) -> FrameFit {
+    let k = pts.k();
+    let nf = layout.n_frame(k);
+    let const_shape = layout.frame_coeffs.is_empty();
+    let shape = const_shape.then(|| shaped(pts, &start.coeffs));
+    let frame_only = Layout {
+        frame_coeffs: layout.frame_coeffs.clone(),
+        shared_coeffs: Vec::new(),
+    };
+    let mut p = start;
+    let mut ev = evaluate(pts, &p, shape.as_ref());
+    let mut c = cost(&ev.posed, target, opts.loss);
+    let mut lambda = 1e-4;
+    let mut iterations = 0;
+    for _ in 0..opts.max_iter {
+        if c == 0.0 {
+            break;
+        }
+        let ne = normal_equations(pts, &frame_only, &p, &ev, target, opts.loss, active);
+        let (h, g) = match active {
+            Active::All => (ne.h, ne.g),
+            Active::Linear => {
+                // Hold θ: keep the t and coefficient rows and columns.
+                let idx: Vec<usize> = (3 * k..nf).collect();
+                (ne.h.select_rows(&idx).select_columns(&idx), ne.g.select_rows(&idx))
+            }
+        };
+        let mut accepted = false;
+        for _ in 0..12 {
+            let Some(dx) = damped_solve(&h, &g, lambda) else {
+                lambda *= 10.0;
+                continue;
+            };
+            let full: Vec<f64> = match active {
+                Active::All => dx.iter().copied().collect(),
+                Active::Linear => {
+                    let mut v = vec![0.0; nf];
+                    v[3 * k..].copy_from_slice(dx.as_slice());
+                    v
+                }
+            };
+            let q = apply_step(&frame_only, &p, &full);
+            let ev_q = evaluate(pts, &q, shape.as_ref());
+            let c_q = cost(&ev_q.posed, target, opts.loss);
+            if c_q < c {
+                let drop = (c - c_q) / c;
+                p = q;
+                ev = ev_q;
+                c = c_q;
+                lambda = (lambda / 10.0).max(1e-12);
+                accepted = true;
+                iterations += 1;
+                if drop < opts.rel_tol {
+                    return FrameFit {
+                        params: p,
+                        cost: c,
+                        iterations,
+                    };
+                }
+                break;
+            }
+            lambda *= 10.0;
+        }
+        if !accepted {
+            break;
+        }
+    }
+    FrameFit {
+        params: p,
+        cost: c,
+        iterations,
+    }
+}
