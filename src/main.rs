@@ -773,7 +773,9 @@ fn run_fit(c: FitCommand) -> Result<()> {
             report,
         } => {
             if !(loss_scale.is_finite() && loss_scale > 0.0) {
-                return Err(anyhow!("--loss-scale must be a positive number of metres, got {loss_scale}"));
+                return Err(anyhow!(
+                    "--loss-scale must be a positive number of metres, got {loss_scale}"
+                ));
             }
             let settings = fit::FitSettings {
                 model,

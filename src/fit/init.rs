@@ -112,9 +112,7 @@ pub fn kabsch_start(
         let mut g: Vec<Matrix3<f64>> = Vec::with_capacity(k);
         for j in 0..k {
             let parent = pts.parents[j].map(|q| g[q]);
-            let gj = global[j]
-                .or(parent)
-                .unwrap_or_else(Matrix3::identity);
+            let gj = global[j].or(parent).unwrap_or_else(Matrix3::identity);
             let local = match parent {
                 Some(pg) => pg.transpose() * gj,
                 None => gj,

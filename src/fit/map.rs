@@ -62,8 +62,16 @@ impl VertexMap {
                 .collect()
         };
         w.add_f64("data", &[self.data.len()], &self.data);
-        w.add_i32("indices", &[self.indices.len()], &to_i32(&self.indices, "index")?);
-        w.add_i32("indptr", &[self.indptr.len()], &to_i32(&self.indptr, "offset")?);
+        w.add_i32(
+            "indices",
+            &[self.indices.len()],
+            &to_i32(&self.indices, "index")?,
+        );
+        w.add_i32(
+            "indptr",
+            &[self.indptr.len()],
+            &to_i32(&self.indptr, "offset")?,
+        );
         w.add_str("format", &[], &["csr".to_string()]);
         w.add_i64("shape", &[2], &[self.rows as i64, self.cols as i64]);
         if let Some(d) = &self.distance {
@@ -107,7 +115,10 @@ impl VertexMap {
         if let Some(&bad) = indices.iter().find(|&&c| c < 0 || c as usize >= cols) {
             return Err(map.bad(
                 "indices",
-                format!("column indices below {cols} (shape {})", shape_str(&[rows, cols])),
+                format!(
+                    "column indices below {cols} (shape {})",
+                    shape_str(&[rows, cols])
+                ),
                 format!("{bad}"),
             ));
         }
@@ -270,7 +281,10 @@ pub fn project(dst: &[f64], src: &[f64], faces: &[[u32; 3]]) -> Result<VertexMap
                 for z in home[2] - r..=home[2] + r {
                     for y in home[1] - r..=home[1] + r {
                         for x in home[0] - r..=home[0] + r {
-                            let shell = (x - home[0]).abs().max((y - home[1]).abs()).max((z - home[2]).abs());
+                            let shell = (x - home[0])
+                                .abs()
+                                .max((y - home[1]).abs())
+                                .max((z - home[2]).abs());
                             if shell != r {
                                 continue;
                             }

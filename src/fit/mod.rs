@@ -179,7 +179,9 @@ pub fn fit_with(model: &BodyModel, s: &FitSettings) -> Result<FitReport> {
         None => None,
         Some(p) => {
             if ik {
-                return Err(usage("--map applies to vertex targets, not --joints".into()));
+                return Err(usage(
+                    "--map applies to vertex targets, not --joints".into(),
+                ));
             }
             let m = map::VertexMap::read(p)?;
             if m.rows != model.n_verts() || m.cols != tgt.n_points {
@@ -212,7 +214,11 @@ pub fn fit_with(model: &BodyModel, s: &FitSettings) -> Result<FitReport> {
                 "{want} {what} per frame, as the {} model {} has{}",
                 model.family.name(),
                 model.source().display(),
-                if ik { "" } else { " (another topology needs --map MAP.npz)" }
+                if ik {
+                    ""
+                } else {
+                    " (another topology needs --map MAP.npz)"
+                }
             ),
             format!("{} {what} per frame", tgt.n_points),
         ));
@@ -316,7 +322,9 @@ pub fn fit_with(model: &BodyModel, s: &FitSettings) -> Result<FitReport> {
             .posed
             .chunks_exact(3)
             .zip(t.chunks_exact(3))
-            .map(|(a, b)| ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt())
+            .map(|(a, b)| {
+                ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt()
+            })
             .collect();
         let mx = d.iter().copied().fold(0.0, f64::max);
         let s2: f64 = d.iter().map(|x| x * x).sum();
@@ -442,7 +450,11 @@ fn write_clip(
         }
     }
     if model.range(ShapeKind::Expression).is_some() && n_expr > 0 {
-        w.add_f64("expression", &[f, n_expr], &range_vals(ShapeKind::Expression, n_expr));
+        w.add_f64(
+            "expression",
+            &[f, n_expr],
+            &range_vals(ShapeKind::Expression, n_expr),
+        );
     }
     if fit_dmpl {
         let d = model.n_of(ShapeKind::Dmpl);

@@ -465,8 +465,9 @@ pub fn normal_equations(
     let n = nf + layout.shared_coeffs.len();
     let fj = frame_jac(pts, p, ev, &cols);
     let n3 = pts.base.len();
-    let mut h = DMatrix::<f64>::zeros(n, n);
-    let mut g = DVector::<f64>::zeros(n);
+    // Upper triangle, row-major.
+    let mut hf = vec![0.0f64; n * n];
+    let mut g = vec![0.0f64; n];
     // Scratch per point: slots of the joints it depends on.
     let mut slot = vec![usize::MAX; k];
     let mut anc: Vec<usize> = Vec::with_capacity(k);
@@ -568,30 +569,31 @@ pub fn normal_equations(
             }
             jc.push((3 * k + 3 + ci, [col.x, col.y, col.z]));
         }
-        for (a, (ca, va)) in jc.iter().enumerate() {
-            g[*ca] += wl * (va[0] * r.x + va[1] * r.y + va[2] * r.z);
-            for (cb, vb) in &jc[a..] {
-                let dot = va[0] * vb[0] + va[1] * vb[1] + va[2] * vb[2];
-                let (lo, hi) = if ca <= cb { (*ca, *cb) } else { (*cb, *ca) };
-                h[(lo, hi)] += wl * dot;
+        // Columns ascending, so every product lands in the upper triangle.
+        jc.sort_unstable_by_key(|e| e.0);
+        for (a, &(ca, va)) in jc.iter().enumerate() {
+            let wa = [wl * va[0], wl * va[1], wl * va[2]];
+            g[ca] += wa[0] * r.x + wa[1] * r.y + wa[2] * r.z;
+            let row = &mut hf[ca * n..(ca + 1) * n];
+            for &(cb, vb) in &jc[a..] {
+                row[cb] += wa[0] * vb[0] + wa[1] * vb[1] + wa[2] * vb[2];
             }
         }
     }
+    let mut h = DMatrix::<f64>::zeros(n, n);
     for a in 0..n {
-        for b in 0..a {
-            h[(a, b)] = h[(b, a)];
+        for b in a..n {
+            h[(a, b)] = hf[a * n + b];
+            h[(b, a)] = hf[a * n + b];
         }
     }
+    let g = DVector::from_vec(g);
     Normal { h, g }
 }
 
 /// The full dense Jacobian (3N × n) of one frame, column order as in
 /// [`normal_equations`]; for tests and small problems.
-pub fn jacobian_dense(
-    pts: &Points<'_>,
-    layout: &Layout,
-    p: &FrameParams,
-) -> DMatrix<f64> {
+pub fn jacobian_dense(pts: &Points<'_>, layout: &Layout, p: &FrameParams) -> DMatrix<f64> {
     // Rebuild from the normal-equation code path would hide errors in it:
     // instead, each column is JᵀW r with r a unit residual, i.e. the same
     // kernel applied to 3N unit targets. That is slow but exact and
@@ -644,7 +646,10 @@ pub fn apply_step(layout: &Layout, p: &FrameParams, dx: &[f64]) -> FrameParams {
 /// Solve `(H + λ·diag(H) + ε) x = −g` by Cholesky; `None` if not positive definite.
 pub fn damped_solve(h: &DMatrix<f64>, g: &DVector<f64>, lambda: f64) -> Option<DVector<f64>> {
     let mut a = h.clone();
-    let scale = (0..h.nrows()).map(|i| h[(i, i)]).fold(0.0f64, f64::max).max(1e-300);
+    let scale = (0..h.nrows())
+        .map(|i| h[(i, i)])
+        .fold(0.0f64, f64::max)
+        .max(1e-300);
     for i in 0..h.nrows() {
         a[(i, i)] += lambda * h[(i, i)] + 1e-12 * scale;
     }
@@ -657,7 +662,8 @@ pub fn damped_solve(h: &DMatrix<f64>, g: &DVector<f64>, lambda: f64) -> Option<D
 pub struct LmOptions {
     /// Iteration limit.
     pub max_iter: usize,
-    /// Stop when the cost falls by less than this fraction.
+    /// Stop when the cost falls by less than this fraction, or the step
+    /// moves no parameter by more than `rel_tol` (radians, metres, units).
     pub rel_tol: f64,
     /// Robust loss.
     pub loss: Loss,
@@ -667,7 +673,7 @@ impl Default for LmOptions {
     fn default() -> Self {
         LmOptions {
             max_iter: 60,
-            rel_tol: 1e-13,
+            rel_tol: 1e-9,
             loss: Loss::L2,
         }
     }
@@ -717,7 +723,10 @@ pub fn fit_frame(
             Active::Linear => {
                 // Hold θ: keep the t and coefficient rows and columns.
                 let idx: Vec<usize> = (3 * k..nf).collect();
-                (ne.h.select_rows(&idx).select_columns(&idx), ne.g.select_rows(&idx))
+                (
+                    ne.h.select_rows(&idx).select_columns(&idx),
+                    ne.g.select_rows(&idx),
+                )
             }
         };
         let mut accepted = false;
@@ -739,13 +748,14 @@ pub fn fit_frame(
             let c_q = cost(&ev_q.posed, target, opts.loss);
             if c_q < c {
                 let drop = (c - c_q) / c;
+                let small = full.iter().all(|x| x.abs() < opts.rel_tol);
                 p = q;
                 ev = ev_q;
                 c = c_q;
                 lambda = (lambda / 10.0).max(1e-12);
                 accepted = true;
                 iterations += 1;
-                if drop < opts.rel_tol {
+                if drop < opts.rel_tol || small {
                     return FrameFit {
                         params: p,
                         cost: c,

@@ -141,7 +141,8 @@ pub fn read_ply_points(path: &Path) -> Result<Vec<f64>> {
         .windows(11)
         .position(|w| w == b"end_header\n")
         .ok_or_else(|| bad("no 'end_header' line".into()))?;
-    let header = std::str::from_utf8(&bytes[..end]).map_err(|_| bad("header is not text".into()))?;
+    let header =
+        std::str::from_utf8(&bytes[..end]).map_err(|_| bad("header is not text".into()))?;
     let mut body = &bytes[end + 11..];
     let mut lines = header.lines();
     if lines.next().map(str::trim) != Some("ply") {
@@ -190,7 +191,9 @@ pub fn read_ply_points(path: &Path) -> Result<Vec<f64>> {
         let text = std::str::from_utf8(body).map_err(|_| bad("body is not text".into()))?;
         let mut rows = text.lines();
         for i in 0..n {
-            let row = rows.next().ok_or_else(|| bad(format!("vertex {i} missing")))?;
+            let row = rows
+                .next()
+                .ok_or_else(|| bad(format!("vertex {i} missing")))?;
             let vals: Vec<&str> = row.split_whitespace().collect();
             for &p in &pos {
                 let x = vals
@@ -233,7 +236,11 @@ pub fn read_ply_points(path: &Path) -> Result<Vec<f64>> {
                 xyz[axis] = match (ty.as_str(), sizes[pi]) {
                     ("float" | "float32", 4) => {
                         let a = [b[0], b[1], b[2], b[3]];
-                        (if little { f32::from_le_bytes(a) } else { f32::from_be_bytes(a) }) as f64
+                        (if little {
+                            f32::from_le_bytes(a)
+                        } else {
+                            f32::from_be_bytes(a)
+                        }) as f64
                     }
                     ("double" | "float64", 8) => {
                         let mut a = [0u8; 8];
@@ -291,7 +298,11 @@ fn read_folder(dir: &Path) -> Result<Target> {
         )));
     }
     files.sort_by_cached_key(|p| {
-        natural_key(&p.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default())
+        natural_key(
+            &p.file_name()
+                .map(|n| n.to_string_lossy().into_owned())
+                .unwrap_or_default(),
+        )
     });
     let mut frames = Vec::with_capacity(files.len());
     let mut n = None;
@@ -303,7 +314,10 @@ fn read_folder(dir: &Path) -> Result<Target> {
                 return Err(Error::bad(
                     f,
                     "v",
-                    format!("{n0} vertices, like the folder's first frame {}", files[0].display()),
+                    format!(
+                        "{n0} vertices, like the folder's first frame {}",
+                        files[0].display()
+                    ),
                     format!("{} vertices", v.len() / 3),
                 ))
             }
@@ -323,11 +337,16 @@ fn read_folder(dir: &Path) -> Result<Target> {
 fn read_vat(path: &Path) -> Result<Target> {
     let (_, rest_path, sidecar_path) = crate::export::vat::companion_paths(path);
     let text = std::fs::read_to_string(&sidecar_path).map_err(|e| Error::io(&sidecar_path, e))?;
-    let j: serde_json::Value = serde_json::from_str(&text)
-        .map_err(|e| corrupt(&sidecar_path, "JSON", e.to_string()))?;
+    let j: serde_json::Value =
+        serde_json::from_str(&text).map_err(|e| corrupt(&sidecar_path, "JSON", e.to_string()))?;
     let num = |key: &str| -> Result<usize> {
         j[key].as_u64().map(|x| x as usize).ok_or_else(|| {
-            Error::bad(&sidecar_path, key, "a non-negative integer", j[key].to_string())
+            Error::bad(
+                &sidecar_path,
+                key,
+                "a non-negative integer",
+                j[key].to_string(),
+            )
         })
     };
     if j["format"].as_str() != Some("bodyport-vat") {
