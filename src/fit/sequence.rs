@@ -46,8 +46,11 @@ pub struct SeqOptions {
     /// Inverse kinematics (the points are joints).
     pub ik: bool,
     /// A warm start whose fit ends with an RMS residual above this
-    /// (metres) is retried from the Kabsch start.
+    /// (metres), or does not converge within `warm_iter` iterations, is
+    /// retried from the Kabsch start.
     pub restart_rms: f64,
+    /// Iteration limit of a warm-started frame.
+    pub warm_iter: usize,
 }
 
 impl Default for SeqOptions {
@@ -62,6 +65,7 @@ impl Default for SeqOptions {
             chunk: 32,
             ik: false,
             restart_rms: 0.01,
+            warm_iter: 20,
         }
     }
 }
@@ -117,9 +121,15 @@ fn fit_runs(
                                 *x = coeffs[c];
                             }
                         }
-                        let warm =
-                            solver::fit_frame(pts, layout, start, target, &opts.lm, Active::All);
-                        if rms(pts, &warm.params, target) > opts.restart_rms {
+                        // A warm start that is far off (a jump in the motion)
+                        // runs into the iteration limit or a poor minimum: then
+                        // the cold start decides.
+                        let lm = LmOptions {
+                            max_iter: opts.warm_iter,
+                            ..opts.lm
+                        };
+                        let warm = solver::fit_frame(pts, layout, start, target, &lm, Active::All);
+                        if !warm.converged || rms(pts, &warm.params, target) > opts.restart_rms {
                             let c = cold();
                             if c.cost < warm.cost {
                                 c

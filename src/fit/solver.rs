@@ -688,6 +688,8 @@ pub struct FrameFit {
     pub cost: f64,
     /// Accepted iterations.
     pub iterations: usize,
+    /// False when the iteration limit stopped the solve.
+    pub converged: bool,
 }
 
 /// Levenberg–Marquardt on one frame's free parameters (the layout's
@@ -746,6 +748,9 @@ pub fn fit_frame(
             let q = apply_step(&frame_only, &p, &full);
             let ev_q = evaluate(pts, &q, shape.as_ref());
             let c_q = cost(&ev_q.posed, target, opts.loss);
+            if std::env::var_os("BODYPORT_FIT_DEBUG").is_some() {
+                eprintln!("lm: cost {c:e} -> {c_q:e} lambda {lambda:e} |dx| {:e}", full.iter().fold(0.0f64, |a, x| a.max(x.abs())));
+            }
             if c_q < c {
                 let drop = (c - c_q) / c;
                 let small = full.iter().all(|x| x.abs() < opts.rel_tol);
@@ -760,6 +765,7 @@ pub fn fit_frame(
                         params: p,
                         cost: c,
                         iterations,
+                        converged: true,
                     };
                 }
                 break;
@@ -767,12 +773,19 @@ pub fn fit_frame(
             lambda *= 10.0;
         }
         if !accepted {
-            break;
+            // No step lowers the cost: a minimum to rounding.
+            return FrameFit {
+                params: p,
+                cost: c,
+                iterations,
+                converged: true,
+            };
         }
     }
     FrameFit {
         params: p,
         cost: c,
         iterations,
+        converged: c == 0.0,
     }
 }
