@@ -6,10 +6,16 @@ use nalgebra::{Matrix3, Vector3};
 
 use super::solver::{self, Active, FrameParams, Layout, LmOptions, Points};
 
-/// Points whose strongest influence is joint k with weight ≥ 0.5, per
-/// joint; joints that dominate fewer than 3 points also take their
-/// children's rest joints' points... kept simple: IK point sets are the
-/// joint and its children.
+/// Largest local rotation the cold start accepts from a joint's own
+/// alignment (radians); beyond it the joint starts at its parent's.
+pub const MAX_LOCAL_ANGLE: f64 = 2.0;
+
+/// Weight that puts a point into a joint's alignment set.
+pub const SET_WEIGHT: f64 = 0.35;
+
+/// The points each joint's alignment uses: those whose strongest influence
+/// give the joint a weight of at least [`SET_WEIGHT`] (short finger
+/// segments dominate few points); for IK, the joint and its children.
 pub fn dominant_sets(pts: &Points<'_>, ik: bool) -> Vec<Vec<usize>> {
     let k = pts.k();
     let mut sets = vec![Vec::new(); k];
@@ -25,15 +31,8 @@ pub fn dominant_sets(pts: &Points<'_>, ik: bool) -> Vec<Vec<usize>> {
         return sets;
     }
     for i in 0..pts.n() {
-        let best = pts
-            .weights
-            .row(i)
-            .fold(None::<(usize, f64)>, |b, (j, w)| match b {
-                Some((_, bw)) if bw >= w => b,
-                _ => Some((j, w)),
-            });
-        if let Some((j, w)) = best {
-            if w >= 0.5 {
+        for (j, w) in pts.weights.row(i) {
+            if w >= SET_WEIGHT {
                 sets[j].push(i);
             }
         }
@@ -87,6 +86,7 @@ pub fn kabsch_start(
     for _ in 0..2 {
         let (rest, joints) = solver::shaped(pts, &p.coeffs);
         let mut global: Vec<Option<Matrix3<f64>>> = vec![None; k];
+        let mut axes: Vec<Option<Vector3<f64>>> = vec![None; k];
         let mut root_d = None;
         for j in 0..k {
             let src: Vec<Vector3<f64>> = sets[j]
@@ -98,6 +98,7 @@ pub fn kabsch_start(
                 .map(|&i| Vector3::new(target[3 * i], target[3 * i + 1], target[3 * i + 2]))
                 .collect();
             let fit = kabsch(&src, &dst);
+            axes[j] = fit.and_then(|_| twist_axis(&src));
             if j == 0 {
                 root_d = fit.map(|f| f.1).or_else(|| {
                     // No rotation: align the centroids (or the single point).
@@ -112,13 +113,34 @@ pub fn kabsch_start(
         let mut g: Vec<Matrix3<f64>> = Vec::with_capacity(k);
         for j in 0..k {
             let parent = pts.parents[j].map(|q| g[q]);
-            let gj = global[j].or(parent).unwrap_or_else(Matrix3::identity);
+            let mut gj = global[j].or(parent).unwrap_or_else(Matrix3::identity);
+            // An elongated, nearly round part (a finger segment) fixes its
+            // axis but hardly its twist: take the smallest turn from the
+            // parent's frame that puts the axis where the alignment says.
+            if let (Some(pg), Some(a), Some(r)) = (parent, axes[j], global[j]) {
+                gj = swing(&(pg * a), &(r * a)) * pg;
+            }
             let local = match parent {
                 Some(pg) => pg.transpose() * gj,
                 None => gj,
             };
+            // A nearly symmetric part (a finger tip) can align twisted by
+            // half a turn; no joint bends that far: follow the parent.
+            if let Some(pg) = parent {
+                let angle = ((local.trace() - 1.0) / 2.0).clamp(-1.0, 1.0).acos();
+                if angle > MAX_LOCAL_ANGLE {
+                    p.theta[j] = [0.0; 3];
+                    g.push(pg);
+                    continue;
+                }
+            }
             p.theta[j] = solver::log_rotation(&local);
             g.push(gj);
+        }
+        if std::env::var_os("BODYPORT_FIT_DEBUG").is_some() {
+            for j in 0..k {
+                eprintln!("init joint {j}: {:?} set {} axis {}", p.theta[j], sets[j].len(), axes[j].is_some());
+            }
         }
         let d = root_d.unwrap_or_else(Vector3::zeros);
         let t = d + g[0] * joints[0] - joints[0];
@@ -130,4 +152,47 @@ pub fn kabsch_start(
         }
     }
     p
+}
+
+/// The long axis of a point set when the set is nearly round about it
+/// (its two smaller spreads within a factor 2), else `None`.
+fn twist_axis(src: &[Vector3<f64>]) -> Option<Vector3<f64>> {
+    let n = src.len() as f64;
+    let c = src.iter().sum::<Vector3<f64>>() / n;
+    let mut cov = Matrix3::zeros();
+    for s in src {
+        cov += (s - c) * (s - c).transpose();
+    }
+    let eig = nalgebra::SymmetricEigen::new(cov);
+    let mut order = [0usize, 1, 2];
+    order.sort_by(|&a, &b| eig.eigenvalues[b].total_cmp(&eig.eigenvalues[a]));
+    let (l1, l2, l3) = (
+        eig.eigenvalues[order[0]],
+        eig.eigenvalues[order[1]],
+        eig.eigenvalues[order[2]],
+    );
+    (l1 > 2.0 * l2 && l3 > 0.5 * l2).then(|| eig.eigenvectors.column(order[0]).into_owned())
+}
+
+/// The smallest rotation taking direction `u` to direction `v`.
+fn swing(u: &Vector3<f64>, v: &Vector3<f64>) -> Matrix3<f64> {
+    let (u, v) = (u.normalize(), v.normalize());
+    let axis = u.cross(&v);
+    let s = axis.norm();
+    let c = u.dot(&v);
+    if s < 1e-12 {
+        return if c > 0.0 {
+            Matrix3::identity()
+        } else {
+            // Half a turn about any axis perpendicular to u.
+            let p = if u.x.abs() < 0.9 { Vector3::x() } else { Vector3::y() };
+            let w = u.cross(&p).normalize();
+            2.0 * w * w.transpose() - Matrix3::identity()
+        };
+    }
+    crate::eval::kernels::rodrigues([
+        axis.x / s * s.atan2(c),
+        axis.y / s * s.atan2(c),
+        axis.z / s * s.atan2(c),
+    ])
 }
