@@ -137,11 +137,6 @@ pub fn kabsch_start(
             p.theta[j] = solver::log_rotation(&local);
             g.push(gj);
         }
-        if std::env::var_os("BODYPORT_FIT_DEBUG").is_some() {
-            for j in 0..k {
-                eprintln!("init joint {j}: {:?} set {} axis {}", p.theta[j], sets[j].len(), axes[j].is_some());
-            }
-        }
         let d = root_d.unwrap_or_else(Vector3::zeros);
         let t = d + g[0] * joints[0] - joints[0];
         p.trans = [t.x, t.y, t.z];
@@ -185,7 +180,11 @@ fn swing(u: &Vector3<f64>, v: &Vector3<f64>) -> Matrix3<f64> {
             Matrix3::identity()
         } else {
             // Half a turn about any axis perpendicular to u.
-            let p = if u.x.abs() < 0.9 { Vector3::x() } else { Vector3::y() };
+            let p = if u.x.abs() < 0.9 {
+                Vector3::x()
+            } else {
+                Vector3::y()
+            };
             let w = u.cross(&p).normalize();
             2.0 * w * w.transpose() - Matrix3::identity()
         };

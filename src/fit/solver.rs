@@ -748,9 +748,6 @@ pub fn fit_frame(
             let q = apply_step(&frame_only, &p, &full);
             let ev_q = evaluate(pts, &q, shape.as_ref());
             let c_q = cost(&ev_q.posed, target, opts.loss);
-            if std::env::var_os("BODYPORT_FIT_DEBUG").is_some() {
-                eprintln!("lm: cost {c:e} -> {c_q:e} lambda {lambda:e} |dx| {:e}", full.iter().fold(0.0f64, |a, x| a.max(x.abs())));
-            }
             if c_q < c {
                 let drop = (c - c_q) / c;
                 let small = full.iter().all(|x| x.abs() < opts.rel_tol);
