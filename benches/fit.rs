@@ -18,18 +18,25 @@ use common::{model_from_args, Rng};
 
 fn main() {
     let model = model_from_args();
-    let args: Vec<String> = std::env::args().skip(1).filter(|a| !a.starts_with('-')).collect();
+    let args: Vec<String> = std::env::args()
+        .skip(1)
+        .filter(|a| !a.starts_with('-'))
+        .collect();
     let frames: usize = args.get(1).and_then(|a| a.parse().ok()).unwrap_or(120);
     let shared = args.get(2).is_some_and(|a| a == "shared");
     let pts = Points::of_model(&model);
     let (k, s) = (model.n_joints(), model.n_shape_total());
     let mut rng = Rng(3);
     let mut coeffs = vec![0.0; s];
-    let beta = model.range(ShapeKind::Shape).map(|r| r.start..r.start + r.len.min(10));
+    let beta = model
+        .range(ShapeKind::Shape)
+        .map(|r| r.start..r.start + r.len.min(10));
     for c in beta.clone().unwrap_or(0..0) {
         coeffs[c] = rng.next();
     }
-    let amp: Vec<[f64; 3]> = (0..k).map(|_| [rng.next() * 0.4, rng.next() * 0.4, rng.next() * 0.4]).collect();
+    let amp: Vec<[f64; 3]> = (0..k)
+        .map(|_| [rng.next() * 0.4, rng.next() * 0.4, rng.next() * 0.4])
+        .collect();
     let targets: Vec<Vec<f64>> = (0..frames)
         .map(|f| {
             let t = f as f64 / 30.0;
@@ -45,7 +52,11 @@ fn main() {
         })
         .collect();
     let opts = SeqOptions {
-        shape: if shared { ShapeMode::Shared } else { ShapeMode::Fixed },
+        shape: if shared {
+            ShapeMode::Shared
+        } else {
+            ShapeMode::Fixed
+        },
         beta_cols: beta.map(|r| r.collect()).unwrap_or_default(),
         coeffs: if shared { vec![0.0; s] } else { coeffs.clone() },
         ..Default::default()
@@ -58,7 +69,11 @@ fn main() {
         times.push(t0.elapsed().as_secs_f64());
         for (f, t) in fit.frames.iter().zip(&targets) {
             let v = solver::evaluate(&pts, &f.params, None).posed;
-            worst = v.iter().zip(t).map(|(a, b)| (a - b).abs()).fold(worst, f64::max);
+            worst = v
+                .iter()
+                .zip(t)
+                .map(|(a, b)| (a - b).abs())
+                .fold(worst, f64::max);
         }
     }
     times.sort_by(f64::total_cmp);

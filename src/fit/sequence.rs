@@ -51,6 +51,9 @@ pub struct SeqOptions {
     pub restart_rms: f64,
     /// Iteration limit of a warm-started frame.
     pub warm_iter: usize,
+    /// A previous frame further than this (RMS, metres) from the target
+    /// is also checked against the cold start.
+    pub jump_rms: f64,
 }
 
 impl Default for SeqOptions {
@@ -66,6 +69,7 @@ impl Default for SeqOptions {
             ik: false,
             restart_rms: 0.01,
             warm_iter: 20,
+            jump_rms: 0.05,
         }
     }
 }
@@ -128,8 +132,14 @@ fn fit_runs(
                             max_iter: opts.warm_iter,
                             ..opts.lm
                         };
+                        // A start this far off is a jump, not motion: the
+                        // cold start is tried too and the better one kept.
+                        let jump = rms(pts, &start, target) > opts.jump_rms;
                         let warm = solver::fit_frame(pts, layout, start, target, &lm, Active::All);
-                        if !warm.converged || rms(pts, &warm.params, target) > opts.restart_rms {
+                        if !warm.converged
+                            || jump
+                            || rms(pts, &warm.params, target) > opts.restart_rms
+                        {
                             let c = cold();
                             if c.cost < warm.cost {
                                 c

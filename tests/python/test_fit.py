@@ -25,9 +25,17 @@ def _rng(*key):
     return np.random.default_rng(zlib.crc32(repr(key).encode()))
 
 
-def _plausible(rng, F, K):
-    """Random poses within plausible joint ranges (±0.5 rad a joint), any root rotation."""
+FINGER_WORDS = ("index", "middle", "pinky", "ring", "thumb")
+
+
+def _plausible(rng, F, K, names):
+    """Random poses within plausible joint ranges: ±0.5 rad a body joint, any root rotation;
+    finger segments (along ±x in the fixtures) bend up to 0.8 rad about z, spread 0.2
+    about y and twist at most 0.1 about their own axis, as fingers do."""
     pose = np.clip(rng.normal(size=(F, K, 3)) * 0.3, -0.5, 0.5)
+    for j, n in enumerate(names):
+        if any(w in n for w in FINGER_WORDS):
+            pose[:, j] = rng.uniform(-1, 1, size=(F, 3)) * np.array([0.1, 0.2, 0.8])
     pose[:, 0] = rng.normal(size=(F, 3)) * 1.0
     return pose
 
@@ -76,7 +84,7 @@ def test_noise_free_targets_are_fitted_within_tolerance(bodyport, fx, tmp_path, 
         else:
             p = poses[idx, :K]
         frames.append(p)
-    frames.append(_plausible(rng, 3, K))
+    frames.append(_plausible(rng, 3, K, fx.models[name].joint_names))
     pose = np.concatenate(frames)
     F = pose.shape[0]
     betas = np.clip(rng.normal(size=n_betas), -2.5, 2.5)
@@ -122,7 +130,7 @@ def test_noisy_target_reaches_the_least_squares_optimum(bodyport, fx, tmp_path):
     path = fx.paths[name]
     rng = _rng("noise")
     nb = 10
-    pose = _plausible(rng, 1, 24)
+    pose = _plausible(rng, 1, 24, fx.models[name].joint_names)
     betas = np.clip(rng.normal(size=nb), -2, 2)
     trans = rng.normal(size=(1, 3)) * 0.3
     x_true = np.concatenate([pose.reshape(-1), trans[0], betas])
