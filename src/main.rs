@@ -664,6 +664,8 @@ fn main() -> ExitCode {
 
 // ---- fit: `bodyport fit` and `bodyport map` (src/fit/) --------------------------------
 
+// Parsed once per run; boxing the large variant would buy nothing.
+#[allow(clippy::large_enum_variant)]
 #[derive(Subcommand)]
 enum FitCommand {
     /// Fit the model to meshes (or joints): vertex positions per frame become

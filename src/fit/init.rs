@@ -20,8 +20,8 @@ pub fn dominant_sets(pts: &Points<'_>, ik: bool) -> Vec<Vec<usize>> {
     let k = pts.k();
     let mut sets = vec![Vec::new(); k];
     if ik {
-        for j in 0..k {
-            sets[j].push(j);
+        for (j, set) in sets.iter_mut().enumerate() {
+            set.push(j);
         }
         for j in 0..k {
             if let Some(p) = pts.parents[j] {
@@ -57,7 +57,9 @@ pub fn kabsch(src: &[Vector3<f64>], dst: &[Vector3<f64>]) -> Option<(Matrix3<f64
     let (u, vt) = (svd.u?, svd.v_t?);
     let sv = svd.singular_values;
     let top = sv.max();
-    if !(top > 0.0) || sv.iter().filter(|&&x| x > 1e-6 * top).count() < 2 {
+    if top.partial_cmp(&0.0) != Some(std::cmp::Ordering::Greater)
+        || sv.iter().filter(|&&x| x > 1e-6 * top).count() < 2
+    {
         return None;
     }
     let v = vt.transpose();

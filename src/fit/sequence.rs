@@ -108,8 +108,7 @@ fn fit_runs(
         .par_iter()
         .map(|&(a, b)| {
             let mut fits: Vec<FrameFit> = Vec::with_capacity(b - a);
-            for f in a..b {
-                let target = &targets[f];
+            for target in &targets[a..b] {
                 let cold = || {
                     let start = init::kabsch_start(pts, layout, sets, coeffs, target, &opts.lm);
                     solver::fit_frame(pts, layout, start, target, &opts.lm, Active::All)
@@ -222,6 +221,9 @@ pub fn fit_sequence(pts: &Points<'_>, targets: &[Vec<f64>], opts: &SeqOptions) -
     }
 }
 
+/// A frame block eliminated: (H_ff + λD)⁻¹ H_fs, (H_ff + λD)⁻¹ g_f, H_fs.
+type Eliminated = (DMatrix<f64>, DVector<f64>, DMatrix<f64>);
+
 /// Block-sparse LM over all frames and the shared coefficients; returns
 /// the accepted iterations. `frames` hold the start and receive the result.
 fn joint_lm(
@@ -274,7 +276,7 @@ fn joint_lm(
         let mut step_ok = false;
         for _ in 0..10 {
             // Per frame: (H_ff + λD)⁻¹ [H_fs | g_f].
-            let elim: Vec<Option<(DMatrix<f64>, DVector<f64>, DMatrix<f64>)>> = normals
+            let elim: Vec<Option<Eliminated>> = normals
                 .par_iter()
                 .map(|ne| {
                     let mut hff = ne.h.view((0, 0), (nf, nf)).into_owned();

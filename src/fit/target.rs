@@ -428,7 +428,7 @@ fn read_vat(path: &Path) -> Result<Target> {
                     let mut x = planes[c][f * frame_px + i];
                     if let Some(r) = &rest {
                         // As the sidecar says: the f32 rest value plus the texel.
-                        x = (r[3 * i + c] as f32 as f64) + x;
+                        x += r[3 * i + c] as f32 as f64;
                     }
                     out[3 * i + c] = x;
                 }
