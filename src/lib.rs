@@ -13,5 +13,6 @@ pub mod model;
 pub mod motion;
 pub mod pose;
 pub mod rig;
+pub mod view; // bodyport view (issue 12)
 
 pub use error::{Error, Result};

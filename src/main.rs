@@ -184,6 +184,11 @@ enum Command {
         #[arg(long, default_value = "glb")]
         format: String,
     },
+    // ---- bodyport view (issue 12): arguments and runner in the block at the end ----
+    /// Look at an avatar in the browser: a viewer page on 127.0.0.1 with the
+    /// correctives driven live, clip playback and joint sliders.
+    #[command(after_help = VIEW_HELP)]
+    View(ViewArgs),
 }
 
 /// Convert every clip of a folder tree; exit status says whether any failed.
@@ -402,6 +407,7 @@ enum HandMeanArg {
 
 fn run(cli: Cli) -> Result<()> {
     match cli.command {
+        Command::View(args) => run_view(args)?,
         Command::Info { model, dmpl, json } => {
             let info = app::info(model.as_deref(), dmpl.as_deref())?;
             if json {
@@ -655,4 +661,106 @@ fn main() -> ExitCode {
             ExitCode::FAILURE
         }
     }
+}
+
+// ---- bodyport view (issue 12) ---------------------------------------------------------
+// The server and page live in bodyport::view; this block only maps arguments.
+
+const VIEW_HELP: &str = "Examples:\n  bodyport view                                   (the bundled sample)\n  bodyport view avatar.glb\n  bodyport view model.npz --dmpl dmpls.npz --motion clip.npz --fps 30\n  bodyport view --motion samples/makehuman_walk.npz --no-open --port 8080\n\nFILE.glb / FILE.gltf is shown as it is; a model (or none: the bundled sample) is exported to\nmemory first with the options of `export`. Serves 127.0.0.1 only; Ctrl-C stops it.";
+
+#[derive(clap::Args)]
+struct ViewArgs {
+    /// A .glb / .gltf avatar, or a model and the inputs of `export`.
+    #[command(flatten)]
+    input: InputArgs,
+    /// Pose the avatar in this frame of --pose or --motion instead of animating it.
+    #[arg(long)]
+    frame: Option<usize>,
+    /// Animation frames A:B[:STEP] (after resampling).
+    #[arg(long)]
+    frames: Option<String>,
+    /// Joint translation tracks (as for export).
+    #[arg(long, value_enum, default_value = "exact")]
+    skeleton: SkeletonArg,
+    /// Shape components as morph targets: N, all or none (the page gets a slider each).
+    #[arg(long, default_value = "none")]
+    shape_morphs: String,
+    /// Pose-corrective morph targets: all, none or JOINT,JOINT,...
+    #[arg(long, default_value = "all")]
+    correctives: String,
+    /// Influences per vertex: N or all (three.js skins with the first 4).
+    #[arg(long, default_value = "all")]
+    max_influences: String,
+    /// Up axis of the content (AMASS clips: z).
+    #[arg(long, value_enum, default_value = "y")]
+    world_up: UpArg,
+    /// Port on 127.0.0.1 (default: a free one).
+    #[arg(long)]
+    port: Option<u16>,
+    /// Print the URL only; do not open a browser.
+    #[arg(long)]
+    no_open: bool,
+}
+
+fn run_view(a: ViewArgs) -> Result<()> {
+    use std::io::Write as _;
+    let avatar = AvatarOptions {
+        shape_morphs: match a.shape_morphs.as_str() {
+            "none" => ShapeMorphs::None,
+            "all" => ShapeMorphs::All,
+            n => ShapeMorphs::First(
+                n.parse()
+                    .map_err(|_| anyhow!("--shape-morphs takes N, all or none, got {n:?}"))?,
+            ),
+        },
+        correctives: match a.correctives.as_str() {
+            "all" => CorrectiveSel::All,
+            "none" => CorrectiveSel::None,
+            list => CorrectiveSel::Joints(list.split(',').map(|s| s.trim().to_string()).collect()),
+        },
+        max_influences: match a.max_influences.as_str() {
+            "all" => None,
+            n => Some(
+                n.parse()
+                    .map_err(|_| anyhow!("--max-influences takes N or all, got {n:?}"))?,
+            ),
+        },
+        axes: Axes {
+            world_up: match a.world_up {
+                UpArg::Y => Up::Y,
+                UpArg::Z => Up::Z,
+            },
+            ..Axes::default()
+        },
+        ..Default::default()
+    };
+    let (mut input, more_motions) = a.input.settings()?;
+    input.frames = parse_frames(a.frames.as_deref())?;
+    let settings = app::ExportSettings {
+        input,
+        more_motions,
+        frame: a.frame,
+        skeleton: match a.skeleton {
+            SkeletonArg::Exact => SkeletonMode::Exact,
+            SkeletonArg::Fixed => SkeletonMode::Fixed,
+        },
+        avatar,
+        ..Default::default()
+    };
+    // every input error is reported here, before anything listens
+    let shown = bodyport::view::ViewSource::new(settings)?.load()?;
+    for w in shown.facts["warnings"].as_array().into_iter().flatten() {
+        eprintln!("warning: {}", w.as_str().unwrap_or_default());
+    }
+    let server = bodyport::view::Server::bind(a.port)?;
+    let url = server.url();
+    println!("bodyport view: {url}  (Ctrl-C stops the server)");
+    std::io::stdout().flush()?;
+    if !a.no_open {
+        if let Err(why) = bodyport::view::open_browser(&url) {
+            eprintln!("note: could not open a browser ({why}); open {url} yourself");
+        }
+    }
+    server.run(shown, &|| false)?;
+    Ok(())
 }
