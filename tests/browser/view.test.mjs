@@ -23,8 +23,11 @@ after(async () => {
   if (browser) await browser.close();
 });
 
-/** The family's common inputs, given to `view` and to its `pose` reference alike. */
-const SMPLH = [FX.smplh, '--dmpl', FX.dmpl, `--betas=${FX.betas.join(',')}`, `--dmpl-coeffs=${FX.dmpl_coeffs.join(',')}`];
+/** The family's common inputs, given to `view` and to its `pose` reference alike. The DMPL
+ *  components are morph targets (sliders); their coefficients stay at the bind values, because a
+ *  glTF skeleton cannot follow morphs: re-posing a file baked with other DMPL coefficients moves
+ *  joints by millimetres in any runtime (the node translations hold R·d_k for the file's pose). */
+const SMPLH = [FX.smplh, '--dmpl', FX.dmpl, `--betas=${FX.betas.join(',')}`];
 const SMPLH_FLAT = [FX.smplh_flat, ...SMPLH.slice(1)]; // the same model with posedirs = 0
 
 // --------------------------------------------------------------------------------------------
@@ -84,9 +87,20 @@ describe('SMPL-H + DMPL export, posed through the joint sliders', () => {
     await page.uncheck('#heatmap');
   });
 
-  test('DMPL sliders are present, one per component in the file', async () => {
+  test('DMPL sliders are present, one per component, and set the DMPL weights', async () => {
     const kinds = await page.evaluate(() => [...document.querySelectorAll('#morph-sliders input')].map((i) => i.dataset.kind));
     assert.deepEqual(kinds, new Array(8).fill('dmpl'));
+    await page.click('#reset-all'); // rest pose: joints do not matter, the comparison is exact
+    const coeffs = await page.evaluate((c) => [...document.querySelectorAll('#morph-sliders input')].map((el, i) => {
+      el.value = String(c[i]);
+      el.dispatchEvent(new Event('input', { bubbles: true }));
+      return parseFloat(el.value);
+    }), FX.dmpl_coeffs);
+    const [ref] = pose([...SMPLH, `--dmpl-coeffs=${coeffs.join(',')}`]);
+    assertClose(await positions(page), ref, 'page with DMPL sliders vs bodyport pose --dmpl-coeffs');
+    await page.click('#reset-morphs');
+    const [rest] = pose(SMPLH);
+    assertClose(await positions(page), rest, 'page after resetting the sliders vs the rest pose');
   });
 
   test('the file facts name the family, counts and targets', async () => {
