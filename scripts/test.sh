@@ -54,4 +54,8 @@ eval "$(bash tests/roundtrip/setup.sh --env)"
 BODYPORT_BIN="$bin" "$BODYPORT_RT_PYTHON" -m pytest tests/usd -q --tb=short -p no:cacheprovider \
     || die "pytest tests/usd failed"
 
+# 7. bodyport view in headless Chromium (Debian's chromium, installed by tests/browser/setup.sh)
+step "browser (tests/browser: bodyport view in headless Chromium)"
+BODYPORT_BIN="$bin" bash tests/browser/run.sh || die "browser suite failed"
+
 step "all tests passed"

@@ -13,7 +13,11 @@ pub use source::{ViewAvatar, ViewSource};
 /// Open `url` in the desktop's browser (`xdg-open`, `open` on macOS),
 /// without waiting and without failing: returns why it could not.
 pub fn open_browser(url: &str) -> std::result::Result<(), String> {
-    let cmd = if cfg!(target_os = "macos") { "open" } else { "xdg-open" };
+    let cmd = if cfg!(target_os = "macos") {
+        "open"
+    } else {
+        "xdg-open"
+    };
     let child = std::process::Command::new(cmd)
         .arg(url)
         .stdin(std::process::Stdio::null())

@@ -104,7 +104,13 @@ fn text(status: u16, msg: &str) -> Response {
 /// What the server answers for `method path` with `host` (the Host header).
 /// Exact paths only: no decoding, no file system, so `/../x` is simply
 /// unknown.
-pub fn route(method: &str, path: &str, host: Option<&str>, port: u16, avatar: &ViewAvatar) -> Response {
+pub fn route(
+    method: &str,
+    path: &str,
+    host: Option<&str>,
+    port: u16,
+    avatar: &ViewAvatar,
+) -> Response {
     if method != "GET" && method != "HEAD" {
         return text(405, "only GET and HEAD\n");
     }
@@ -220,7 +226,14 @@ mod tests {
         assert_eq!(get("/avatar.glb"), 200);
         assert_eq!(get("/avatar.glb?x=1"), 200);
         assert_eq!(get("/vendor/three/build/three.module.js"), 200);
-        for p in ["/../Cargo.toml", "/vendor/../viewer.js", "/%2e%2e/x", "/src/view/mod.rs", "//etc/passwd", "/index.html/"] {
+        for p in [
+            "/../Cargo.toml",
+            "/vendor/../viewer.js",
+            "/%2e%2e/x",
+            "/src/view/mod.rs",
+            "//etc/passwd",
+            "/index.html/",
+        ] {
             assert_eq!(get(p), 404, "{p}");
         }
         assert_eq!(route("POST", "/", None, 9, &a).status, 405);

@@ -49,7 +49,10 @@ impl ViewSource {
             ("--dmpl-coeffs", i.dmpl_coeffs.is_some()),
             ("--trans", i.trans.is_some()),
             ("--pose", i.pose.is_some()),
-            ("--motion", i.motion.is_some() || !settings.more_motions.is_empty()),
+            (
+                "--motion",
+                i.motion.is_some() || !settings.more_motions.is_empty(),
+            ),
             ("--fps", i.fps.is_some()),
             ("--frames", i.frames.is_some()),
             ("--frame", settings.frame.is_some()),
@@ -82,7 +85,11 @@ impl ViewSource {
 pub fn from_file(path: &Path) -> Result<ViewAvatar> {
     let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
     let ext = model::extension(path);
-    let format = if ext == "glb" { "glTF binary (.glb)" } else { "glTF (.gltf)" };
+    let format = if ext == "glb" {
+        "glTF binary (.glb)"
+    } else {
+        "glTF (.gltf)"
+    };
     let corrupt = |detail: String| Error::Corrupt {
         path: path.to_path_buf(),
         format: if ext == "glb" { "glb" } else { "gltf" },
@@ -98,9 +105,10 @@ pub fn from_file(path: &Path) -> Result<ViewAvatar> {
     let doc = gltf::Gltf::from_slice(&bytes)
         .map_err(|e| corrupt(format!("the {format} reader says: {e}")))?;
     if ext == "gltf" {
-        if let Some(b) = doc.buffers().find(|b| {
-            !matches!(b.source(), gltf::buffer::Source::Uri(u) if u.starts_with("data:"))
-        }) {
+        if let Some(b) = doc
+            .buffers()
+            .find(|b| !matches!(b.source(), gltf::buffer::Source::Uri(u) if u.starts_with("data:")))
+        {
             return Err(Error::Unsupported {
                 path: path.to_path_buf(),
                 detail: format!(

@@ -52,7 +52,8 @@ const state = {
   heat: false,
   manual: new Map(), // joint index -> THREE.Quaternion set by the sliders
   morphOverride: new Map(), // target index -> weight set by the sliders
-  driveMs: 0,
+  driveMs: 0, // corrective update time summed over `drives` calls (shown once a second)
+  drives: 0,
   heatMax: 0,
   baseColor: null,
   skinSets: [], // [skinIndex, skinWeight] attribute pairs, JOINTS_0 first
@@ -75,7 +76,8 @@ function applyState() {
     if (state.live) {
       const t0 = performance.now();
       updateCorrectives(mesh, meta.correctives, state.joints);
-      state.driveMs = performance.now() - t0;
+      state.driveMs += performance.now() - t0;
+      state.drives++;
     } else {
       for (const t of state.correctiveTargets) w[t] = 0;
     }
@@ -372,7 +374,7 @@ function showFacts(gltf, meta, facts) {
     ['vertices', meta && meta.modelVertices !== n ? `${n} (model ${meta.modelVertices} + ${n - meta.modelVertices} seam copies)` : `${n}`],
     ['faces', `${(state.mesh.geometry.index ? state.mesh.geometry.index.count : n) / 3}`],
     ['joints', meta ? `${meta.joints.length}` : `${state.mesh.skeleton ? state.mesh.skeleton.bones.length : 0}`],
-    ['influences', `${state.influences} per vertex${state.influences > 4 ? ' (all sets skinned, not only the first 4)' : ''}`],
+    ['influences', state.influences > 4 ? `${state.influences / 4} sets of 4 (all skinned, not only the first)` : 'one set of 4'],
     ['morph targets', `${targets}`],
     ['correctives', `${state.correctiveTargets.length}`],
     ['shape / expr / DMPL', meta ? `${(meta.shape && meta.shape.targets || []).length} / ${(meta.expression_targets || []).length} / ${(meta.dmpl && meta.dmpl.targets || []).length}` : ''],
@@ -389,6 +391,9 @@ function showFacts(gltf, meta, facts) {
     $('facts').appendChild(tr);
   }
   const warnings = [...(facts.warnings || [])];
+  if (document.querySelectorAll('#morph-sliders input').length) {
+    warnings.push('shape / expression / DMPL sliders move vertices only: glTF joints cannot follow a morph, so a body re-posed with non-zero weights is off by the joint shift (bake shapes into the export when joints must follow)');
+  }
   $('warnings').innerHTML = '';
   for (const w of warnings) {
     const li = document.createElement('li');
@@ -545,7 +550,11 @@ function loop(now) {
   frames++;
   if (now - fpsClock > 1000) {
     $('render-fps').textContent = `${Math.round((frames * 1000) / (now - fpsClock))} fps render`;
-    if (state.live && state.correctiveTargets.length) $('drive-ms').textContent = `corrective update ${state.driveMs.toFixed(3)} ms`;
+    if (state.live && state.drives) {
+      $('drive-ms').textContent = `corrective update ${(state.driveMs / state.drives).toFixed(3)} ms (mean of ${state.drives})`;
+    }
+    state.driveMs = 0;
+    state.drives = 0;
     frames = 0;
     fpsClock = now;
   }
