@@ -14,6 +14,8 @@
 //   drive();                                     // morphTargetInfluences follow the bones
 //
 // Only the corrective targets are written; shape, expression and DMPL weights stay as set.
+// `bodyport view` embeds this file unchanged and its page calls updateCorrectives() every frame
+// (one driver for the viewer and for applications).
 
 /**
  * Corrective weight of entry (row, col) of R - I for a unit quaternion q = {x, y, z, w}.

@@ -96,9 +96,10 @@ export function writeNpy(file, data, shape) {
 
 // ---- bodyport view as a child process ------------------------------------------------------
 /** Starts `bodyport view --no-open ARGS`; resolves once it printed its URL. */
-export function startView(args, { timeoutMs = 240000 } = {}) {
+export function startView(args, { timeoutMs = 240000, open = false, env = process.env } = {}) {
   return new Promise((resolve, reject) => {
-    const proc = spawn(BIN, ['view', '--no-open', ...args.map(String)], { stdio: ['ignore', 'pipe', 'pipe'] });
+    const flags = open ? [] : ['--no-open'];
+    const proc = spawn(BIN, ['view', ...flags, ...args.map(String)], { stdio: ['ignore', 'pipe', 'pipe'], env });
     let out = '', err = '';
     const timer = setTimeout(() => {
       proc.kill('SIGKILL');

@@ -25,7 +25,7 @@ if [[ ! -x "$chromium" ]]; then
     sudo=""
     [[ "$(id -u)" == 0 ]] || sudo="sudo"
     $sudo apt-get update -q >&2 || { log "apt-get update failed"; exit 1; }
-    DEBIAN_FRONTEND=noninteractive $sudo apt-get install -y -q --no-install-recommends chromium >&2 \
+    DEBIAN_FRONTEND=noninteractive $sudo apt-get install -y -q chromium >&2 \
         || { log "apt-get install chromium failed"; exit 1; }
     [[ -x "$chromium" ]] || { log "chromium installed, but $chromium is missing"; exit 1; }
 fi

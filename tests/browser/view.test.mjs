@@ -300,6 +300,14 @@ describe('the server', () => {
     await assert.rejects(get(v.port, '/'), /ECONNREFUSED/);
   });
 
+  test('without --no-open and no browser to open, it still serves (and says so)', async () => {
+    const v = await startView([glb], { open: true, env: { ...process.env, PATH: path.join(WORK, 'no-such-bin') } });
+    assert.equal((await get(v.port, '/')).status, 200);
+    await new Promise((ok) => setTimeout(ok, 200));
+    assert.match(v.stderr(), /could not open a browser/);
+    await v.stop();
+  });
+
   test('--port: that port, or a clear error when it is taken', async () => {
     const probe = net.createServer();
     await new Promise((ok) => probe.listen(0, '127.0.0.1', ok));

@@ -92,6 +92,24 @@ function step(dt) {
   }
   applyState();
   showTime();
+  follow();
+}
+
+// the camera moves with the root joint's horizontal motion (scene Y is up)
+const _root = new THREE.Vector3();
+let _rootPrev = null;
+function follow() {
+  if (!state.joints.length) return;
+  state.joints[0].getWorldPosition(_root);
+  if (_rootPrev && $('follow').checked) {
+    const dx = _root.x - _rootPrev.x;
+    const dz = _root.z - _rootPrev.z;
+    camera.position.x += dx;
+    camera.position.z += dz;
+    controls.target.x += dx;
+    controls.target.z += dz;
+  }
+  _rootPrev = (_rootPrev || new THREE.Vector3()).copy(_root);
 }
 
 // ---- heat map: |sum of corrective weight x target offset| per vertex (rest space) ------------
@@ -377,7 +395,7 @@ function showFacts(gltf, meta, facts) {
     ['influences', state.influences > 4 ? `${state.influences / 4} sets of 4 (all skinned, not only the first)` : 'one set of 4'],
     ['morph targets', `${targets}`],
     ['correctives', `${state.correctiveTargets.length}`],
-    ['shape / expr / DMPL', meta ? `${(meta.shape && meta.shape.targets || []).length} / ${(meta.expression_targets || []).length} / ${(meta.dmpl && meta.dmpl.targets || []).length}` : ''],
+    ['shape/expr/DMPL', meta ? `${(meta.shape && meta.shape.targets || []).length} / ${(meta.expression_targets || []).length} / ${(meta.dmpl && meta.dmpl.targets || []).length}` : ''],
     ['animations', gltf.animations.map((a) => `${a.name || 'clip'} (${a.duration.toFixed(2)} s)`).join(', ') || 'none'],
     ['size', `${(facts.bytes / 1e6).toFixed(2)} MB${facts.exported ? ' (exported in memory)' : ''}`],
   ];
@@ -519,6 +537,7 @@ async function load() {
 }
 
 function frameCamera() {
+  // the body as it stands now; "follow" keeps a walking clip in view
   const box = new THREE.Box3();
   const v = new THREE.Vector3();
   const n = state.mesh.geometry.attributes.position.count;
@@ -550,7 +569,7 @@ function loop(now) {
   frames++;
   if (now - fpsClock > 1000) {
     $('render-fps').textContent = `${Math.round((frames * 1000) / (now - fpsClock))} fps render`;
-    if (state.live && state.drives) {
+    if (state.live && state.drives && state.correctiveTargets.length) {
       $('drive-ms').textContent = `corrective update ${(state.driveMs / state.drives).toFixed(3)} ms (mean of ${state.drives})`;
     }
     state.driveMs = 0;
