@@ -185,6 +185,16 @@ describe('the bundled MakeHuman sample', () => {
     assertClose(await positions(page), ref, 'page vs bodyport pose (MakeHuman sample)');
   });
 
+  test('the page renders through WebGL 2 (SwiftShader in headless Chromium)', async () => {
+    const r = await page.evaluate(() => {
+      const gl = document.querySelector('#view canvas').getContext('webgl2');
+      const ext = gl && gl.getExtension('WEBGL_debug_renderer_info');
+      return gl ? String(gl.getParameter(ext ? ext.UNMASKED_RENDERER_WEBGL : gl.RENDERER)) : null;
+    });
+    assert.ok(r, 'no WebGL 2 context on the page canvas');
+    assert.match(r, /SwiftShader/i, `renderer ${r}`);
+  });
+
   test('a screenshot is not blank: the body differs from the background in its box', async () => {
     await page.evaluate(() => window.__bodyport.render());
     const shot = path.join(SHOTS, 'view-makehuman.png');
