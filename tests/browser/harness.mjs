@@ -166,7 +166,10 @@ export async function launch() {
     const page = await ctx.newPage();
     page.on('pageerror', (e) => errors.push(e.message));
     page.on('console', (m) => { if (m.type() === 'error') errors.push(m.text()); });
-    await page.goto(url);
+    // generous bounds: liveness on a loaded 2-core machine, not a speed check
+    page.setDefaultTimeout(180000);
+    page.setDefaultNavigationTimeout(180000);
+    await page.goto(url, { waitUntil: 'domcontentloaded' });
     await page.waitForFunction(() => window.__bodyport && (window.__bodyport.ready || window.__bodyport.error), null, { timeout: 180000 });
     const err = await page.evaluate(() => window.__bodyport.error);
     if (err) throw new Error(`the page failed to load the avatar: ${err}`);
