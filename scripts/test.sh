@@ -69,9 +69,12 @@ eval "$(bash tests/roundtrip/setup.sh --env)"
 BODYPORT_BIN="$bin" "$BODYPORT_RT_PYTHON" -m pytest tests/usd -q --tb=short -p no:cacheprovider \
     || die "pytest tests/usd failed"
 
-# --- Blender add-on (addons/, tests/addon) ---------------------------------------------
+# 7. the Blender add-on (addons/, tests/addon): installed from its zip into headless Blender
 step "Blender add-on (tests/addon)"
 BODYPORT_BIN="$bin" bash tests/addon/run.sh --tb=short || die "Blender add-on suite failed"
-# --- end Blender add-on -------------------------------------------------------------------
+
+# 8. bodyport view in headless Chromium (Debian's chromium, installed by tests/browser/setup.sh)
+step "browser (tests/browser: bodyport view in headless Chromium)"
+BODYPORT_BIN="$bin" bash tests/browser/run.sh || die "browser suite failed"
 
 step "all tests passed"

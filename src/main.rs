@@ -136,6 +136,11 @@ enum Command {
     // fit: `bodyport fit` / `bodyport map` (block at the end of this file).
     #[command(flatten)]
     Fit(FitCommand),
+    // ---- bodyport view (issue 12): arguments and runner in the block at the end ----
+    /// Look at an avatar in the browser: a viewer page on 127.0.0.1 with the
+    /// correctives driven live, clip playback and joint sliders.
+    #[command(after_help = VIEW_HELP)]
+    View(ViewArgs),
 }
 
 /// Convert every clip of a folder tree; exit status says whether any failed.
@@ -175,6 +180,7 @@ fn run_batch(settings: &app::ExportSettings) -> Result<()> {
 
 fn run(cli: Cli) -> Result<()> {
     match cli.command {
+        Command::View(args) => run_view(args)?,
         Command::Info { model, dmpl, json } => {
             let info = app::info(model.as_deref(), dmpl.as_deref())?;
             if json {
@@ -559,5 +565,73 @@ fn run_fit(c: FitCommand) -> Result<()> {
             );
         }
     }
+    Ok(())
+}
+
+// ---- bodyport view (issue 12) ---------------------------------------------------------
+// The server and page live in bodyport::view; this block only maps arguments.
+
+const VIEW_HELP: &str = "Examples:\n  bodyport view                                   (the bundled sample)\n  bodyport view avatar.glb\n  bodyport view model.npz --dmpl dmpls.npz --motion clip.npz --fps 30\n  bodyport view --motion samples/makehuman_walk.npz --no-open --port 8080\n\nFILE.glb / FILE.gltf is shown as it is; a model (or none: the bundled sample) is exported to\nmemory first with the options of `export`. Serves 127.0.0.1 only; Ctrl-C stops it.";
+
+#[derive(clap::Args)]
+struct ViewArgs {
+    /// A .glb / .gltf avatar, or a model and the inputs of `export`.
+    #[command(flatten)]
+    input: bodyport::pose::Inputs,
+    /// Pose the avatar in this frame of --pose or --motion instead of animating it.
+    #[arg(long)]
+    frame: Option<usize>,
+    /// Joint translation tracks (as for export).
+    #[arg(long, value_enum, default_value = "exact")]
+    skeleton: bodyport::rig::SkeletonMode,
+    /// Shape components as morph targets: N, all or none (the page gets a slider each).
+    #[arg(long, default_value = "none")]
+    shape_morphs: bodyport::rig::ShapeMorphs,
+    /// Expression components as morph targets: N, all or none.
+    #[arg(long, default_value = "none")]
+    expression_morphs: bodyport::rig::ShapeMorphs,
+    /// Pose-corrective morph targets: all, none or JOINT,JOINT,...
+    #[arg(long, default_value = "all")]
+    correctives: bodyport::rig::CorrectiveSel,
+    /// Influences per vertex: N or all (the page skins every set).
+    #[arg(long, default_value = "all")]
+    max_influences: bodyport::rig::Influences,
+    /// Up axis of the content (default: detected, as for export).
+    #[arg(long, value_enum)]
+    world_up: Option<bodyport::rig::Up>,
+    /// Port on 127.0.0.1 (default: a free one).
+    #[arg(long)]
+    port: Option<u16>,
+    /// Print the URL only; do not open a browser.
+    #[arg(long)]
+    no_open: bool,
+}
+
+fn run_view(a: ViewArgs) -> Result<()> {
+    use std::io::Write as _;
+    // the output name only selects the glTF writer: the avatar goes to memory
+    let mut settings = app::ExportSettings::new(a.input, "avatar.glb".parse()?);
+    settings.frame = a.frame;
+    settings.skeleton = a.skeleton;
+    settings.shape_morphs = a.shape_morphs;
+    settings.expression_morphs = a.expression_morphs;
+    settings.correctives = a.correctives;
+    settings.max_influences = a.max_influences;
+    settings.world_up = a.world_up;
+    // every input error is reported here, before anything listens
+    let shown = bodyport::view::ViewSource::new(settings)?.load()?;
+    for w in shown.facts["warnings"].as_array().into_iter().flatten() {
+        eprintln!("warning: {}", w.as_str().unwrap_or_default());
+    }
+    let server = bodyport::view::Server::bind(a.port)?;
+    let url = server.url();
+    println!("bodyport view: {url}  (Ctrl-C stops the server)");
+    std::io::stdout().flush()?;
+    if !a.no_open {
+        if let Err(why) = bodyport::view::open_browser(&url) {
+            eprintln!("note: could not open a browser ({why}); open {url} yourself");
+        }
+    }
+    server.run(shown, &|| false)?;
     Ok(())
 }
