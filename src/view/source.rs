@@ -49,14 +49,14 @@ impl ViewSource {
             ("--dmpl-coeffs", i.dmpl_coeffs.is_some()),
             ("--trans", i.trans.is_some()),
             ("--pose", i.pose.is_some()),
-            (
-                "--motion",
-                !i.motion.is_empty(),
-            ),
+            ("--motion", !i.motion.is_empty()),
             ("--fps", i.fps.is_some()),
             ("--frames", i.frames.is_some()),
             ("--frame", settings.frame.is_some()),
-            ("--left/right-hand-pca", !i.hand_pca.is_empty()),
+            (
+                "--left/right-hand-pca",
+                i.left_hand_pca.is_some() || i.right_hand_pca.is_some(),
+            ),
             ("--uv", settings.uv.is_some()),
         ];
         let used: Vec<&str> = given.iter().filter(|g| g.1).map(|g| g.0).collect();
