@@ -230,7 +230,11 @@ fn on_bundled_sample(args: &[String]) -> bool {
 #[test]
 fn readme_commands_on_the_bundled_sample_run() {
     let cmds = readme_commands();
-    let runnable: Vec<_> = cmds.iter().filter(|c| on_bundled_sample(c)).collect();
+    // `view` serves until Ctrl-C: tests/browser runs it against a real browser
+    let runnable: Vec<_> = cmds
+        .iter()
+        .filter(|c| on_bundled_sample(c) && c[0] != "view")
+        .collect();
     // the first command is the main job: an animated avatar of the bundled sample
     let first = cmds.first().expect("README has commands");
     assert!(

@@ -316,7 +316,7 @@ fn closest_point_regions() {
         [0.5, 0.5, 0.0]
     );
     let w = closest_on_triangle([0.25, 0.25, 3.0], a, b, c);
-    common::assert_close(&w, &[0.5, 0.25, 0.25], 1e-12, "interior");
+    common::assert_close(&w, &[0.5, 0.25, 0.25], common::tolerance("f64_roundoff"), "interior");
 }
 
 #[test]

@@ -299,7 +299,7 @@ def test_load_clip_every_frame_matches_bodyport_pose(s, cid):
     _close(s.load(f"clip-{cid}.joints.npy"), refj, f"{cid} joints, every frame", key="joint_m")
     info = [t for t in s.report("main")["tasks"] if t["op"] == "load_clip"][list(CLIP_CASES).index(cid)]
     fps = CLIP_CASES[cid][3] or 120.0
-    assert abs(info["fps"] / info["fps_base"] - fps) < 1e-6 * fps, info
+    assert abs(info["fps"] / info["fps_base"] - fps) < tolerance("f32_rel") * fps, info
     assert info["frame_range"][1] - info["frame_range"][0] + 1 == ref.shape[0]
     # AMASS content stands along +Z: the avatar is turned upright in Blender, head above feet
     assert info["world_up"] == "z" and info["head_z"] > max(info["feet_z"]) + 0.5 * info["height_z"], info
@@ -315,7 +315,7 @@ def test_fbx_preset_reimports_within_1e4(s, preset):
     info = [t for t in s.report("main")["tasks"] if t["op"] == "import_fbx"][list(FBX_PRESETS).index(preset)]
     joints = json.loads(_run([s.bin, "info", s.p["amass_smplh_model"], "--json"], "info").stdout)["joint_names"]
     assert sorted(info["bones"]) == sorted(joints), "no leaf bones, the model's joint names"
-    assert abs(info["fps"] - 30.0) < 1e-6, info
+    assert abs(info["fps"] - 30.0) < tolerance("f32_rel"), info
     assert info["key_range"][1] - info["key_range"][0] == 10, info
     assert np.allclose(info["arm_scale"], FBX_PRESETS[preset][0]), info
     assert info["unit_scale_factor"] == FBX_PRESETS[preset][1], info
@@ -338,7 +338,7 @@ def test_slider_ranges_repaired_where_a_plain_import_clamps(s):
 
 def test_animated_import_at_a_fractional_rate_keys_every_frame(s):
     imp = [t for t in s.report("main")["tasks"] if t["op"] == "import"][-1]
-    assert imp["fps"] == 30 and abs(30 / imp["fps_base"] - 29.97) < 1e-6 and imp["frame_range"] == [0, 3], imp
+    assert imp["fps"] == 30 and abs(30 / imp["fps_base"] - 29.97) < tolerance("f32_rel") and imp["frame_range"] == [0, 3], imp
     ref, _ = s.ref("anim2997")
     _close(s.load("anim2997.npy"), ref, "import_avatar of a 29.97 fps export, every frame")
 

@@ -11,6 +11,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from bodyport_blender.io import bodymap, cli, drivers, gltf, rates, rig
+from tolerance import tolerance  # noqa: E402  (tests/roundtrip on sys.path: conftest.py)
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -30,7 +31,7 @@ def test_driver_expressions_are_r_minus_i_of_the_quaternion():
                 assert len(expr.encode()) < drivers.MAX_EXPRESSION
                 assert set(used) <= set("wxyz") and all(c in "wxyz*+-2() " for c in expr), expr
                 got = drivers.evaluate(expr, {c: v for c, v in zip("wxyz", q) if c in used})
-                assert abs(got - (r[row, col] - (row == col))) < 1e-12
+                assert abs(got - (r[row, col] - (row == col))) < tolerance("f64_roundoff")
 
 
 def test_driver_expression_rejects_an_entry_outside_3x3():
@@ -43,8 +44,8 @@ def test_quaternions_and_matrices_agree_with_scipy():
     r[0] = 0.0
     q = rig.quat_from_axis_angle(r)
     ref = Rotation.from_rotvec(r).as_quat()[:, [3, 0, 1, 2]]
-    assert np.abs(np.abs(np.sum(q * ref, axis=1)) - 1).max() < 1e-12
-    assert np.abs(rig.matrix_from_quat(q) - Rotation.from_rotvec(r).as_matrix()).max() < 1e-12
+    assert np.abs(np.abs(np.sum(q * ref, axis=1)) - 1).max() < tolerance("f64_roundoff")
+    assert np.abs(rig.matrix_from_quat(q) - Rotation.from_rotvec(r).as_matrix()).max() < tolerance("f64_roundoff")
 
 
 def test_bone_locations_make_the_chain_skin_at_the_moved_joints():
@@ -69,19 +70,19 @@ def test_bone_locations_make_the_chain_skin_at_the_moved_joints():
     # Blender: rest offset, then T(loc) R; skinning M · T(−J_rest)
     b0 = tr(j_rest[0]) @ tr(loc[0]) @ tr(np.zeros(3), rots[0])
     b1 = b0 @ tr(j_rest[1] - j_rest[0]) @ tr(loc[1]) @ tr(np.zeros(3), rots[1])
-    assert np.abs(g0 @ tr(-j[0]) - b0 @ tr(-j_rest[0])).max() < 1e-12
-    assert np.abs(g1 @ tr(-j[1]) - b1 @ tr(-j_rest[1])).max() < 1e-12
+    assert np.abs(g0 @ tr(-j[0]) - b0 @ tr(-j_rest[0])).max() < tolerance("f64_roundoff")
+    assert np.abs(g1 @ tr(-j[1]) - b1 @ tr(-j_rest[1])).max() < tolerance("f64_roundoff")
 
 
 def test_scene_rates_keep_fractional_rates_exact():
     assert rates.scene_rate(30.0) == (30, 1.0)
     assert rates.scene_rate(120.00004577636719) == (120, 1.0)
     fps, base = rates.scene_rate(29.97)
-    assert fps == 30 and abs(fps / base - 29.97) < 1e-12
+    assert fps == 30 and abs(fps / base - 29.97) < tolerance("f64_roundoff")
     with pytest.raises(ValueError):
         rates.scene_rate(-30)
     t = np.arange(10, dtype=np.float32) / np.float32(29.97)
-    assert abs(rates.rate_of_times(t) - 29.97) < 1e-4
+    assert abs(rates.rate_of_times(t) - 29.97) < tolerance("rate_from_times")
 
 
 def test_slider_range_holds_every_value_or_refuses():
@@ -123,7 +124,7 @@ def test_map_reads_joint_offsets_and_bind_joints(sample_glb):
     k = len(m.joints)
     assert m.bind_joints.shape == (k, 3) and all(t.joint_offsets.shape == (k, 3) for t in m.coeff_targets["shape"])
     # one unit of the first component moves some joint (the sample's tallness component)
-    assert np.abs(m.coeff_targets["shape"][0].joint_offsets).max() > 1e-3
+    assert np.abs(m.coeff_targets["shape"][0].joint_offsets).max() > tolerance("significant_m")
     back = bodymap.BodyMap.from_json(m.to_json())
     assert np.array_equal(back.joint_delta({"shape": [1, 0, 0]}), m.joint_delta({"shape": [1, 0, 0]}))
     with pytest.raises(ValueError, match="targets for 3"):

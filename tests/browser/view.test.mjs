@@ -79,7 +79,7 @@ describe('SMPL-H + DMPL export, posed through the joint sliders', () => {
   test('heat map colours by corrective displacement, zero at rest', async () => {
     await page.check('#heatmap');
     const posed = await page.evaluate(() => window.__bodyport.state().heatMax);
-    assert.ok(posed > 1e-3, `heat map maximum ${posed} m in the pose`);
+    assert.ok(posed > tolerance('significant_m'), `heat map maximum ${posed} m in the pose`);
     await page.screenshot({ path: path.join(SHOTS, 'view-heatmap.png') });
     await page.click('#reset-all');
     const rest = await page.evaluate(() => window.__bodyport.state().heatMax);
@@ -131,7 +131,7 @@ describe('clip playback', () => {
 
   test('the clip frame rate and frame count are shown', async () => {
     const s = await page.evaluate(() => window.__bodyport.state());
-    assert.ok(Math.abs(s.fps - FPS) < 1e-3, `clip fps ${s.fps}`);
+    assert.ok(Math.abs(s.fps - FPS) < tolerance('f32_rel') * FPS, `clip fps ${s.fps}`);
     const text = await page.evaluate(() => document.getElementById('clip-fps').textContent);
     assert.match(text, /^30 fps/);
   });

@@ -154,7 +154,7 @@ def test_noisy_target_reaches_the_least_squares_optimum(bodyport, fx, tmp_path):
         v = _smpl_forward_batch(path, xs, nb).reshape(2 * x.size, -1)
         return ((v[: x.size] - v[x.size :]) / (2 * h)).T
 
-    opt = scipy.optimize.least_squares(residual, x_true, jac=jac, method="lm", xtol=1e-12, ftol=1e-12)
+    opt = scipy.optimize.least_squares(residual, x_true, jac=jac, method="lm", xtol=1e-12, ftol=1e-12)  # not a tolerance: solver stopping rule
     optimum = _smpl_forward_batch(path, opt.x[None], nb)[0]
 
     def rms(v):
