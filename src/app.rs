@@ -211,8 +211,35 @@ fn select_pose_frames(p: PoseArray, r: FrameRange) -> Result<PoseArray> {
     })
 }
 
+// harden: begin (outputs may not overwrite inputs or each other; crate::io::refuse_overwrite)
+fn refuse_input_overwrite(
+    s: &PoseSettings,
+    more_in: &[(&str, &Path)],
+    more_out: &[(&str, &Path)],
+) -> Result<()> {
+    let named = [
+        ("MODEL", &s.model),
+        ("--dmpl", &s.dmpl),
+        ("--pose", &s.pose),
+        ("--motion", &s.motion),
+    ];
+    let mut inputs: Vec<(&str, &Path)> = named
+        .iter()
+        .filter_map(|(w, p)| p.as_deref().map(|p| (*w, p)))
+        .collect();
+    inputs.extend_from_slice(more_in);
+    let mut outputs = vec![("-o", s.output.as_path())];
+    if let Some(j) = &s.joints {
+        outputs.push(("--joints", j.as_path()));
+    }
+    outputs.extend_from_slice(more_out);
+    crate::io::refuse_overwrite(&inputs, &outputs)
+}
+// harden: end
+
 /// `bodyport pose`.
 pub fn pose(s: &PoseSettings) -> Result<PoseReport> {
+    refuse_input_overwrite(s, &[], &[])?; // harden
     let kind = out_kind(&s.output)?;
     if let Some(j) = &s.joints {
         if model::extension(j) != "npy" {
@@ -406,6 +433,21 @@ fn frame_coeffs(b: &crate::eval::Batch, f: usize, s: usize) -> Vec<f64> {
 
 /// `bodyport export`.
 pub fn export(s: &ExportSettings) -> Result<ExportReport> {
+    let mut more_in: Vec<(&str, &Path)> = s
+        .more_motions
+        .iter()
+        .map(|m| ("--motion", m.as_path()))
+        .collect(); // harden
+    more_in.extend(s.uv_obj.as_deref().map(|u| ("--uv", u))); // harden
+    refuse_input_overwrite(
+        &PoseSettings {
+            output: s.output.clone(),
+            joints: None,
+            ..s.input.clone()
+        },
+        &more_in,
+        &[],
+    )?; // harden
     let model = load_model(s.input.model.as_deref(), s.input.dmpl.as_deref())?;
     export_with(&model, s)
 }
@@ -629,25 +671,9 @@ pub struct BatchReport {
     pub failed: Vec<BatchFailure>,
 }
 
-/// Every clip (`.npz`, `.smpl`) under `dir`, sorted; AMASS's per-subject
-/// `shape.npz` (betas only) is not a clip and is left out.
+/// Every clip (`.npz`, `.smpl`) under `dir`, sorted (rules: [`crate::walk`]).
 pub fn find_clips(dir: &Path) -> Result<Vec<PathBuf>> {
-    let mut out = Vec::new();
-    let mut stack = vec![dir.to_path_buf()];
-    while let Some(d) = stack.pop() {
-        for e in std::fs::read_dir(&d).map_err(|e| Error::io(&d, e))? {
-            let p = e.map_err(|e| Error::io(&d, e))?.path();
-            if p.is_dir() {
-                stack.push(p);
-            } else if matches!(model::extension(&p).as_str(), "npz" | "smpl")
-                && p.file_name().is_some_and(|n| n != "shape.npz")
-            {
-                out.push(p);
-            }
-        }
-    }
-    out.sort();
-    Ok(out)
+    Ok(crate::walk::find_clips(dir)?.clips) // harden: walker lives in walk.rs
 }
 
 /// Convert every clip under `clips_dir` into `out_dir` (same relative
@@ -662,7 +688,10 @@ pub fn export_batch(
 ) -> Result<BatchReport> {
     use rayon::prelude::*;
     let model = load_model(s.input.model.as_deref(), s.input.dmpl.as_deref())?;
-    let clips = find_clips(clips_dir)?;
+    // harden: walker + output collisions (walk.rs)
+    let walk = crate::walk::find_clips(clips_dir)?;
+    let clips = walk.clips;
+    crate::walk::output_paths(&clips, clips_dir, out_dir, ext)?;
     if clips.is_empty() {
         return Err(Error::Usage(format!(
             "{}: no .npz or .smpl clips found",
@@ -689,6 +718,10 @@ pub fn export_batch(
         })
         .collect();
     let mut report = BatchReport::default();
+    // harden: what the walker skipped counts as failed
+    for (clip, error) in walk.skipped {
+        report.failed.push(BatchFailure { clip, error });
+    }
     for (clip, r) in results {
         match r {
             Ok(out) => report.converted.push((clip, out)),
@@ -715,6 +748,9 @@ pub struct ConvertSettings {
 
 /// `bodyport convert`: returns the written model's summary.
 pub fn convert(s: &ConvertSettings) -> Result<ModelInfo> {
+    let mut inputs = vec![("SRC", s.source.as_path())]; // harden
+    inputs.extend(s.dmpl.as_deref().map(|d| ("--dmpl", d))); // harden
+    crate::io::refuse_overwrite(&inputs, &[("-o", &s.output)])?; // harden
     if model::extension(&s.output) != "npz" {
         return Err(Error::Usage(format!(
             "{}: bodyport model files are .npz",
@@ -753,6 +789,16 @@ pub fn bake(s: &BakeSettings) -> Result<PoseReport> {
     if model::extension(&s.input.output) != "exr" {
         return pose(&s.input);
     }
+    let (c1, c2, c3) = crate::export::vat::companion_paths(&s.input.output); // harden
+    refuse_input_overwrite(
+        &s.input,
+        &[],
+        &[
+            ("OUT.normals.exr", &c1),
+            ("OUT.rest.obj", &c2),
+            ("OUT.json", &c3),
+        ],
+    )?; // harden
     let e = evaluate_input(&s.input)?;
     let mut vat = s.vat.clone();
     vat.fps = e.fps.unwrap_or(0.0);

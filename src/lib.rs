@@ -13,5 +13,7 @@ pub mod model;
 pub mod motion;
 pub mod pose;
 pub mod rig;
+// harden: the clip-folder walker
+pub mod walk;
 
 pub use error::{Error, Result};

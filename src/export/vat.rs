@@ -381,48 +381,30 @@ pub fn write_vat(
         .map_err(|e| Error::io(&sidecar_path, std::io::Error::other(e)))?;
     json.push(b'\n');
 
-    // Stage every file, then rename them all into place, the sidecar last.
-    let mut staged: Vec<(PathBuf, PathBuf)> = Vec::new();
-    let mut renamed = 0;
-    let result = (|| {
-        let stage = |target: &Path, staged: &mut Vec<(PathBuf, PathBuf)>| {
-            let tmp = staging_path(target);
-            staged.push((tmp.clone(), target.to_path_buf()));
-            tmp
-        };
-        let tmp = stage(path, &mut staged);
-        write_bytes(&tmp, &texture)?;
-        if let Some((bytes, _)) = &normals {
-            let tmp = stage(&normals_path, &mut staged);
-            write_bytes(&tmp, bytes)?;
-        }
-        let tmp = stage(&rest_path, &mut staged);
-        write_obj(
-            &tmp,
-            &MeshFrame {
-                vertices: &base,
-                faces: &model.faces,
-                uvs: model.uvs.as_ref(),
-            },
-        )?;
-        let tmp = stage(&sidecar_path, &mut staged);
-        write_bytes(&tmp, &json)?;
-        for (tmp, target) in &staged {
-            std::fs::rename(tmp, target).map_err(|e| Error::io(target, e))?;
-            renamed += 1;
-        }
-        Ok(())
-    })();
-    if result.is_err() {
-        // A set without its sidecar (or the reverse) would be misread: take
-        // back the files already renamed, and drop the staged ones.
-        for (i, (tmp, target)) in staged.iter().enumerate() {
-            let _ = std::fs::remove_file(if i < renamed { target } else { tmp });
-        }
+    // harden: one commit for the whole set (crate::io::OutputSet): all files or none,
+    // and the previous set stays untouched on failure.
+    let mut set = crate::io::OutputSet::new();
+    let mut written = vec![path.to_path_buf()];
+    write_bytes(&set.path(path)?, &texture).map_err(|e| set.blame(e))?;
+    if let Some((bytes, _)) = &normals {
+        write_bytes(&set.path(&normals_path)?, bytes).map_err(|e| set.blame(e))?;
+        written.push(normals_path.clone());
     }
-    result?;
+    write_obj(
+        &set.path(&rest_path)?,
+        &MeshFrame {
+            vertices: &base,
+            faces: &model.faces,
+            uvs: model.uvs.as_ref(),
+        },
+    )
+    .map_err(|e| set.blame(e))?;
+    written.push(rest_path.clone());
+    write_bytes(&set.path(&sidecar_path)?, &json).map_err(|e| set.blame(e))?;
+    written.push(sidecar_path.clone());
+    set.commit()?;
     Ok(VatReport {
-        written: staged.into_iter().map(|(_, t)| t).collect(),
+        written,
         frames: f,
         vertices: v,
         width,
@@ -708,15 +690,6 @@ pub fn frame_normals(p: &[f64], faces: &[[u32; 3]], n: &mut [f64]) {
             out.fill(0.0);
         }
     }
-}
-
-/// `dir/.name.vat-tmp-<pid>` next to `target`, renamed into place at the end.
-fn staging_path(target: &Path) -> PathBuf {
-    let name = target
-        .file_name()
-        .map(|n| n.to_string_lossy().into_owned())
-        .unwrap_or_else(|| "vat".into());
-    target.with_file_name(format!(".{name}.vat-tmp-{}", std::process::id()))
 }
 
 fn write_bytes(path: &Path, bytes: &[u8]) -> Result<()> {

@@ -6,7 +6,10 @@
 pub mod arrays;
 mod body;
 pub mod bodyfile;
+// harden: shared dtype decoder and the resource policy
+mod dtype;
 mod info;
+pub mod limits;
 pub mod makehuman;
 pub mod names;
 pub mod npy;

@@ -12,6 +12,8 @@ use zip::write::SimpleFileOptions;
 use zip::{CompressionMethod, DateTime, ZipArchive, ZipWriter};
 
 use super::arrays::{shape_str, Array, ArrayData, ArrayMap, Entry};
+use super::dtype::{parse_descr, read_payload, DescrError, Dtype, Kind, PayloadError};
+use super::limits::{Budget, Limits};
 use crate::error::{Error, Result};
 
 /// The six bytes every `.npy` file starts with.
@@ -21,43 +23,71 @@ const MAGIC: &[u8; 6] = b"\x93NUMPY";
 /// declared size is a lie.
 const MAX_DEFLATE_RATIO: u64 = 1032;
 
+/// Longest header dict accepted (numpy's own reader stops at 10,000 bytes).
+const MAX_HEADER: usize = 1 << 20;
+
 /// Headers are padded so the data starts on this boundary (as numpy does).
 const HEADER_ALIGN: usize = 64;
 
 // ---------------------------------------------------------------- reading
 
 /// Read every entry of an `.npz` archive; object arrays are skipped.
+/// Memory is bounded by [`Limits::from_env`].
 pub fn read_npz(path: &Path) -> Result<ArrayMap> {
-    let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
-    parse_npz(path, &bytes)
+    read_npz_with(path, Limits::from_env()?)
+}
+
+/// [`read_npz`] under explicit limits.
+pub fn read_npz_with(path: &Path, limits: Limits) -> Result<ArrayMap> {
+    let bytes = crate::io::read_input(path, limits.file)?;
+    parse_npz_with(path, &bytes, limits)
 }
 
 /// Read one `.npy` file.
 pub fn read_npy(path: &Path) -> Result<Array> {
-    let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
-    parse_npy(path, &bytes)
+    let limits = Limits::from_env()?;
+    let bytes = crate::io::read_input(path, limits.file)?;
+    parse_npy_with(path, &bytes, limits)
 }
 
 /// Parse the bytes of one `.npy` file; `path` names it in errors.
 /// Object (pickled) arrays are refused: bodyport never unpickles them.
 pub fn parse_npy(path: &Path, bytes: &[u8]) -> Result<Array> {
+    parse_npy_with(path, bytes, Limits::default())
+}
+
+/// [`parse_npy`] under explicit limits.
+pub fn parse_npy_with(path: &Path, bytes: &[u8], limits: Limits) -> Result<Array> {
     let ctx = Ctx {
         path,
         format: "npy",
         member: None,
     };
-    parse_payload(&ctx, bytes)?.ok_or_else(|| {
-        ctx.unsupported(
+    let mut r = bytes;
+    let h = read_header(&ctx, &mut r, bytes.len() as u64)?;
+    if h.dtype.kind == Kind::Object {
+        return Err(ctx.unsupported(
             "the array has dtype 'O' (pickled Python objects), which bodyport never unpickles"
                 .into(),
-        )
-    })
+        ));
+    }
+    Budget::new(path, limits).take("the array", h.decoded_bytes())?;
+    read_body(&ctx, &mut r, &h)
 }
 
 /// Parse the bytes of an `.npz` archive; `path` names it in errors.
 /// Keys are member names without `.npy`; object arrays (dtype `O`, e.g.
 /// SMPL-X `joint2num`) are left out of the map.
 pub fn parse_npz(path: &Path, bytes: &[u8]) -> Result<ArrayMap> {
+    parse_npz_with(path, bytes, Limits::default())
+}
+
+/// [`parse_npz`] under explicit limits. Every member's header is read and
+/// its decoded size charged to one budget before any payload is
+/// decompressed; the payloads are then inflated in parallel, each straight
+/// into its final buffer.
+pub fn parse_npz_with(path: &Path, bytes: &[u8], limits: Limits) -> Result<ArrayMap> {
+    use rayon::prelude::*;
     let zip_err = |what: &str, e: ZipError| match e {
         ZipError::UnsupportedArchive(m) => Error::Unsupported {
             path: path.to_path_buf(),
@@ -67,7 +97,11 @@ pub fn parse_npz(path: &Path, bytes: &[u8]) -> Result<ArrayMap> {
     };
     let mut archive = ZipArchive::new(Cursor::new(bytes))
         .map_err(|e| zip_err("cannot read the zip directory (is the file truncated?)", e))?;
-    let mut map = ArrayMap::new(path);
+    refuse_duplicate_names(path, bytes, &archive)?;
+    let mut budget = Budget::new(path, limits);
+    // Phase 1: names, size bounds and headers (only the first bytes of each
+    // member are inflated).
+    let mut members: Vec<(usize, String, Parsed)> = Vec::new();
     for index in 0..archive.len() {
         let mut file = archive
             .by_index(index)
@@ -77,7 +111,10 @@ pub fn parse_npz(path: &Path, bytes: &[u8]) -> Result<ArrayMap> {
             return Err(corrupt(
                 path,
                 "npz",
-                format!("member '{name}' is not an array: npz members are named '<key>.npy'"),
+                format!(
+                    "member '{}' is not an array: npz members are named '<key>.npy'",
+                    quote_short(&name)
+                ),
             ));
         };
         let ctx = Ctx {
@@ -96,27 +133,97 @@ pub fn parse_npz(path: &Path, bytes: &[u8]) -> Result<ArrayMap> {
                 "declares {declared} uncompressed bytes from {compressed} stored bytes"
             )));
         }
-        // Capacity is only a hint: bounded by what the archive could really hold.
-        let hint = declared.min((bytes.len() as u64).saturating_mul(MAX_DEFLATE_RATIO));
-        let mut data = Vec::with_capacity(usize::try_from(hint).unwrap_or(0));
-        (&mut file)
-            .take(declared.saturating_add(1))
-            .read_to_end(&mut data)
-            .map_err(|e| ctx.corrupt(format!("cannot extract: {e}")))?;
-        if data.len() as u64 != declared {
-            return Err(ctx.corrupt(format!(
-                "zip entry declares {declared} bytes but holds {}",
-                data.len()
-            )));
+        let h = read_header(&ctx, &mut file, declared)?;
+        if h.dtype.kind == Kind::Object {
+            continue;
         }
-        if let Some(array) = parse_payload(&ctx, &data)? {
-            if map.entries.contains_key(key) {
-                return Err(ctx.corrupt("the key appears twice in the archive".into()));
+        budget.take(&format!("member '{}'", quote_short(key)), h.decoded_bytes())?;
+        members.push((index, key.to_string(), h));
+    }
+    // Phase 2: payloads, in parallel across members.
+    let arrays: Vec<Result<Array>> = members
+        .par_iter()
+        .map(|(index, key, h)| {
+            let ctx = Ctx {
+                path,
+                format: "npz",
+                member: Some(key),
+            };
+            let mut archive = archive.clone();
+            let mut file = archive
+                .by_index(*index)
+                .map_err(|e| zip_err(&format!("zip member #{index}"), e))?;
+            std::io::copy(&mut (&mut file).take(h.data_start), &mut std::io::sink())
+                .map_err(|e| ctx.corrupt(format!("cannot extract: {e}")))?;
+            let array = read_body(&ctx, &mut file, h)?;
+            // Reading to the end makes the zip reader check the CRC.
+            let mut rest = [0u8; 1];
+            match file.read(&mut rest) {
+                Ok(0) => Ok(array),
+                Ok(_) => Err(ctx.corrupt("the member holds more bytes than it declares".into())),
+                Err(e) => Err(ctx.corrupt(format!("cannot extract: {e}"))),
             }
-            map.entries.insert(key.to_string(), Entry::Dense(array));
-        }
+        })
+        .collect();
+    let mut map = ArrayMap::new(path);
+    for ((_, key, _), array) in members.into_iter().zip(arrays) {
+        map.entries.insert(key, Entry::Dense(array?));
     }
     Ok(map)
+}
+
+/// The zip crate keeps only the last of several members with one name;
+/// walk the central directory and refuse the archive instead of silently
+/// reading one of them.
+fn refuse_duplicate_names<R: Read + Seek>(
+    path: &Path,
+    bytes: &[u8],
+    archive: &ZipArchive<R>,
+) -> Result<()> {
+    let mut at = usize::try_from(archive.central_directory_start()).unwrap_or(usize::MAX);
+    let mut seen = std::collections::HashSet::new();
+    let mut records = 0usize;
+    while let Some(rec) = bytes.get(at..at.saturating_add(46)) {
+        if rec[..4] != [0x50, 0x4b, 0x01, 0x02] {
+            break;
+        }
+        let len = |o: usize| usize::from(u16::from_le_bytes([rec[o], rec[o + 1]]));
+        let (name_len, extra, comment) = (len(28), len(30), len(32));
+        let name = bytes
+            .get(at + 46..at + 46 + name_len)
+            .map(String::from_utf8_lossy)
+            .unwrap_or_default()
+            .into_owned();
+        if !seen.insert(name.clone()) {
+            return Err(corrupt(
+                path,
+                "npz",
+                format!(
+                    "member '{}' appears more than once (which one to use is ambiguous)",
+                    quote_short(&name)
+                ),
+            ));
+        }
+        records += 1;
+        at += 46 + name_len + extra + comment;
+    }
+    if records != 0 && records < archive.len() {
+        return Err(corrupt(
+            path,
+            "npz",
+            "the central directory is inconsistent".into(),
+        ));
+    }
+    Ok(())
+}
+
+/// At most 80 characters of a name an error quotes.
+pub(crate) fn quote_short(s: &str) -> String {
+    if s.chars().count() > 80 {
+        format!("{}...", s.chars().take(80).collect::<String>())
+    } else {
+        s.to_string()
+    }
 }
 
 /// Which file (and npz member) an error is about.
@@ -129,7 +236,7 @@ struct Ctx<'a> {
 impl Ctx<'_> {
     fn prefixed(&self, detail: String) -> String {
         match self.member {
-            Some(m) => format!("member '{m}': {detail}"),
+            Some(m) => format!("member '{}': {detail}", quote_short(m)),
             None => detail,
         }
     }
@@ -154,42 +261,56 @@ fn corrupt(path: &Path, format: &'static str, detail: String) -> Error {
     }
 }
 
-/// Element kinds bodyport reads.
-#[derive(Debug, Clone, Copy, PartialEq)]
-enum Kind {
-    Float,
-    Int,
-    Uint,
-    Bool,
-    /// `U`: UTF-32 code units.
-    Unicode,
-    /// `S`: raw bytes.
-    Bytes,
-    /// `O`: pickled objects, never decoded.
-    Object,
+/// A checked `.npy` header: what the payload holds and where it starts.
+#[derive(Debug)]
+struct Parsed {
+    dtype: Dtype,
+    shape: Vec<usize>,
+    fortran_order: bool,
+    count: usize,
+    /// Bytes before the payload.
+    data_start: u64,
 }
 
-/// A parsed `descr`.
-#[derive(Debug, Clone, Copy)]
-struct Dtype {
-    kind: Kind,
-    /// Bytes per element.
-    size: usize,
-    big_endian: bool,
-}
-
-/// Decode one `.npy` payload; `None` for an object array.
-fn parse_payload(ctx: &Ctx, bytes: &[u8]) -> Result<Option<Array>> {
-    if bytes.len() < MAGIC.len() && MAGIC.starts_with(bytes) {
-        return Err(ctx.corrupt(truncated("the npy magic", MAGIC.len(), bytes.len())));
+impl Parsed {
+    fn decoded_bytes(&self) -> u64 {
+        self.dtype.decoded_bytes(self.count as u64)
     }
-    if !bytes.starts_with(MAGIC) {
+}
+
+/// Read exactly `buf.len()` bytes or explain the truncation.
+fn fill<R: Read>(ctx: &Ctx, r: &mut R, buf: &mut [u8], what: &str, total: u64) -> Result<()> {
+    r.read_exact(buf).map_err(|e| {
+        if e.kind() == std::io::ErrorKind::UnexpectedEof {
+            ctx.corrupt(format!("truncated: {what}, the file has {total} bytes"))
+        } else {
+            ctx.corrupt(format!("cannot extract: {e}"))
+        }
+    })
+}
+
+/// Read and check the magic, version and header dict of a payload of
+/// `total` bytes; the reader is left at the first data byte.
+fn read_header<R: Read>(ctx: &Ctx, r: &mut R, total: u64) -> Result<Parsed> {
+    let have = |n: usize| total >= n as u64;
+    let mut prefix = [0u8; 12];
+    if !have(MAGIC.len()) {
+        let mut head = vec![0u8; total as usize];
+        fill(ctx, r, &mut head, "the npy magic", total)?;
+        if MAGIC.starts_with(&head) {
+            return Err(ctx.corrupt(truncated("the npy magic", MAGIC.len(), head.len())));
+        }
         return Err(ctx.corrupt("does not start with the npy magic '\\x93NUMPY'".into()));
     }
-    let (major, minor) = match bytes.get(6..8) {
-        Some(v) => (v[0], v[1]),
-        None => return Err(ctx.corrupt(truncated("the format version", 8, bytes.len()))),
-    };
+    fill(ctx, r, &mut prefix[..6], "the npy magic", total)?;
+    if prefix[..6] != MAGIC[..] {
+        return Err(ctx.corrupt("does not start with the npy magic '\\x93NUMPY'".into()));
+    }
+    if !have(8) {
+        return Err(ctx.corrupt(truncated("the format version", 8, total as usize)));
+    }
+    fill(ctx, r, &mut prefix[6..8], "the format version", total)?;
+    let (major, minor) = (prefix[6], prefix[7]);
     let len_size = match (major, minor) {
         (1, 0) => 2,
         (2, 0) | (3, 0) => 4,
@@ -200,25 +321,34 @@ fn parse_payload(ctx: &Ctx, bytes: &[u8]) -> Result<Option<Array>> {
         }
     };
     let start = 8 + len_size;
-    let header_len = match bytes.get(8..start) {
-        Some(&[a, b]) => u16::from_le_bytes([a, b]) as usize,
-        Some(&[a, b, c, d]) => u32::from_le_bytes([a, b, c, d]) as usize,
-        _ => return Err(ctx.corrupt(truncated("the header length", start, bytes.len()))),
+    if !have(start) {
+        return Err(ctx.corrupt(truncated("the header length", start, total as usize)));
+    }
+    fill(ctx, r, &mut prefix[8..start], "the header length", total)?;
+    let header_len = match prefix[8..start] {
+        [a, b] => u16::from_le_bytes([a, b]) as usize,
+        [a, b, c, d] => u32::from_le_bytes([a, b, c, d]) as usize,
+        _ => unreachable!("two or four bytes"),
     };
-    let data_start = start
-        .checked_add(header_len)
-        .filter(|&end| end <= bytes.len())
-        .ok_or_else(|| {
-            ctx.corrupt(truncated(
-                &format!("the {header_len}-byte header"),
-                start.saturating_add(header_len),
-                bytes.len(),
-            ))
-        })?;
-    let raw = &bytes[start..data_start];
+    if header_len > MAX_HEADER {
+        return Err(ctx.corrupt(format!(
+            "header of {header_len} bytes (at most {MAX_HEADER} are accepted)"
+        )));
+    }
+    let data_start = start.saturating_add(header_len);
+    if !have(data_start) {
+        return Err(ctx.corrupt(truncated(
+            &format!("the {header_len}-byte header"),
+            data_start,
+            total as usize,
+        )));
+    }
+    // Bounded by `total`, which the caller has checked against the limits.
+    let mut raw = vec![0u8; header_len];
+    fill(ctx, r, &mut raw, "the header", total)?;
     // Versions 1 and 2 are Latin-1, version 3 is UTF-8.
     let text: String = if major == 3 {
-        std::str::from_utf8(raw)
+        std::str::from_utf8(&raw)
             .map_err(|e| ctx.corrupt(format!("header is not UTF-8: {e}")))?
             .to_string()
     } else {
@@ -235,10 +365,17 @@ fn parse_payload(ctx: &Ctx, bytes: &[u8]) -> Result<Option<Array>> {
         DescrError::Unsupported(m) => ctx.unsupported(m),
         DescrError::Bad(m) => ctx.corrupt(m),
     })?;
+    let parsed = |count| Parsed {
+        dtype,
+        shape: header.shape.clone(),
+        fortran_order: header.fortran_order,
+        count,
+        data_start: data_start as u64,
+    };
     if dtype.kind == Kind::Object {
-        return Ok(None);
+        return Ok(parsed(0));
     }
-    let data = &bytes[data_start..];
+    let data_len = total - data_start as u64;
     let count = element_count(&header.shape).ok_or_else(|| {
         ctx.corrupt(format!(
             "shape {} has more elements than memory can address",
@@ -252,30 +389,40 @@ fn parse_payload(ctx: &Ctx, bytes: &[u8]) -> Result<Option<Array>> {
             dtype.size
         ))
     })?;
-    if expected != data.len() {
+    if expected as u64 != data_len {
         return Err(ctx.corrupt(format!(
-            "shape {} of {}-byte elements needs {expected} data bytes, the file has {}",
+            "shape {} of {}-byte elements needs {expected} data bytes, the file has {data_len}",
             shape_str(&header.shape),
             dtype.size,
-            data.len()
         )));
     }
-    let array_data = decode(ctx, dtype, data)?;
-    let array_data = if header.fortran_order {
-        match array_data {
-            ArrayData::Float(v) => ArrayData::Float(fortran_to_c(&header.shape, v)),
-            ArrayData::Int(v) => ArrayData::Int(fortran_to_c(&header.shape, v)),
-            ArrayData::Text(v) => ArrayData::Text(fortran_to_c(&header.shape, v)),
-        }
-    } else {
-        array_data
-    };
-    Ok(Some(Array {
-        shape: header.shape,
-        data: array_data,
-    }))
+    Ok(parsed(count))
 }
 
+/// Read the payload described by `h` into its final buffer.
+fn read_body<R: Read>(ctx: &Ctx, r: &mut R, h: &Parsed) -> Result<Array> {
+    let data = read_payload(r, h.dtype, h.count).map_err(|e| match e {
+        PayloadError::Io(e) if e.kind() == std::io::ErrorKind::UnexpectedEof => {
+            ctx.corrupt("truncated: the data ends early".into())
+        }
+        PayloadError::Io(e) => ctx.corrupt(format!("cannot extract: {e}")),
+        PayloadError::Bad(m) if h.dtype.kind == Kind::Uint => ctx.unsupported(m),
+        PayloadError::Bad(m) => ctx.corrupt(m),
+    })?;
+    let data = if h.fortran_order {
+        match data {
+            ArrayData::Float(v) => ArrayData::Float(fortran_to_c(&h.shape, v)),
+            ArrayData::Int(v) => ArrayData::Int(fortran_to_c(&h.shape, v)),
+            ArrayData::Text(v) => ArrayData::Text(fortran_to_c(&h.shape, v)),
+        }
+    } else {
+        data
+    };
+    Ok(Array {
+        shape: h.shape.clone(),
+        data,
+    })
+}
 fn truncated(what: &str, needed: usize, have: usize) -> String {
     format!("truncated: {what} needs {needed} bytes, the file has {have}")
 }
@@ -507,186 +654,6 @@ impl Lexer<'_> {
             .map_err(|_| (begin, format!("dimension {digits} is too large")))?;
         self.eat(b'L');
         Ok(value)
-    }
-}
-
-enum DescrError {
-    Unsupported(String),
-    Bad(String),
-}
-
-/// Interpret a simple descr such as `<f8`, `|b1`, `<U6`, `|S6`, `|O`.
-fn parse_descr(descr: &str) -> std::result::Result<Dtype, DescrError> {
-    let unsupported = |why: &str| DescrError::Unsupported(format!("dtype '{descr}' ({why})"));
-    let (order, rest) = match descr.as_bytes().first() {
-        Some(&c @ (b'<' | b'>' | b'|' | b'=')) => (c, &descr[1..]),
-        _ => (b'=', descr),
-    };
-    // '|' ("not applicable") and '=' both mean native, as numpy reads them.
-    let big_endian = match order {
-        b'>' => true,
-        b'<' => false,
-        _ => cfg!(target_endian = "big"),
-    };
-    let mut chars = rest.chars();
-    let Some(code) = chars.next() else {
-        return Err(DescrError::Bad(format!("empty dtype descr '{descr}'")));
-    };
-    let digits = chars.as_str();
-    let size =
-        if digits.is_empty() {
-            None
-        } else if digits.bytes().all(|b| b.is_ascii_digit()) {
-            Some(digits.parse::<usize>().map_err(|_| {
-                DescrError::Bad(format!("dtype '{descr}' has an impossible item size"))
-            })?)
-        } else {
-            return Err(unsupported("not a plain numeric, boolean or string type"));
-        };
-    let dtype = |kind, size| {
-        Ok(Dtype {
-            kind,
-            size,
-            big_endian,
-        })
-    };
-    match (code, size) {
-        ('f', Some(s @ (2 | 4 | 8))) => dtype(Kind::Float, s),
-        ('f', Some(_)) => Err(unsupported("only 16-, 32- and 64-bit floats are read")),
-        ('i', Some(s @ (1 | 2 | 4 | 8))) => dtype(Kind::Int, s),
-        ('u', Some(s @ (1 | 2 | 4 | 8))) => dtype(Kind::Uint, s),
-        ('b', Some(1)) | ('?', None) => dtype(Kind::Bool, 1),
-        ('U', Some(n)) if n > 0 => match n.checked_mul(4) {
-            Some(s) => dtype(Kind::Unicode, s),
-            None => Err(DescrError::Bad(format!("dtype '{descr}' is too wide"))),
-        },
-        ('S' | 'a', Some(n)) if n > 0 => dtype(Kind::Bytes, n),
-        ('U' | 'S' | 'a', _) => Err(unsupported("zero-width strings")),
-        ('O', None | Some(4 | 8)) => dtype(Kind::Object, 0),
-        ('c', _) => Err(unsupported("complex numbers")),
-        ('M' | 'm', _) => Err(unsupported("dates and time deltas")),
-        ('V', _) => Err(unsupported("raw void records")),
-        _ => Err(unsupported(
-            "expected a float, integer, bool or fixed-width string type",
-        )),
-    }
-}
-
-/// Fixed-size little/big-endian words of `data`.
-fn words<const N: usize>(data: &[u8], big_endian: bool) -> impl Iterator<Item = [u8; N]> + '_ {
-    data.chunks_exact(N).map(move |c| {
-        let mut w = [0u8; N];
-        w.copy_from_slice(c);
-        if big_endian {
-            w.reverse();
-        }
-        w
-    })
-}
-
-/// Decode `data` (exactly the right length) as little-endian words into
-/// [`ArrayData`].
-fn decode(ctx: &Ctx, dtype: Dtype, data: &[u8]) -> Result<ArrayData> {
-    let be = dtype.big_endian;
-    Ok(match (dtype.kind, dtype.size) {
-        (Kind::Float, 2) => ArrayData::Float(
-            words::<2>(data, be)
-                .map(|w| f16_to_f64(u16::from_le_bytes(w)))
-                .collect(),
-        ),
-        (Kind::Float, 4) => ArrayData::Float(
-            words::<4>(data, be)
-                .map(|w| f32::from_le_bytes(w) as f64)
-                .collect(),
-        ),
-        (Kind::Float, _) => {
-            ArrayData::Float(words::<8>(data, be).map(f64::from_le_bytes).collect())
-        }
-        (Kind::Int, 1) => ArrayData::Int(data.iter().map(|&b| b as i8 as i64).collect()),
-        (Kind::Int, 2) => ArrayData::Int(
-            words::<2>(data, be)
-                .map(|w| i16::from_le_bytes(w) as i64)
-                .collect(),
-        ),
-        (Kind::Int, 4) => ArrayData::Int(
-            words::<4>(data, be)
-                .map(|w| i32::from_le_bytes(w) as i64)
-                .collect(),
-        ),
-        (Kind::Int, _) => ArrayData::Int(words::<8>(data, be).map(i64::from_le_bytes).collect()),
-        (Kind::Uint, 1) => ArrayData::Int(data.iter().map(|&b| b as i64).collect()),
-        (Kind::Uint, 2) => ArrayData::Int(
-            words::<2>(data, be)
-                .map(|w| u16::from_le_bytes(w) as i64)
-                .collect(),
-        ),
-        (Kind::Uint, 4) => ArrayData::Int(
-            words::<4>(data, be)
-                .map(|w| u32::from_le_bytes(w) as i64)
-                .collect(),
-        ),
-        (Kind::Uint, _) => {
-            let mut out = Vec::with_capacity(data.len() / 8);
-            for (i, w) in words::<8>(data, be).enumerate() {
-                let v = u64::from_le_bytes(w);
-                let v = i64::try_from(v).map_err(|_| {
-                    ctx.unsupported(format!(
-                        "uint64 value {v} at flat index {i} is above the largest supported \
-                         integer {}",
-                        i64::MAX
-                    ))
-                })?;
-                out.push(v);
-            }
-            ArrayData::Int(out)
-        }
-        (Kind::Bool, _) => ArrayData::Int(data.iter().map(|&b| i64::from(b != 0)).collect()),
-        (Kind::Unicode, size) => {
-            let mut out = Vec::with_capacity(data.len() / size);
-            for (i, item) in data.chunks_exact(size).enumerate() {
-                let units: Vec<u32> = words::<4>(item, be).map(u32::from_le_bytes).collect();
-                let end = units.iter().rposition(|&u| u != 0).map_or(0, |p| p + 1);
-                let s = units[..end]
-                    .iter()
-                    .map(|&u| char::from_u32(u))
-                    .collect::<Option<String>>()
-                    .ok_or_else(|| {
-                        ctx.corrupt(format!(
-                            "string at flat index {i} holds an invalid code point"
-                        ))
-                    })?;
-                out.push(s);
-            }
-            ArrayData::Text(out)
-        }
-        (Kind::Bytes, size) => ArrayData::Text(
-            data.chunks_exact(size)
-                .map(|item| {
-                    let end = item.iter().rposition(|&b| b != 0).map_or(0, |p| p + 1);
-                    let item = &item[..end];
-                    match std::str::from_utf8(item) {
-                        Ok(s) => s.to_string(),
-                        Err(_) => item.iter().map(|&b| b as char).collect(),
-                    }
-                })
-                .collect(),
-        ),
-        (Kind::Object, _) => {
-            return Err(ctx.unsupported("object arrays are never unpickled".into()))
-        }
-    })
-}
-
-/// IEEE 754 binary16 to f64 (exact: every half is a double).
-fn f16_to_f64(h: u16) -> f64 {
-    let sign = if h & 0x8000 != 0 { -1.0 } else { 1.0 };
-    let exponent = i32::from((h >> 10) & 0x1f);
-    let fraction = f64::from(h & 0x3ff);
-    match exponent {
-        0 => sign * fraction * 2f64.powi(-24),
-        31 if fraction == 0.0 => sign * f64::INFINITY,
-        31 => f64::NAN,
-        e => sign * (1.0 + fraction / 1024.0) * 2f64.powi(e - 15),
     }
 }
 

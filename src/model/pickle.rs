@@ -596,99 +596,27 @@ impl<'a> Pickle<'a> {
             ));
         }
         self.charge(raw.len() / dtype.size, key)?;
-        let be = dtype.big_endian;
-        let data = match (dtype.kind, dtype.size) {
-            (b'f', 2) => ArrayData::Float(
-                raw.chunks_exact(2)
-                    .map(|c| f16_to_f64(word::<2>(c, be) as u16))
-                    .collect(),
-            ),
-            (b'f', 4) => ArrayData::Float(
-                raw.chunks_exact(4)
-                    .map(|c| f32::from_bits(word::<4>(c, be) as u32) as f64)
-                    .collect(),
-            ),
-            (b'f', _) => ArrayData::Float(
-                raw.chunks_exact(8)
-                    .map(|c| f64::from_bits(word::<8>(c, be)))
-                    .collect(),
-            ),
-            (b'i', n) => ArrayData::Int(
-                raw.chunks_exact(n)
-                    .map(|c| {
-                        // Sign-extend from n bytes.
-                        let shift = 64 - 8 * n as u32;
-                        ((word_n(c, be) << shift) as i64) >> shift
-                    })
-                    .collect(),
-            ),
-            // u8 values above i64::MAX wrap: 2^64 − 1 is −1 stored unsigned.
-            (b'u', n) => {
-                ArrayData::Int(raw.chunks_exact(n).map(|c| word_n(c, be) as i64).collect())
+        // The one NumPy element decoder, shared with the npy reader.
+        let shared =
+            super::dtype::Dtype::from_code(dtype.kind as char, dtype.size, dtype.big_endian)
+                .filter(|d| d.kind != super::dtype::Kind::Object)
+                .ok_or_else(|| {
+                    self.bad(
+                        key,
+                        "a readable dtype",
+                        format!("dtype {}", dtype.describe()),
+                    )
+                })?;
+        let data = super::dtype::decode_slice(shared, raw).map_err(|e| match e {
+            super::dtype::PayloadError::Bad(m) => self.bad(key, "values bodyport can represent", m),
+            super::dtype::PayloadError::Io(e) => {
+                self.bad(key, "complete array data", e.to_string())
             }
-            (b'b', _) => ArrayData::Int(raw.iter().map(|&b| (b != 0) as i64).collect()),
-            (b'S', n) => ArrayData::Text(
-                raw.chunks_exact(n)
-                    .map(|c| {
-                        let end = c.iter().rposition(|&b| b != 0).map_or(0, |p| p + 1);
-                        match std::str::from_utf8(&c[..end]) {
-                            Ok(s) => s.to_string(),
-                            Err(_) => latin1(&c[..end]),
-                        }
-                    })
-                    .collect(),
-            ),
-            (b'U', n) => ArrayData::Text(
-                raw.chunks_exact(n)
-                    .map(|c| {
-                        c.chunks_exact(4)
-                            .map(|u| word::<4>(u, be) as u32)
-                            .take_while(|&u| u != 0)
-                            .map(|u| char::from_u32(u).unwrap_or(char::REPLACEMENT_CHARACTER))
-                            .collect()
-                    })
-                    .collect(),
-            ),
-            _ => {
-                return Err(self.bad(
-                    key,
-                    "a readable dtype",
-                    format!("dtype {}", dtype.describe()),
-                ))
-            }
-        };
+        })?;
         Ok(Array {
             shape: shape.to_vec(),
             data,
         })
-    }
-}
-
-/// An N-byte word in the given byte order.
-fn word<const N: usize>(c: &[u8], big_endian: bool) -> u64 {
-    word_n(&c[..N], big_endian)
-}
-
-/// A word of `c.len()` (≤ 8) bytes in the given byte order.
-fn word_n(c: &[u8], big_endian: bool) -> u64 {
-    let fold = |acc: u64, &b: &u8| (acc << 8) | b as u64;
-    if big_endian {
-        c.iter().fold(0, fold)
-    } else {
-        c.iter().rev().fold(0, fold)
-    }
-}
-
-/// IEEE half to f64, exactly.
-fn f16_to_f64(h: u16) -> f64 {
-    let sign = if h & 0x8000 != 0 { -1.0 } else { 1.0 };
-    let exp = ((h >> 10) & 0x1f) as i32;
-    let frac = (h & 0x3ff) as f64;
-    sign * match exp {
-        0 => frac * 2f64.powi(-24),
-        0x1f if frac == 0.0 => f64::INFINITY,
-        0x1f => f64::NAN,
-        e => (1.0 + frac / 1024.0) * 2f64.powi(e - 15),
     }
 }
 
@@ -1558,6 +1486,7 @@ mod tests {
 
     #[test]
     fn half_floats_decode_exactly() {
+        use crate::model::dtype::f16_to_f64;
         assert_eq!(f16_to_f64(0x3c00), 1.0);
         assert_eq!(f16_to_f64(0xc000), -2.0);
         assert_eq!(f16_to_f64(0x0001), 2f64.powi(-24));

@@ -7,6 +7,7 @@ use std::path::Path;
 
 use super::obj::METRES_PER_UNIT;
 use crate::error::{Error, Result};
+use crate::model::limits::Limits;
 
 /// A sparse vertex offset field over the full mesh, in metres.
 #[derive(Debug, Clone, Default, PartialEq)]
@@ -17,17 +18,36 @@ pub(crate) struct Target {
     pub offset: Vec<[f64; 3]>,
 }
 
-/// Read one target; `n_verts` is the full mesh's vertex count.
+/// Read one target; `n_verts` is the full mesh's vertex count. The
+/// decompressed text is bounded by the text limit of
+/// [`crate::model::limits`].
 pub(crate) fn read_target(path: &Path, n_verts: usize) -> Result<Target> {
-    let file = std::fs::File::open(path).map_err(|e| Error::io(path, e))?;
-    let mut text = String::new();
-    flate2::read::GzDecoder::new(file)
-        .read_to_string(&mut text)
+    read_target_with(path, n_verts, Limits::from_env()?)
+}
+
+/// [`read_target`] under explicit limits.
+pub(crate) fn read_target_with(path: &Path, n_verts: usize, limits: Limits) -> Result<Target> {
+    let bytes = crate::io::read_input(path, limits.file)?;
+    let mut raw = Vec::new();
+    flate2::read::GzDecoder::new(bytes.as_slice())
+        .take(limits.text.saturating_add(1))
+        .read_to_end(&mut raw)
         .map_err(|e| Error::Corrupt {
             path: path.to_path_buf(),
             format: "gzip target",
             detail: e.to_string(),
         })?;
+    Limits::check(
+        path,
+        "the decompressed target",
+        raw.len() as u64,
+        limits.text,
+    )?;
+    let text = String::from_utf8(raw).map_err(|e| Error::Corrupt {
+        path: path.to_path_buf(),
+        format: "MakeHuman target",
+        detail: format!("not UTF-8 text: {e}"),
+    })?;
     parse_target(path, &text, n_verts)
 }
 
@@ -43,8 +63,9 @@ pub(crate) fn parse_target(path: &Path, text: &str, n_verts: usize) -> Result<Ta
             path: path.to_path_buf(),
             format: "MakeHuman target",
             detail: format!(
-                "line {}: expected 'index dx dy dz' with index < {n_verts}, found '{line}'",
-                lineno + 1
+                "line {}: expected 'index dx dy dz' with index < {n_verts}, found '{}'",
+                lineno + 1,
+                crate::model::npy::quote_short(line)
             ),
         };
         let mut it = line.split_whitespace();

@@ -1,0 +1,169 @@
+//! The one resource policy of the readers: how much memory a file may
+//! make bodyport allocate, checked from declared sizes *before* anything
+//! is allocated or decompressed.
+//!
+//! The defaults come from what legitimate files can be: the largest
+//! official model (SMPL-X with 400 shape and 486 corrective components)
+//! decodes to about 250 MB, its largest array (`posedirs`, f64) to 122 MB;
+//! a 10-minute AMASS clip at 120 fps to under 100 MB; a MakeHuman target
+//! is well under 1 MB of text. The defaults leave an order of magnitude of
+//! room above that and stay far below what a laptop can hold.
+//!
+//! Override: the environment variable `BODYPORT_MAX_DECODED_BYTES` (a byte
+//! count, `k`/`M`/`G` suffixes allowed) sets all three limits to that value.
+
+use crate::error::{Error, Result};
+use std::path::Path;
+
+/// Environment variable that overrides every limit.
+pub const ENV_VAR: &str = "BODYPORT_MAX_DECODED_BYTES";
+
+/// Default limit for one decoded array (1 GiB).
+pub const DEFAULT_ARRAY: u64 = 1 << 30;
+/// Default limit for everything decoded from one file (2 GiB).
+pub const DEFAULT_FILE: u64 = 2 << 30;
+/// Default limit for one decompressed text target (64 MiB).
+pub const DEFAULT_TEXT: u64 = 64 << 20;
+
+/// Memory limits, in decoded bytes (what the in-memory arrays take: every
+/// number is widened to 8 bytes).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Limits {
+    /// One array (an npy payload, an npz member, a pickled array).
+    pub array: u64,
+    /// Everything decoded from one file (all members of an npz together).
+    pub file: u64,
+    /// One decompressed text file (a MakeHuman `.target.gz`).
+    pub text: u64,
+}
+
+impl Default for Limits {
+    fn default() -> Self {
+        Limits {
+            array: DEFAULT_ARRAY,
+            file: DEFAULT_FILE,
+            text: DEFAULT_TEXT,
+        }
+    }
+}
+
+impl Limits {
+    /// Every limit set to `bytes`.
+    pub fn uniform(bytes: u64) -> Self {
+        Limits {
+            array: bytes,
+            file: bytes,
+            text: bytes,
+        }
+    }
+
+    /// The defaults, or `BODYPORT_MAX_DECODED_BYTES` when it is set.
+    /// An unparsable value is an error (silently ignoring it would hide a typo).
+    pub fn from_env() -> Result<Self> {
+        match std::env::var(ENV_VAR) {
+            Ok(v) => parse_bytes(&v).map(Limits::uniform).ok_or_else(|| {
+                Error::Usage(format!(
+                    "{ENV_VAR}={v:?}: expected a byte count such as 4000000000 or 4G"
+                ))
+            }),
+            Err(_) => Ok(Limits::default()),
+        }
+    }
+
+    /// Check a declared size against `limit` before allocating.
+    pub fn check(path: &Path, what: &str, declared: u64, limit: u64) -> Result<()> {
+        if declared > limit {
+            return Err(Error::Unsupported {
+                path: path.to_path_buf(),
+                detail: format!(
+                    "{what} would decode to {declared} bytes, above the limit of {limit} \
+                     (no legitimate model or clip is this large; raise it with {ENV_VAR} \
+                     if this file is genuine)"
+                ),
+            });
+        }
+        Ok(())
+    }
+}
+
+/// `123`, `4k`, `5M`, `2G` (powers of 1024).
+pub fn parse_bytes(s: &str) -> Option<u64> {
+    let s = s.trim();
+    let (digits, mult) = match s.char_indices().last()? {
+        (i, 'k' | 'K') => (&s[..i], 1u64 << 10),
+        (i, 'm' | 'M') => (&s[..i], 1 << 20),
+        (i, 'g' | 'G') => (&s[..i], 1 << 30),
+        _ => (s, 1),
+    };
+    digits.trim().parse::<u64>().ok()?.checked_mul(mult)
+}
+
+/// A running total of decoded bytes for one file.
+#[derive(Debug)]
+pub struct Budget<'a> {
+    path: &'a Path,
+    limits: Limits,
+    used: u64,
+}
+
+impl<'a> Budget<'a> {
+    /// A fresh budget for `path`.
+    pub fn new(path: &'a Path, limits: Limits) -> Self {
+        Budget {
+            path,
+            limits,
+            used: 0,
+        }
+    }
+
+    /// The limits in force.
+    pub fn limits(&self) -> Limits {
+        self.limits
+    }
+
+    /// Reserve `bytes` for one array called `what`: checks the array limit
+    /// and the file's running total.
+    pub fn take(&mut self, what: &str, bytes: u64) -> Result<()> {
+        Limits::check(self.path, what, bytes, self.limits.array)?;
+        let total = self.used.saturating_add(bytes);
+        Limits::check(
+            self.path,
+            &format!("the file (with {what})"),
+            total,
+            self.limits.file,
+        )?;
+        self.used = total;
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn byte_counts_parse_with_suffixes() {
+        assert_eq!(parse_bytes("123"), Some(123));
+        assert_eq!(parse_bytes("4k"), Some(4096));
+        assert_eq!(parse_bytes(" 2G "), Some(2 << 30));
+        assert_eq!(parse_bytes("x"), None);
+        assert_eq!(parse_bytes("99999999999999999999G"), None);
+    }
+
+    #[test]
+    fn budget_bounds_the_total_not_just_each_array() {
+        let p = Path::new("f.npz");
+        let mut b = Budget::new(
+            p,
+            Limits {
+                array: 100,
+                file: 150,
+                text: 10,
+            },
+        );
+        b.take("a", 100).unwrap();
+        assert!(b.take("b", 101).is_err());
+        assert!(b.take("b", 60).is_err());
+        b.take("b", 50).unwrap();
+    }
+}
