@@ -86,6 +86,12 @@ impl Limits {
     }
 }
 
+/// Whether `x` is finite and within f32's range, so writing it as f32
+/// gives a finite number.
+pub fn fits_f32(x: f64) -> bool {
+    x.is_finite() && x.abs() <= f32::MAX as f64
+}
+
 /// `123`, `4k`, `5M`, `2G` (powers of 1024).
 pub fn parse_bytes(s: &str) -> Option<u64> {
     let s = s.trim();

@@ -34,7 +34,27 @@ pub(crate) fn load_file_order(
     let mut n_verts = 0usize;
     for (lineno, line) in text.lines().enumerate() {
         let t = line.trim_start();
-        if let Some(rest) = t.strip_prefix("v ") {
+        // harden: `v` and `f` may be followed by any whitespace (tabs too).
+        let keyword = |k: char| {
+            t.strip_prefix(k)
+                .filter(|r| r.starts_with(|c: char| c.is_ascii_whitespace()))
+        };
+        if let Some(rest) = keyword('f') {
+            // OBJ indices are 1-based (negative: relative); 0 is no vertex.
+            let zero = rest
+                .split_whitespace()
+                .flat_map(|corner| corner.split('/'))
+                .any(|i| {
+                    i.trim_start_matches(['+', '-']).bytes().all(|b| b == b'0') && !i.is_empty()
+                });
+            if zero {
+                return Err(corrupt(format!(
+                    "line {}: face index 0 (OBJ indices start at 1)",
+                    lineno + 1
+                )));
+            }
+        }
+        if let Some(rest) = keyword('v') {
             let xyz: Vec<&str> = rest.split_whitespace().collect();
             if xyz.len() < 3 {
                 return Err(corrupt(format!(
@@ -144,6 +164,18 @@ pub fn read_uvs(path: &Path, model: &BodyModel) -> Result<Uvs> {
     if vt.is_empty() {
         return Err(Error::bad(path, "vt", "texture coordinates", "none"));
     }
+    // harden: UVs are written as f32: finite and in its range.
+    if let Some(i) = vt
+        .iter()
+        .position(|t| t.iter().any(|x| !crate::model::limits::fits_f32(*x)))
+    {
+        return Err(Error::bad(
+            path,
+            "vt",
+            "finite texture coordinates",
+            format!("{:?} at vt line {}", vt[i], i + 1),
+        ));
+    }
     let mut ft = Vec::with_capacity(model.faces.len());
     for (i, f) in model.faces.iter().enumerate() {
         let mut key = *f;
@@ -166,4 +198,10 @@ pub fn read_uvs(path: &Path, model: &BodyModel) -> Result<Uvs> {
         ft.push(t);
     }
     Ok(Uvs { vt, ft })
+}
+
+/// Fuzzing entry point: parse `text` as an OBJ file in file vertex order.
+#[doc(hidden)]
+pub fn fuzz_obj(text: &str) -> bool {
+    load_file_order(Path::new("fuzz.obj"), text, true).is_ok()
 }

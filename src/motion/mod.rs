@@ -223,6 +223,11 @@ pub fn read_clip(path: &Path) -> Result<Clip> {
     Clip::from_arrays(&crate::model::npy::read_npz(path)?)
 }
 
+/// Parse a clip from the bytes of its npz archive (`path` names it in errors).
+pub fn parse_clip(path: &Path, bytes: &[u8]) -> Result<Clip> {
+    Clip::from_arrays(&crate::model::npy::parse_npz(path, bytes)?) // harden: fuzz entry
+}
+
 /// Resample `clip` to `fps` (None: keep the source frames, no
 /// interpolation), then keep the output frames `range` selects.
 pub fn sample(clip: &Clip, range: FrameRange, fps: Option<f64>) -> Result<Sampled> {
