@@ -180,6 +180,8 @@ pub fn evaluate_input(s: &PoseSettings) -> Result<Evaluated> {
     let prepared = prepare(&model, &input)?;
     warnings.extend(prepared.warnings);
     let posed = evaluate(&model, &prepared.batch);
+    crate::model::limits::check_output_f32(&s.output, "vertices", &posed.vertices)?; // harden
+    crate::model::limits::check_output_f32(&s.output, "joints", &posed.joints)?; // harden
     let first_coeffs = frame_coeffs(&prepared.batch, 0, model.n_shape_total());
     Ok(Evaluated {
         model,
@@ -315,25 +317,13 @@ fn write_folder<'a>(
             )));
         }
     }
-    let name = dir
-        .file_name()
-        .map(|s| s.to_string_lossy().into_owned())
-        .unwrap_or_else(|| "frames".into());
-    let tmp = dir.with_file_name(format!(".{name}.tmp-{}", std::process::id()));
-    std::fs::create_dir_all(&tmp).map_err(|e| Error::io(&tmp, e))?;
-    let result = (|| {
-        for i in 0..n {
-            write_obj(&tmp.join(format!("frame_{i:05}.obj")), &frame(i))?;
-        }
-        if dir.exists() {
-            std::fs::remove_dir(dir).map_err(|e| Error::io(dir, e))?;
-        }
-        std::fs::rename(&tmp, dir).map_err(|e| Error::io(dir, e))
-    })();
-    if result.is_err() {
-        let _ = std::fs::remove_dir_all(&tmp);
+    // harden: staged through crate::io::OutputSet (unique temp name, removed on SIGINT/SIGTERM)
+    let mut set = crate::io::OutputSet::new();
+    let tmp = set.folder(dir)?;
+    for i in 0..n {
+        write_obj(&tmp.join(format!("frame_{i:05}.obj")), &frame(i)).map_err(|e| set.blame(e))?;
     }
-    result?;
+    set.commit()?;
     Ok((0..n)
         .map(|i| dir.join(format!("frame_{i:05}.obj")))
         .collect())
@@ -581,6 +571,13 @@ pub fn export_with(model: &BodyModel, s: &ExportSettings) -> Result<ExportReport
         coeffs: &c0,
     });
     let mut avatar = build_avatar(model, &opts, pose)?;
+    let finite = avatar
+        .mesh
+        .positions
+        .as_flattened()
+        .iter()
+        .map(|&x| f64::from(x)); // harden
+    crate::model::limits::check_output_f32(&s.output, "positions", &finite.collect::<Vec<_>>())?; // harden
 
     let mut fixed_err: Option<f64> = None;
     let mut animations = Vec::new();

@@ -230,6 +230,21 @@ impl OutputSet {
     /// Put every staged output in place, or none.
     pub fn commit(mut self) -> Result<()> {
         let staged = std::mem::take(&mut self.staged);
+        // 0. Never replace a folder by a file, or a folder that holds something.
+        for (path, tmp) in &staged {
+            if let Ok(old) = std::fs::symlink_metadata(path) {
+                let new_is_dir = std::fs::metadata(&tmp.path).is_ok_and(|m| m.is_dir());
+                let empty_dir =
+                    old.is_dir() && std::fs::read_dir(path).is_ok_and(|mut d| d.next().is_none());
+                if old.is_dir() && !(new_is_dir && empty_dir) {
+                    return Err(Error::Usage(format!(
+                        "{}: exists and is a folder{}; nothing was replaced",
+                        path.display(),
+                        if new_is_dir { " that is not empty" } else { "" }
+                    )));
+                }
+            }
+        }
         // 1. Move the previous outputs aside.
         let mut backups: Vec<(PathBuf, Temp)> = Vec::new();
         let restore = |backups: &mut Vec<(PathBuf, Temp)>| {

@@ -51,6 +51,7 @@ impl PoseArray {
                 ))
             }
         };
+        crate::model::limits::check_input(path, "pose", &data)?; // harden
         if f == 0 || j == 0 {
             return Err(Error::bad(
                 path,
@@ -101,15 +102,7 @@ pub struct Prepared {
 }
 
 fn check_finite(path: &Path, key: &str, v: &[f64]) -> Result<()> {
-    match v.iter().position(|x| !x.is_finite()) {
-        Some(i) => Err(Error::bad(
-            path,
-            key,
-            "finite numbers",
-            format!("{} at flat index {i}", v[i]),
-        )),
-        None => Ok(()),
-    }
+    crate::model::limits::check_input(path, key, v) // harden: finite and in range
 }
 
 /// For each model joint, the source joint that drives it (`None`: rest).

@@ -40,7 +40,8 @@ pub fn find_clips(dir: &Path) -> Result<ClipWalk> {
             Ok(e) => e,
             Err(e) if first => return Err(Error::io(&d, e)),
             Err(e) => {
-                walk.skipped.push((d, format!("folder not read: {e}")));
+                walk.skipped
+                    .push((d.clone(), format!("{}: folder not read: {e}", d.display())));
                 continue;
             }
         };
@@ -61,7 +62,8 @@ pub fn find_clips(dir: &Path) -> Result<ClipWalk> {
                 Ok(m) => m,
                 Err(e) => {
                     if is_clip_name {
-                        walk.skipped.push((p, format!("not read: {e}")));
+                        walk.skipped
+                            .push((p.clone(), format!("{}: not read: {e}", p.display())));
                     }
                     continue;
                 }
@@ -74,8 +76,11 @@ pub fn find_clips(dir: &Path) -> Result<ClipWalk> {
                 if meta.is_file() {
                     walk.clips.push(p);
                 } else {
-                    walk.skipped
-                        .push((p, "not a regular file (FIFO, socket or device)".into()));
+                    let why = format!(
+                        "{}: not a regular file (FIFO, socket or device)",
+                        p.display()
+                    );
+                    walk.skipped.push((p, why));
                 }
             }
         }

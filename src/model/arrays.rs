@@ -178,10 +178,11 @@ impl ArrayMap {
         if !check(&shape) {
             return Err(self.bad(key, expected, format!("shape {}", shape_str(&shape))));
         }
-        if let Some(i) = data.iter().position(|x| !x.is_finite()) {
+        // Every output holds f32: a value beyond its range would come out infinite.
+        if let Some(i) = data.iter().position(|&x| !super::limits::fits_f32(x)) {
             return Err(self.bad(
                 key,
-                format!("{expected} with finite values"),
+                format!("{expected} with finite values within float32's range"),
                 format!("{} at flat index {i}", data[i]),
             ));
         }

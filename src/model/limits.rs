@@ -92,6 +92,59 @@ pub fn fits_f32(x: f64) -> bool {
     x.is_finite() && x.abs() <= f32::MAX as f64
 }
 
+/// Largest magnitude of a user-given number (pose angle in radians,
+/// shape / expression / DMPL coefficient, translation in metres): far
+/// beyond any meaningful value, small enough that nothing downstream
+/// overflows (a pose of 1e300 would overflow |r|² and give NaN).
+pub const MAX_INPUT: f64 = 1e6;
+
+/// Output frame rates accepted (frames per second): below the minimum,
+/// key times leave f32's precision; the maximum matches the clip reader's.
+pub const RATE_RANGE: (f64, f64) = (1e-3, 1e6);
+
+/// Every value of the input `key` (from `source`, e.g. a file or "command
+/// line") is finite and within ±[`MAX_INPUT`].
+pub fn check_input(source: &Path, key: &str, v: &[f64]) -> Result<()> {
+    match v
+        .iter()
+        .position(|x| !(x.is_finite() && x.abs() <= MAX_INPUT))
+    {
+        Some(i) => Err(Error::bad(
+            source,
+            key,
+            format!("finite numbers within ±{MAX_INPUT:e}"),
+            format!("{} at flat index {i}", v[i]),
+        )),
+        None => Ok(()),
+    }
+}
+
+/// An output frame rate within [`RATE_RANGE`].
+pub fn check_rate(key: &str, fps: f64) -> Result<()> {
+    let (lo, hi) = RATE_RANGE;
+    if fps.is_finite() && (lo..=hi).contains(&fps) {
+        Ok(())
+    } else {
+        Err(Error::Usage(format!(
+            "{key}: expected a frame rate between {lo:e} and {hi:e} frames per second, got {fps:e}"
+        )))
+    }
+}
+
+/// Every value about to be written as f32 to `output` is finite in f32;
+/// else an error naming the output and the inputs that led there.
+pub fn check_output_f32(output: &Path, what: &str, v: &[f64]) -> Result<()> {
+    match v.iter().position(|&x| !fits_f32(x)) {
+        Some(i) => Err(Error::bad(
+            output,
+            what,
+            "finite values in float32 (check the model values, betas, pose and translation)",
+            format!("{} at flat index {i}", v[i]),
+        )),
+        None => Ok(()),
+    }
+}
+
 /// `123`, `4k`, `5M`, `2G` (powers of 1024).
 pub fn parse_bytes(s: &str) -> Option<u64> {
     let s = s.trim();

@@ -231,5 +231,8 @@ pub fn parse_clip(path: &Path, bytes: &[u8]) -> Result<Clip> {
 /// Resample `clip` to `fps` (None: keep the source frames, no
 /// interpolation), then keep the output frames `range` selects.
 pub fn sample(clip: &Clip, range: FrameRange, fps: Option<f64>) -> Result<Sampled> {
+    if let Some(f) = fps {
+        crate::model::limits::check_rate("--fps", f)?; // harden
+    }
     resample::sample(clip, range, fps)
 }
