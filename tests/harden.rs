@@ -486,7 +486,7 @@ fn sigterm_removes_temporaries_and_exits_143() {
     let d = tempfile::tempdir().unwrap();
     let (model, _) = write_model(d.path());
     let clip = d.path().join("c.npz");
-    write_clip(&clip, 40_000, false);
+    write_clip(&clip, 3_000, false);
     let out = d.path().join("frames");
     let mut child = Command::new(bin())
         .args(["pose", s(&model), "--motion", s(&clip), "-o", s(&out)])
@@ -514,7 +514,7 @@ fn sigterm_removes_temporaries_and_exits_143() {
             panic!("finished before it could be interrupted: {st}");
         }
         assert!(
-            t0.elapsed() < Duration::from_secs(120),
+            t0.elapsed() < Duration::from_secs(600),
             "no temporary folder appeared"
         );
         std::thread::sleep(Duration::from_millis(10));

@@ -140,6 +140,29 @@ mod tests {
     }
 
     #[test]
+    fn target_bomb_is_refused_at_the_text_limit() {
+        use std::io::Write;
+        let d = tempfile::tempdir().unwrap();
+        let path = d.path().join("bomb.target.gz");
+        let mut gz = flate2::write::GzEncoder::new(Vec::new(), flate2::Compression::best());
+        for _ in 0..200_000 {
+            gz.write_all(b"0 0.1 0.1 0.1\n").unwrap();
+        }
+        std::fs::write(&path, gz.finish().unwrap()).unwrap();
+        let limits = Limits {
+            text: 1 << 20,
+            ..Limits::default()
+        };
+        match read_target_with(&path, 4, limits) {
+            Err(Error::Unsupported { detail, .. }) => assert!(detail.contains("limit"), "{detail}"),
+            other => panic!("expected the text limit, got {other:?}"),
+        }
+        // The same file under the default limits is read (and summed).
+        let t = read_target_with(&path, 4, Limits::default()).unwrap();
+        assert_eq!(t.index, vec![0]);
+    }
+
+    #[test]
     fn target_rejects_out_of_range_index_and_short_lines() {
         assert!(parse_target(Path::new("t"), "4 1 1 1\n", 4).is_err());
         assert!(parse_target(Path::new("t"), "1 1 1\n", 4).is_err());
