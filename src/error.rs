@@ -87,11 +87,24 @@ impl Error {
         expected: impl Into<String>,
         found: impl Into<String>,
     ) -> Self {
+        // harden: a message quotes at most 200 characters of a key or value
+        // (a hostile pickle can hold a 1 MB key).
+        let short = |s: String| {
+            if s.chars().count() > 200 {
+                format!(
+                    "{}... ({} characters)",
+                    s.chars().take(200).collect::<String>(),
+                    s.chars().count()
+                )
+            } else {
+                s
+            }
+        };
         Error::BadValue {
             path: path.into(),
-            key: key.into(),
+            key: short(key.into()),
             expected: expected.into(),
-            found: found.into(),
+            found: short(found.into()),
         }
     }
 

@@ -913,7 +913,27 @@ impl NpzWriter {
     }
 
     fn write_zip<W: Write + Seek>(&self, sink: W) -> std::result::Result<W, ZipError> {
-        let mut zip = ZipWriter::new(sink);
+        // After the first I/O error the sink swallows everything, so the
+        // zip writer's drop (which finishes the archive) has nothing to
+        // report; the first error is returned here, once.
+        let slot = std::rc::Rc::new(std::cell::RefCell::new(None));
+        let mut zip = ZipWriter::new(FirstError {
+            inner: sink,
+            error: slot.clone(),
+        });
+        let finished = self.fill_zip(&mut zip).and_then(|()| zip.finish());
+        let first = slot.borrow_mut().take();
+        match (finished, first) {
+            (_, Some(e)) => Err(ZipError::Io(e)),
+            (Ok(w), None) => Ok(w.inner),
+            (Err(e), None) => Err(e),
+        }
+    }
+
+    fn fill_zip<W: Write + Seek>(
+        &self,
+        zip: &mut ZipWriter<FirstError<W>>,
+    ) -> std::result::Result<(), ZipError> {
         for (key, bytes) in &self.members {
             let options = SimpleFileOptions::default()
                 .compression_method(if self.deflate {
@@ -927,6 +947,84 @@ impl NpzWriter {
             zip.start_file(format!("{key}.npy"), options)?;
             zip.write_all(bytes)?;
         }
-        zip.finish()
+        Ok(())
+    }
+}
+
+/// A sink that keeps its first error and then accepts (and drops) everything.
+struct FirstError<W> {
+    inner: W,
+    error: std::rc::Rc<std::cell::RefCell<Option<std::io::Error>>>,
+}
+
+impl<W: Write> Write for FirstError<W> {
+    fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
+        if self.error.borrow().is_some() {
+            return Ok(buf.len());
+        }
+        match self.inner.write(buf) {
+            Ok(n) => Ok(n),
+            Err(e) => {
+                *self.error.borrow_mut() = Some(e);
+                Ok(buf.len())
+            }
+        }
+    }
+
+    fn flush(&mut self) -> std::io::Result<()> {
+        if self.error.borrow().is_none() {
+            if let Err(e) = self.inner.flush() {
+                *self.error.borrow_mut() = Some(e);
+            }
+        }
+        Ok(())
+    }
+}
+
+impl<W: Seek> Seek for FirstError<W> {
+    fn seek(&mut self, pos: std::io::SeekFrom) -> std::io::Result<u64> {
+        self.inner.seek(pos)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A disk that fills up after `room` bytes.
+    struct Full {
+        data: Cursor<Vec<u8>>,
+        room: usize,
+    }
+    impl Write for Full {
+        fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
+            if self.data.get_ref().len() + buf.len() > self.room {
+                return Err(std::io::Error::from(std::io::ErrorKind::StorageFull));
+            }
+            self.data.write(buf)
+        }
+        fn flush(&mut self) -> std::io::Result<()> {
+            Ok(())
+        }
+    }
+    impl Seek for Full {
+        fn seek(&mut self, pos: std::io::SeekFrom) -> std::io::Result<u64> {
+            self.data.seek(pos)
+        }
+    }
+
+    #[test]
+    fn a_full_disk_is_reported_once_as_the_first_io_error() {
+        let mut w = NpzWriter::new();
+        w.add_f64("a", &[1000], &[1.0; 1000]);
+        let sink = Full {
+            data: Cursor::new(Vec::new()),
+            room: 3000,
+        };
+        match w.write_zip(sink) {
+            Err(ZipError::Io(e)) => assert_eq!(e.kind(), std::io::ErrorKind::StorageFull),
+            Err(other) => panic!("expected the I/O error, got {other}"),
+            Ok(_) => panic!("expected the I/O error"),
+        }
     }
 }
