@@ -4,6 +4,7 @@
 //! ([`crate::model::BodyModel::from_arrays`]) turns it into a model, so the
 //! rules about keys and shapes live in one place.
 
+use std::borrow::Cow;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
@@ -156,23 +157,37 @@ impl ArrayMap {
 
     /// A float array (integer arrays are converted), whose shape is checked
     /// by `check` (given the shape, returns whether it is acceptable).
-    /// Non-finite values are rejected.
+    /// Non-finite values, and values beyond float32's range, are rejected.
     pub fn floats(
         &self,
         key: &str,
         expected: &str,
         check: impl Fn(&[usize]) -> bool,
     ) -> Result<(Vec<usize>, Vec<f64>)> {
+        self.floats_view(key, expected, check)
+            .map(|(s, d)| (s, d.into_owned()))
+    }
+
+    /// [`ArrayMap::floats`] without a copy: float arrays are borrowed.
+    pub fn floats_view(
+        &self,
+        key: &str,
+        expected: &str,
+        check: impl Fn(&[usize]) -> bool,
+    ) -> Result<(Vec<usize>, Cow<'_, [f64]>)> {
         let entry = self.get(key, expected)?;
-        let (shape, data) = match entry {
+        let (shape, data): (Vec<usize>, Cow<'_, [f64]>) = match entry {
             Entry::Dense(Array {
                 shape,
                 data: ArrayData::Float(v),
-            }) => (shape.clone(), v.clone()),
+            }) => (shape.clone(), Cow::Borrowed(v)),
             Entry::Dense(Array {
                 shape,
                 data: ArrayData::Int(v),
-            }) => (shape.clone(), v.iter().map(|&x| x as f64).collect()),
+            }) => (
+                shape.clone(),
+                Cow::Owned(v.iter().map(|&x| x as f64).collect()),
+            ),
             other => return Err(self.bad(key, expected, other.describe())),
         };
         if !check(&shape) {
@@ -255,7 +270,7 @@ impl ArrayMap {
         match self.get(key, expected)? {
             Entry::Sparse(m) => Ok(m.clone()),
             Entry::Dense(a) if a.shape.len() == 2 => {
-                let (_, v) = self.floats(key, expected, |s| s.len() == 2)?;
+                let (_, v) = self.floats_view(key, expected, |s| s.len() == 2)?;
                 let (rows, cols) = (a.shape[0], a.shape[1]);
                 let mut m = CscMatrix {
                     shape: (rows, cols),

@@ -680,26 +680,31 @@ impl BodyModel {
                 SparseRows::from_csc(m, &path, "weights")?
             }
             _ => {
-                let (_, w) = map.floats("weights", &format!("a ({v}, {k}) float array"), |s| {
-                    s == [v, k]
-                })?;
+                let (_, w) =
+                    map.floats_view("weights", &format!("a ({v}, {k}) float array"), |s| {
+                        s == [v, k]
+                    })?;
                 SparseRows::from_dense(v, k, &w)
             }
         };
 
-        let (ss, sd) = map.floats("shapedirs", &format!("a ({v}, 3, S) float array"), |s| {
-            s.len() == 3 && s[0] == v && s[1] == 3
-        })?;
+        let (ss, sd) =
+            map.floats_view("shapedirs", &format!("a ({v}, 3, S) float array"), |s| {
+                s.len() == 3 && s[0] == v && s[1] == 3
+            })?;
         let n_sd = ss[2];
         let shapedirs = component_major(&sd, v, n_sd);
 
-        let (posedirs, p_width) =
-            match map.floats_opt("posedirs", &format!("a ({v}, 3, P) float array"), |s| {
-                s.len() == 3 && s[0] == v && s[1] == 3
-            })? {
-                Some((ps, pd)) => (component_major(&pd, v, ps[2]), ps[2]),
-                None => (Vec::new(), 0),
-            };
+        let (posedirs, p_width) = match map.has("posedirs") {
+            true => {
+                let (ps, pd) =
+                    map.floats_view("posedirs", &format!("a ({v}, 3, P) float array"), |s| {
+                        s.len() == 3 && s[0] == v && s[1] == 3
+                    })?;
+                (component_major(&pd, v, ps[2]), ps[2])
+            }
+            false => (Vec::new(), 0),
+        };
         if p_width != 0 && p_width != 9 * (k - 1) {
             return Err(map.bad(
                 "posedirs",
