@@ -311,6 +311,39 @@ fn batch_skips_and_reports_fifos_and_devices_named_like_clips() {
     assert_fails_with(&o, &["x.npz", "zero.npz", "not a regular file"]);
 }
 
+#[cfg(unix)]
+#[test]
+fn batch_skips_and_reports_an_unreadable_subfolder() {
+    use std::os::unix::fs::{MetadataExt, PermissionsExt};
+    let d = tempfile::tempdir().unwrap();
+    let (model, clips) = batch_dir(d.path());
+    let locked = clips.join("locked");
+    std::fs::create_dir(&locked).unwrap();
+    write_clip(&locked.join("hidden.npz"), 3, false);
+    let out = d.path().join("out");
+    std::fs::create_dir(&out).unwrap();
+    for (p, mode) in [(d.path(), 0o755), (&out, 0o777), (&locked, 0o000)] {
+        std::fs::set_permissions(p, std::fs::Permissions::from_mode(mode)).unwrap();
+    }
+    // Root reads any folder: run as an unprivileged user then.
+    let root = std::fs::metadata("/proc/self").unwrap().uid() == 0;
+    let mut c = if root {
+        let mut c = Command::new("setpriv");
+        c.args(["--reuid=65534", "--regid=65534", "--clear-groups"])
+            .arg(bin());
+        c
+    } else {
+        Command::new(bin())
+    };
+    let o = c
+        .args(["export", s(&model), "--motion", s(&clips), "-o", s(&out)])
+        .output()
+        .expect("setpriv (util-linux) runs bodyport as nobody");
+    std::fs::set_permissions(&locked, std::fs::Permissions::from_mode(0o755)).unwrap();
+    assert!(out.join("sub/walk.glb").exists(), "{}", stderr(&o));
+    assert_fails_with(&o, &["locked", "folder not read"]);
+}
+
 #[test]
 fn walker_reports_what_it_skips_and_sorts_clips() {
     let d = tempfile::tempdir().unwrap();
