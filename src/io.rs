@@ -440,13 +440,30 @@ fn install_handler() {
                     .name("bodyport-signals".into())
                     .spawn(move || {
                         if let Some(sig) = signals.forever().next() {
-                            cleanup_registered();
-                            std::process::exit(128 + sig);
+                            cleanup_and_exit(128 + sig);
                         }
                     });
             }
         }
     });
+}
+
+/// Remove every registered temporary and exit, holding the registry lock
+/// throughout: a thread that fails because its temporary vanished blocks
+/// on the lock instead of exiting first with its own status.
+fn cleanup_and_exit(code: i32) -> ! {
+    let live = lock_live();
+    for p in live.iter() {
+        // A writer may still create one file inside a staged folder before
+        // it blocks on the lock: retry until the folder is gone.
+        for _ in 0..50 {
+            if remove_any(p).is_ok() || std::fs::symlink_metadata(p).is_err() {
+                break;
+            }
+            std::thread::sleep(std::time::Duration::from_millis(10));
+        }
+    }
+    std::process::exit(code)
 }
 
 /// Remove every registered temporary (what the signal handler does).
