@@ -264,8 +264,33 @@ pub fn pose(s: &PoseSettings) -> Result<PoseReport> {
     pose_chunked(s, CHUNK)
 }
 
+/// Refuse outputs that are one of the command's inputs or each other
+/// (compared by file identity, so links count): `more_out` adds outputs
+/// beyond `-o` (joints, a VAT's companions), `more_in` inputs beyond
+/// [`Inputs`] (`--uv`).
+fn refuse_input_overwrite(
+    input: &Inputs,
+    more_in: &[(&str, &Path)],
+    outputs: &[(&str, &Path)],
+) -> Result<()> {
+    let mut inputs: Vec<(&str, &Path)> = [
+        ("MODEL", &input.model),
+        ("--dmpl", &input.dmpl),
+        ("--pose", &input.pose),
+    ]
+    .into_iter()
+    .filter_map(|(w, p)| p.as_deref().map(|p| (w, p)))
+    .collect();
+    inputs.extend(input.motion.iter().map(|m| ("--motion", m.as_path())));
+    inputs.extend_from_slice(more_in);
+    crate::io::refuse_overwrite(&inputs, outputs)
+}
+
 /// [`pose`], evaluating and writing `chunk` frames at a time.
 pub fn pose_chunked(s: &PoseSettings, chunk: usize) -> Result<PoseReport> {
+    let mut outputs = vec![("-o", s.output.path.as_path())];
+    outputs.extend(s.joints.as_deref().map(|j| ("--joints", j)));
+    refuse_input_overwrite(&s.input, &[], &outputs)?;
     s.output.expect(
         "pose",
         &[Format::Npy, Format::Obj, Format::Ply, Format::Folder],
@@ -680,6 +705,8 @@ fn read_pose_file(p: &Path) -> Result<PoseArray> {
 
 /// `bodyport export`.
 pub fn export(s: &ExportSettings) -> Result<ExportReport> {
+    let uv: Vec<(&str, &Path)> = s.uv.iter().map(|u| ("--uv", u.as_path())).collect();
+    refuse_input_overwrite(&s.input, &uv, &[("-o", s.output.path.as_path())])?;
     let model = load_model(s.input.model.as_deref(), s.input.dmpl.as_deref())?;
     export_with(&model, s)
 }
@@ -813,6 +840,14 @@ pub fn export_with(model: &BodyModel, s: &ExportSettings) -> Result<ExportReport
     )?;
     warnings.extend(built.warnings);
     let avatar = built.avatar;
+    let positions: Vec<f64> = avatar
+        .mesh
+        .positions
+        .as_flattened()
+        .iter()
+        .map(|&x| f64::from(x))
+        .collect();
+    crate::model::limits::check_output_f32(&s.output.path, "positions", &positions)?;
     make_parent(&s.output.path)?;
     let report = match s.output.format {
         Format::Usda | Format::Usdz => {
@@ -863,25 +898,9 @@ pub struct BatchReport {
     pub failed: Vec<BatchFailure>,
 }
 
-/// Every clip (`.npz`, `.smpl`) under `dir`, sorted; AMASS's per-subject
-/// `shape.npz` (betas only) is not a clip and is left out.
+/// Every clip (`.npz`, `.smpl`) under `dir`, sorted (rules: [`crate::walk`]).
 pub fn find_clips(dir: &Path) -> Result<Vec<PathBuf>> {
-    let mut out = Vec::new();
-    let mut stack = vec![dir.to_path_buf()];
-    while let Some(d) = stack.pop() {
-        for e in std::fs::read_dir(&d).map_err(|e| Error::io(&d, e))? {
-            let p = e.map_err(|e| Error::io(&d, e))?.path();
-            if p.is_dir() {
-                stack.push(p);
-            } else if matches!(model::extension(&p).as_str(), "npz" | "smpl")
-                && p.file_name().is_some_and(|n| n != "shape.npz")
-            {
-                out.push(p);
-            }
-        }
-    }
-    out.sort();
-    Ok(out)
+    Ok(crate::walk::find_clips(dir)?.clips) // harden: walker lives in walk.rs
 }
 
 /// Convert every clip under `--motion DIR` into the output folder (same
@@ -910,7 +929,10 @@ pub fn export_batch(
     let out_dir = &s.output.path;
     let ext = s.format.format().extension();
     let model = load_model(s.input.model.as_deref(), s.input.dmpl.as_deref())?;
-    let clips = find_clips(clips_dir)?;
+    // harden: walker + output collisions (walk.rs)
+    let walk = crate::walk::find_clips(clips_dir)?;
+    let clips = walk.clips;
+    crate::walk::output_paths(&clips, clips_dir, out_dir, ext)?;
     if clips.is_empty() {
         return Err(Error::setting(
             Setting::Motion,
@@ -939,6 +961,10 @@ pub fn export_batch(
         })
         .collect();
     let mut report = BatchReport::default();
+    // harden: what the walker skipped counts as failed
+    for (clip, error) in walk.skipped {
+        report.failed.push(BatchFailure { clip, error });
+    }
     for (clip, r) in results {
         match r {
             Ok(out) => report.converted.push((clip, out)),
@@ -965,6 +991,9 @@ pub struct ConvertSettings {
 
 /// `bodyport convert`: returns the written model's summary.
 pub fn convert(s: &ConvertSettings) -> Result<ModelInfo> {
+    let mut inputs = vec![("SRC", s.source.as_path())];
+    inputs.extend(s.dmpl.as_deref().map(|d| ("--dmpl", d)));
+    crate::io::refuse_overwrite(&inputs, &[("-o", &s.output)])?;
     if model::extension(&s.output) != "npz" {
         return Err(Error::output(&s.output, "bodyport model files are .npz"));
     }
@@ -1057,6 +1086,16 @@ pub fn bake(s: &BakeSettings) -> Result<PoseReport> {
 pub fn bake_chunked(s: &BakeSettings, chunk: usize) -> Result<PoseReport> {
     s.output
         .expect("bake", &[Format::Exr, Format::Npy, Format::Folder])?;
+    let (normals, rest, sidecar) = crate::export::vat::companion_paths(&s.output.path);
+    let mut outputs = vec![("-o", s.output.path.as_path())];
+    if s.output.format == Format::Exr {
+        outputs.extend([
+            ("OUT.normals.exr", normals.as_path()),
+            ("OUT.rest.obj", rest.as_path()),
+            ("OUT.json", sidecar.as_path()),
+        ]);
+    }
+    refuse_input_overwrite(&s.input, &[], &outputs)?;
     if s.input.motion.is_empty() {
         return Err(Error::setting(
             Setting::Motion,

@@ -16,5 +16,7 @@ pub mod motion;
 pub mod pose;
 pub mod rig;
 pub mod view; // bodyport view (issue 12)
+              // harden: the clip-folder walker
+pub mod walk;
 
 pub use error::{Error, Result};

@@ -53,6 +53,7 @@ impl PoseArray {
                 ))
             }
         };
+        crate::model::limits::check_input(path, "pose", &data)?; // harden
         if f == 0 || j == 0 {
             return Err(Error::bad(
                 path,
@@ -183,15 +184,7 @@ fn check_setting_finite(setting: Setting, v: &[f64]) -> Result<()> {
 }
 
 fn check_finite(path: &Path, key: &str, v: &[f64]) -> Result<()> {
-    match v.iter().position(|x| !x.is_finite()) {
-        Some(i) => Err(Error::bad(
-            path,
-            key,
-            "finite numbers",
-            format!("{} at flat index {i}", v[i]),
-        )),
-        None => Ok(()),
-    }
+    crate::model::limits::check_input(path, key, v) // harden: finite and in range
 }
 
 /// For each model joint, the source joint that drives it (`None`: rest).

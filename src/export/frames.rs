@@ -11,7 +11,7 @@ use std::io::Write;
 use std::path::{Path, PathBuf};
 
 use crate::error::{Error, Result};
-use crate::io::{werr, write_atomic};
+use crate::io::{werr, write_atomic, OutputSet};
 
 /// Texture coordinates of a mesh: UVs and per-face UV indices.
 #[derive(Debug, Clone, Copy)]
@@ -181,15 +181,14 @@ pub fn write_obj_folder(frames: &Frames, dir: &Path) -> Result<Vec<PathBuf>> {
             return Err(Error::output(dir, "output folder exists and is not empty"));
         }
     }
-    let name = dir
-        .file_name()
-        .map(|s| s.to_string_lossy().into_owned())
-        .unwrap_or_else(|| "frames".into());
-    let tmp = dir.with_file_name(format!(".{name}.tmp-{}", std::process::id()));
-    std::fs::create_dir_all(&tmp).map_err(|e| Error::io(&tmp, e))?;
+    // staged through io::OutputSet: a unique temporary folder, removed on
+    // failure or SIGINT/SIGTERM, renamed into place at the end
+    let mut set = OutputSet::new();
+    let tmp = set.folder(dir)?;
     let v = frames.n_verts();
-    let result = (|| {
-        frames.source.run(false, &mut |c| {
+    frames
+        .source
+        .run(false, &mut |c| {
             check_chunk(dir, "a coordinate", c.vertices, 3 * v, c.first)?;
             for i in 0..c.n {
                 let f = c.first + i;
@@ -203,16 +202,9 @@ pub fn write_obj_folder(frames: &Frames, dir: &Path) -> Result<Vec<PathBuf>> {
                 )?;
             }
             Ok(())
-        })?;
-        if dir.exists() {
-            std::fs::remove_dir(dir).map_err(|e| Error::io(dir, e))?;
-        }
-        std::fs::rename(&tmp, dir).map_err(|e| Error::io(dir, e))
-    })();
-    if result.is_err() {
-        let _ = std::fs::remove_dir_all(&tmp);
-    }
-    result?;
+        })
+        .map_err(|e| set.blame(e))?;
+    set.commit()?;
     Ok((0..frames.n_frames)
         .map(|i| dir.join(format!("frame_{i:05}.obj")))
         .collect())

@@ -31,7 +31,7 @@ use serde::Serialize;
 use crate::error::{Error, Result};
 use crate::export::frames::Frames;
 use crate::export::mesh::{write_obj, MeshFrame};
-use crate::io::write_atomic;
+use crate::io::{write_atomic, OutputSet};
 
 /// Version of the sidecar layout; bump on any incompatible change.
 pub const SIDECAR_VERSION: u32 = 1;
@@ -258,69 +258,56 @@ pub fn write_vat(frames: &Frames, opts: &VatOptions, path: &Path) -> Result<VatR
         compression: opts.compression,
     };
 
-    // Stage every file, then rename them all into place, the sidecar last.
-    let mut staged: Vec<(PathBuf, PathBuf)> = Vec::new();
-    let mut renamed = 0;
-    let mut report = None;
-    let result = (|| {
-        let tex_tmp = staging_path(path);
-        staged.push((tex_tmp.clone(), path.to_path_buf()));
-        let norm_tmp = opts.normals.then(|| staging_path(&normals_path));
-        if let Some(t) = &norm_tmp {
-            staged.push((t.clone(), normals_path.clone()));
-        }
-        let (tex, norm) = stream_textures(
-            frames,
-            &layout,
-            offset_base,
-            &tex_tmp,
-            norm_tmp.as_deref(),
-            path,
-            &normals_path,
-        )?;
-        let tmp = staging_path(&rest_path);
-        staged.push((tmp.clone(), rest_path.clone()));
-        write_obj(
-            &tmp,
-            &MeshFrame {
-                vertices: frames.rest,
-                faces: frames.faces,
-                uvs: frames.uvs,
-            },
-        )?;
-        let json = sidecar_json(
-            frames,
-            opts,
-            &layout,
-            path,
-            &tex,
-            norm.as_ref(),
-            &normals_path,
-            &rest_path,
-        )?;
-        let tmp = staging_path(&sidecar_path);
-        staged.push((tmp.clone(), sidecar_path.clone()));
-        write_atomic(&tmp, |w| {
-            w.write_all(&json).map_err(|e| Error::io(&sidecar_path, e))
-        })?;
-        for (tmp, target) in &staged {
-            std::fs::rename(tmp, target).map_err(|e| Error::io(target, e))?;
-            renamed += 1;
-        }
-        report = Some(tex);
-        Ok(())
-    })();
-    if result.is_err() {
-        // A set without its sidecar (or the reverse) would be misread: take
-        // back the files already renamed, and drop the staged ones.
-        for (i, (tmp, target)) in staged.iter().enumerate() {
-            let _ = std::fs::remove_file(if i < renamed { target } else { tmp });
-        }
+    // One commit for the whole set (io::OutputSet): all files or none, and
+    // the previous set stays as it was on failure.
+    let mut set = OutputSet::new();
+    let tex_tmp = set.path(path)?;
+    let norm_tmp = if opts.normals {
+        Some(set.path(&normals_path)?)
+    } else {
+        None
+    };
+    let (tex, norm) = stream_textures(
+        frames,
+        &layout,
+        offset_base,
+        &tex_tmp,
+        norm_tmp.as_deref(),
+        path,
+        &normals_path,
+    )
+    .map_err(|e| set.blame(e))?;
+    let rest_tmp = set.path(&rest_path)?;
+    write_obj(
+        &rest_tmp,
+        &MeshFrame {
+            vertices: frames.rest,
+            faces: frames.faces,
+            uvs: frames.uvs,
+        },
+    )
+    .map_err(|e| set.blame(e))?;
+    let json = sidecar_json(
+        frames,
+        opts,
+        &layout,
+        path,
+        &tex,
+        norm.as_ref(),
+        &normals_path,
+        &rest_path,
+    )?;
+    set.file(&sidecar_path, |w| {
+        w.write_all(&json).map_err(|e| Error::io(&sidecar_path, e))
+    })?;
+    set.commit()?;
+    let mut written = vec![path.to_path_buf()];
+    if opts.normals {
+        written.push(normals_path.clone());
     }
-    result?;
-    let tex = report.expect("set when the result is Ok");
+    written.extend([rest_path.clone(), sidecar_path.clone()]);
     Ok(VatReport {
-        written: staged.into_iter().map(|(_, t)| t).collect(),
+        written,
         frames: f,
         vertices: v,
         width,
@@ -728,13 +715,4 @@ fn check(frames: &Frames, opts: &VatOptions, path: &Path) -> Result<()> {
         }
     }
     Ok(())
-}
-
-/// `dir/.name.vat-tmp-<pid>` next to `target`, renamed into place at the end.
-fn staging_path(target: &Path) -> PathBuf {
-    let name = target
-        .file_name()
-        .map(|n| n.to_string_lossy().into_owned())
-        .unwrap_or_else(|| "vat".into());
-    target.with_file_name(format!(".{name}.vat-tmp-{}", std::process::id()))
 }

@@ -61,6 +61,9 @@ pub use resample::slerp_shortest;
 pub const RATE_SNAP_REL: f64 = 1e-4;
 /// Highest plausible frame rate, source or output.
 pub const MAX_RATE: f64 = 1000.0;
+/// The lowest output frame rate: below it key times leave what f32 holds
+/// (one frame in 1000 s).
+pub const MIN_RATE: f64 = crate::model::limits::RATE_RANGE.0;
 /// Source rate assumed when the file gives none.
 pub const DEFAULT_RATE: f64 = 30.0;
 
@@ -157,7 +160,7 @@ pub fn normalize_rate(raw: f64) -> Option<f64> {
     }
 }
 
-/// An output frame rate: finite, in (0, [`MAX_RATE`]]. The one place the
+/// An output frame rate: finite, in [[`MIN_RATE`], [`MAX_RATE`]]. The one place the
 /// rule is checked; every reader of a rate takes this type.
 #[derive(Debug, Clone, Copy, PartialEq, PartialOrd)]
 pub struct Fps(f64);
@@ -165,12 +168,12 @@ pub struct Fps(f64);
 impl Fps {
     /// Check `x`.
     pub fn new(x: f64) -> Result<Fps> {
-        if x.is_finite() && x > 0.0 && x <= MAX_RATE {
+        if x.is_finite() && (MIN_RATE..=MAX_RATE).contains(&x) {
             Ok(Fps(x))
         } else {
             Err(Error::setting(
                 crate::error::Setting::Fps,
-                format!("expected frames per second in (0, {MAX_RATE}], got {x}"),
+                format!("expected frames per second in [{MIN_RATE}, {MAX_RATE}], got {x}"),
             ))
         }
     }
@@ -279,6 +282,11 @@ impl Sampled {
 /// Read a motion clip (`.npz` or `.smpl`, both npz archives).
 pub fn read_clip(path: &Path) -> Result<Clip> {
     Clip::from_arrays(&crate::model::npy::read_npz(path)?)
+}
+
+/// Parse a clip from the bytes of its npz archive (`path` names it in errors).
+pub fn parse_clip(path: &Path, bytes: &[u8]) -> Result<Clip> {
+    Clip::from_arrays(&crate::model::npy::parse_npz(path, bytes)?) // harden: fuzz entry
 }
 
 /// Resample `clip` to `fps` (None: keep the source frames, no
