@@ -53,7 +53,6 @@ impl PoseArray {
                 ))
             }
         };
-        crate::model::limits::check_input(path, "pose", &data)?; // harden
         if f == 0 || j == 0 {
             return Err(Error::bad(
                 path,
@@ -173,11 +172,20 @@ pub struct Prepared {
     pub warnings: Vec<String>,
 }
 
+/// The command-line form of [`crate::model::limits::check_input`]: finite
+/// and within ±[`crate::model::limits::MAX_INPUT`], naming the setting.
 fn check_setting_finite(setting: Setting, v: &[f64]) -> Result<()> {
-    match v.iter().position(|x| !x.is_finite()) {
+    use crate::model::limits::MAX_INPUT;
+    match v
+        .iter()
+        .position(|x| !(x.is_finite() && x.abs() <= MAX_INPUT))
+    {
         Some(i) => Err(Error::setting(
             setting,
-            format!("value {i} is {}; expected finite numbers", v[i]),
+            format!(
+                "value {i} is {}; expected finite numbers within ±{MAX_INPUT:e}",
+                v[i]
+            ),
         )),
         None => Ok(()),
     }

@@ -112,7 +112,7 @@ fn a_negative_fps_is_read_as_a_value_and_refused_by_the_one_rate_rule() {
         let err = refused(
             d.path(),
             &[cmd, "--motion", &walk(), "--fps", "-30", "-o", "out.npy"],
-            &["--fps", "-30", "(0, 1000]"],
+            &["--fps", "-30", "[0.001, 1000]"],
         );
         assert!(!err.contains("unexpected argument"), "{err}");
     }
