@@ -121,7 +121,8 @@ describe('clip playback', () => {
   const FPS = 30;
   before(async () => {
     const common = [FX.smplh, '--dmpl', FX.dmpl, '--motion', FX.clip, '--fps', FPS];
-    view = await startView(common);
+    // the clip is AMASS-style (Z-up, detected): keep the page in the model's axes, as `pose` writes
+    view = await startView([...common, '--world-up', 'y']);
     page = await browser.open(view.url);
     ref = pose(common);
   });
