@@ -97,12 +97,15 @@ fn no_file_points_outside_the_repository() {
         };
         for (i, line) in text.lines().enumerate() {
             let at = format!("{}:{}", rel(f), i + 1);
+            // the patterns are joined at run time so this file does not match itself
+            let outside_dir = ["..", "shared"].join("/");
+            let outside_formats = ["shared", "FORMATS.md"].join("/");
             for outside in [
-                "../shared",
+                outside_dir.as_str(),
                 "/work/shared",
                 "/work/",
                 "shared/STYLE.md",
-                "shared/FORMATS.md",
+                outside_formats.as_str(),
             ] {
                 if line.contains(outside) {
                     bad.push(format!(
