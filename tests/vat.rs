@@ -21,37 +21,8 @@ const VERTS: usize = 40;
 const BETAS: usize = 10;
 const FPS: f64 = 30.0;
 
-/// Write `parts` in the smplx npz layout.
 fn write_model(parts: &ModelParts, path: &Path) {
-    let v = parts.v_template.len() / 3;
-    let k = parts.parents.len();
-    let vertex_major = |basis: &[f64], s: usize| {
-        let mut out = vec![0.0; basis.len()];
-        for i in 0..s {
-            for r in 0..3 * v {
-                out[r * s + i] = basis[i * 3 * v + r];
-            }
-        }
-        out
-    };
-    let mut w = NpzWriter::new();
-    w.add_f64("v_template", &[v, 3], &parts.v_template);
-    w.add_f64("J_regressor", &[k, v], &parts.joint_regressor.to_dense());
-    w.add_f64("weights", &[v, k], &parts.weights.to_dense());
-    let s = parts.shapedirs.len() / (3 * v);
-    w.add_f64("shapedirs", &[v, 3, s], &vertex_major(&parts.shapedirs, s));
-    let p = parts.posedirs.len() / (3 * v);
-    w.add_f64("posedirs", &[v, 3, p], &vertex_major(&parts.posedirs, p));
-    let f: Vec<i64> = parts.faces.iter().flatten().map(|&i| i as i64).collect();
-    w.add_i64("f", &[parts.faces.len(), 3], &f);
-    let mut kt: Vec<i64> = parts
-        .parents
-        .iter()
-        .map(|p| p.map_or(4294967295, |p| p as i64))
-        .collect();
-    kt.extend(0..k as i64);
-    w.add_i64("kintree_table", &[2, k], &kt);
-    w.write(path).unwrap();
+    common::write_smplx_npz(parts, path);
 }
 
 struct Fixture {

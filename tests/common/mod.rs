@@ -161,3 +161,37 @@ pub fn synth_model(k: usize, v: usize, s: usize, seed: u64) -> BodyModel {
 pub fn bin() -> PathBuf {
     PathBuf::from(env!("CARGO_BIN_EXE_bodyport"))
 }
+
+/// Write `parts` as a model file in the smplx npz layout (vertex-major bases,
+/// dense regressor and weights, kintree with the root stored as 2^32 − 1).
+pub fn write_smplx_npz(parts: &ModelParts, path: &Path) {
+    let v = parts.v_template.len() / 3;
+    let k = parts.parents.len();
+    let vertex_major = |basis: &[f64], s: usize| {
+        let mut out = vec![0.0; basis.len()];
+        for i in 0..s {
+            for r in 0..3 * v {
+                out[r * s + i] = basis[i * 3 * v + r];
+            }
+        }
+        out
+    };
+    let mut w = bodyport::model::npy::NpzWriter::new();
+    w.add_f64("v_template", &[v, 3], &parts.v_template);
+    w.add_f64("J_regressor", &[k, v], &parts.joint_regressor.to_dense());
+    w.add_f64("weights", &[v, k], &parts.weights.to_dense());
+    let s = parts.shapedirs.len() / (3 * v);
+    w.add_f64("shapedirs", &[v, 3, s], &vertex_major(&parts.shapedirs, s));
+    let p = parts.posedirs.len() / (3 * v);
+    w.add_f64("posedirs", &[v, 3, p], &vertex_major(&parts.posedirs, p));
+    let f: Vec<i64> = parts.faces.iter().flatten().map(|&i| i as i64).collect();
+    w.add_i64("f", &[parts.faces.len(), 3], &f);
+    let mut kt: Vec<i64> = parts
+        .parents
+        .iter()
+        .map(|p| p.map_or(4294967295, |p| p as i64))
+        .collect();
+    kt.extend(0..k as i64);
+    w.add_i64("kintree_table", &[2, k], &kt);
+    w.write(path).unwrap();
+}
