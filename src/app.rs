@@ -411,38 +411,49 @@ fn write_frames(
         chunk,
     };
     let ir = frames_ir(model, &model.v_template, f, p.fps, &source);
-    let mut written = Vec::new();
-    match out.format {
-        Format::Npy => {
-            frames::write_npy(&ir, NpyField::Vertices, &out.path)?;
-            written.push(out.path.clone());
-        }
-        Format::Obj | Format::Ply => {
-            let posed = evaluate(model, &p.batch);
-            if let Some((_, x)) = frames::non_f32(&posed.vertices, 3 * v, 0) {
-                return Err(Error::output(
-                    &out.path,
-                    format!("a coordinate is {x}, which a float32 file cannot store"),
-                ));
+    let write = |ir: &FramesIr| -> Result<Vec<PathBuf>> {
+        match out.format {
+            Format::Npy => {
+                frames::write_npy(ir, NpyField::Vertices, &out.path)?;
+                Ok(vec![out.path.clone()])
             }
-            let mesh = MeshFrame {
-                vertices: &posed.vertices,
-                faces: &model.faces,
-                uvs: ir.uvs,
-            };
-            if out.format == Format::Obj {
-                write_obj(&out.path, &mesh)?;
-            } else {
-                write_ply(&out.path, &mesh)?;
+            Format::Obj | Format::Ply => {
+                let mut vertices = Vec::new();
+                ir.source.run(false, &mut |c| {
+                    vertices.extend_from_slice(c.vertices);
+                    Ok(())
+                })?;
+                if let Some((_, x)) = frames::non_f32(&vertices, 3 * v, 0) {
+                    return Err(Error::output(
+                        &out.path,
+                        format!("a coordinate is {x}, which a float32 file cannot store"),
+                    ));
+                }
+                let mesh = MeshFrame {
+                    vertices: &vertices,
+                    faces: &model.faces,
+                    uvs: ir.uvs,
+                };
+                if out.format == Format::Obj {
+                    write_obj(&out.path, &mesh)?;
+                } else {
+                    write_ply(&out.path, &mesh)?;
+                }
+                Ok(vec![out.path.clone()])
             }
-            written.push(out.path.clone());
+            _ => frames::write_obj_folder(ir, &out.path),
         }
-        _ => written.extend(frames::write_obj_folder(&ir, &out.path)?),
-    }
-    if let Some(j) = joints {
-        frames::write_npy(&ir, NpyField::Joints, j)?;
-        written.push(j.to_path_buf());
-    }
+    };
+    // With --joints, the joints are written as the chunks pass: the clip is
+    // evaluated once.
+    let written = match joints {
+        Some(j) => {
+            let mut w = frames::with_joints_npy(&ir, j, write)?;
+            w.push(j.to_path_buf());
+            w
+        }
+        None => write(&ir)?,
+    };
     Ok(PoseReport {
         frames: f,
         vertices: v,

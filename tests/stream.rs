@@ -188,6 +188,66 @@ fn a_clip_longer_than_a_chunk_writes_every_frame() {
 }
 
 #[test]
+fn pose_joints_come_from_the_one_evaluation_of_the_vertices() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (model, clip) = fixture(tmp.path(), FRAMES, None);
+    let (_, posed, _) = bodyport::app::pose_frames(&inputs(&model, &clip)).unwrap();
+    let want: Vec<f64> = posed.joints.iter().map(|&x| x as f32 as f64).collect();
+    for (name, vertices) in [("npy", "v.npy"), ("folder", "frames/")] {
+        let d = tmp.path().join(name);
+        std::fs::create_dir(&d).unwrap();
+        pose_chunked(
+            &PoseSettings {
+                input: inputs(&model, &clip),
+                output: out(PathBuf::from(format!("{}/{vertices}", d.display()))),
+                joints: Some(d.join("j.npy")),
+            },
+            CHUNK,
+        )
+        .unwrap();
+        let a = read_npy(&d.join("j.npy")).unwrap();
+        assert_eq!(a.shape, [FRAMES, 24, 3], "{name}");
+        let ArrayData::Float(got) = a.data else {
+            panic!("float array")
+        };
+        assert!(got == want, "{name}: joints of every frame, in order");
+    }
+
+    // The source behind the joints and the vertices runs once.
+    struct Counted<'a>(&'a dyn FrameSource, std::cell::Cell<usize>);
+    impl FrameSource for Counted<'_> {
+        fn run(&self, normals: bool, sink: &mut Sink) -> bodyport::Result<()> {
+            self.1.set(self.1.get() + 1);
+            self.0.run(normals, sink)
+        }
+    }
+    let inner = Poisoned {
+        frames: FRAMES,
+        chunk: CHUNK,
+        bad: usize::MAX,
+    };
+    let counted = Counted(&inner, std::cell::Cell::new(0));
+    let rest = [0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0, 0.0];
+    let frames = Frames {
+        rest: &rest,
+        faces: &[[0, 1, 2]],
+        uvs: None,
+        n_joints: 1,
+        n_frames: FRAMES,
+        fps: None,
+        source: &counted,
+    };
+    let d = tmp.path().join("once");
+    std::fs::create_dir(&d).unwrap();
+    bodyport::export::frames::with_joints_npy(&frames, &d.join("j.npy"), |f| {
+        write_npy(f, NpyField::Vertices, &d.join("v.npy"))
+    })
+    .unwrap();
+    assert_eq!(counted.1.get(), 1, "one pass over the frames");
+    assert_eq!(read_npy(&d.join("j.npy")).unwrap().shape, [FRAMES, 1, 3]);
+}
+
+#[test]
 fn streamed_exr_blocks_are_the_exr_crates_own_encoding() {
     use exr::prelude::*;
     let tmp = tempfile::tempdir().unwrap();

@@ -91,11 +91,28 @@ pub fn evaluate_chunks(
     mut sink: impl FnMut(usize, &Posed) -> crate::error::Result<()>,
 ) -> crate::error::Result<()> {
     let chunk = chunk.max(1);
+    // One set of buffers for every chunk: a fresh allocation per chunk
+    // would fault in tens of MB of new pages each time.
+    let mut ws = Workspace::default();
+    let mut posed = Posed {
+        n_frames: 0,
+        vertices: Vec::new(),
+        joints: Vec::new(),
+    };
     for start in (0..batch.n_frames).step_by(chunk) {
         let part = batch.slice(start, chunk.min(batch.n_frames - start));
-        sink(start, &evaluate(model, &part))?;
+        evaluate_into(model, &part, None, &mut ws, &mut posed);
+        sink(start, &posed)?;
     }
     Ok(())
+}
+
+/// Buffers of [`evaluate_into`] kept from one chunk to the next.
+#[derive(Default)]
+struct Workspace {
+    feats: Vec<f64>,
+    feats32: Vec<f32>,
+    corr: Vec<f32>,
 }
 
 /// Evaluate `batch` on `model`. The batch must match the model (K
@@ -113,6 +130,23 @@ pub fn evaluate_with_joints(
     batch: &Batch,
     fixed: Option<&[Vector3<f64>]>,
 ) -> Posed {
+    let mut posed = Posed {
+        n_frames: 0,
+        vertices: Vec::new(),
+        joints: Vec::new(),
+    };
+    evaluate_into(model, batch, fixed, &mut Workspace::default(), &mut posed);
+    posed
+}
+
+/// [`evaluate_with_joints`] into `out`, reusing its buffers and `ws`.
+fn evaluate_into(
+    model: &BodyModel,
+    batch: &Batch,
+    fixed: Option<&[Vector3<f64>]>,
+    ws: &mut Workspace,
+    out: &mut Posed,
+) {
     let v = model.n_verts();
     let k = model.n_joints();
     let s = model.n_shape_total();
@@ -121,8 +155,11 @@ pub fn evaluate_with_joints(
     assert_eq!(batch.rotations.len(), f * k, "rotations per frame");
     assert_eq!(batch.trans.len(), f, "translations per frame");
 
-    let mut vertices = vec![0.0; f * v * 3];
-    let mut joints = vec![0.0; f * k * 3];
+    // Every value is written below (skinning and the chain assign, not add).
+    out.n_frames = f;
+    out.vertices.resize(f * v * 3, 0.0);
+    out.joints.resize(f * k * 3, 0.0);
+    let (vertices, joints) = (&mut out.vertices, &mut out.joints);
 
     // Shape stage shared by all frames when the coefficients are constant.
     let constant = match &batch.coeffs {
@@ -166,16 +203,20 @@ pub fn evaluate_with_joints(
             };
         let rots = &batch.rotations[c0 * k..(c0 + n) * k];
         // Pose correctives: features (n, P) times basis (P, 3V), one GEMM.
-        let mut corr = Vec::new();
-        if p > 0 {
-            let mut feats = vec![0.0; n * p];
-            for (i, fr) in feats.chunks_exact_mut(p).enumerate() {
+        let corr: &[f32] = if p > 0 {
+            ws.feats.resize(n * p, 0.0);
+            for (i, fr) in ws.feats.chunks_exact_mut(p).enumerate() {
                 kernels::pose_features(&rots[i * k..(i + 1) * k], fr);
             }
-            let feats: Vec<f32> = feats.iter().map(|&x| x as f32).collect();
-            corr = vec![0.0f32; n * n3];
-            kernels::sgemm(n, p, n3, &feats, model.posedirs_f32(), &mut corr);
-        }
+            ws.feats32.clear();
+            ws.feats32.extend(ws.feats.iter().map(|&x| x as f32));
+            // sgemm overwrites (beta 0): the old contents do not matter.
+            ws.corr.resize(n * n3, 0.0);
+            kernels::sgemm(n, p, n3, &ws.feats32, model.posedirs_f32(), &mut ws.corr);
+            &ws.corr
+        } else {
+            &[]
+        };
         // Chain and skinning per frame, in parallel.
         let out_v = &mut vertices[c0 * n3..(c0 + n) * n3];
         let out_j = &mut joints[c0 * k * 3..(c0 + n) * k * 3];
@@ -210,11 +251,6 @@ pub fn evaluate_with_joints(
                     }
                 }
             });
-    }
-    Posed {
-        n_frames: f,
-        vertices,
-        joints,
     }
 }
 

@@ -160,12 +160,121 @@ pub fn write_npy(frames: &Frames, field: NpyField, path: &Path) -> Result<()> {
                 NpyField::Vertices => c.vertices,
                 NpyField::Joints => c.joints,
             };
-            check_chunk(path, "a coordinate", values, 3 * per, c.first)?;
-            buf.clear();
-            buf.extend(values.iter().flat_map(|&x| (x as f32).to_le_bytes()));
-            w.write_all(&buf).map_err(&e)
+            encode_chunk(path, "a coordinate", values, 3 * per, c.first, &mut buf)?;
+            w.write_all(le_bytes(&buf)).map_err(&e)
         })
     })
+}
+
+/// `values` (frame-major, `per_frame` each, the first being frame `first`)
+/// as float32 in `buf` (replacing its contents), each stored little-endian
+/// (see [`le_bytes`]); the [`check_chunk`] error for a value float32 cannot
+/// hold. The conversion and the check run in parallel blocks.
+fn encode_chunk(
+    path: &Path,
+    what: &str,
+    values: &[f64],
+    per_frame: usize,
+    first: usize,
+    buf: &mut Vec<f32>,
+) -> Result<()> {
+    use rayon::prelude::*;
+    // not a tolerance: values per parallel task.
+    const BLOCK: usize = 1 << 15;
+    buf.clear();
+    buf.resize(values.len(), 0.0);
+    let all_finite = buf
+        .par_chunks_mut(BLOCK)
+        .zip(values.par_chunks(BLOCK))
+        .map(|(out, xs)| {
+            for (o, &x) in out.iter_mut().zip(xs) {
+                *o = x as f32;
+            }
+            let finite = out.iter().all(|y| y.is_finite());
+            for o in out.iter_mut() {
+                *o = f32::from_bits(o.to_bits().to_le());
+            }
+            finite
+        })
+        .all(|finite| finite);
+    if !all_finite {
+        check_chunk(path, what, values, per_frame, first)?;
+    }
+    Ok(())
+}
+
+/// The bytes of float32 values already in little-endian order.
+fn le_bytes(values: &[f32]) -> &[u8] {
+    bytemuck::cast_slice(values)
+}
+
+/// Run `write` on `frames` while the joints of every chunk its source hands
+/// out also go to `path` (a float32 `.npy` (F, K, 3), written atomically):
+/// vertices and joints come from one evaluation of the clip. When `write`
+/// fails, or a joint is beyond float32, `path` is not written.
+pub fn with_joints_npy<T>(
+    frames: &Frames,
+    path: &Path,
+    write: impl FnOnce(&Frames) -> Result<T>,
+) -> Result<T> {
+    struct Tee<'a, 'w> {
+        inner: &'a dyn FrameSource,
+        out: std::cell::RefCell<&'w mut dyn Write>,
+        path: &'a Path,
+        per_frame: usize,
+        frames_seen: std::cell::Cell<usize>,
+    }
+    impl FrameSource for Tee<'_, '_> {
+        fn run(&self, normals: bool, sink: &mut Sink) -> Result<()> {
+            let mut buf = Vec::new();
+            self.inner.run(normals, &mut |c| {
+                encode_chunk(
+                    self.path,
+                    "a joint",
+                    c.joints,
+                    self.per_frame,
+                    c.first,
+                    &mut buf,
+                )?;
+                self.out
+                    .borrow_mut()
+                    .write_all(le_bytes(&buf))
+                    .map_err(werr(self.path))?;
+                self.frames_seen.set(self.frames_seen.get() + c.n);
+                sink(c)
+            })
+        }
+    }
+    let mut result = None;
+    write_atomic(path, |w| {
+        w.write_all(&npy_f32_header(&[frames.n_frames, frames.n_joints, 3]))
+            .map_err(werr(path))?;
+        let tee = Tee {
+            inner: frames.source,
+            out: std::cell::RefCell::new(w),
+            path,
+            per_frame: 3 * frames.n_joints,
+            frames_seen: std::cell::Cell::new(0),
+        };
+        let teed = Frames {
+            source: &tee,
+            ..*frames
+        };
+        let r = write(&teed)?;
+        if tee.frames_seen.get() != frames.n_frames {
+            return Err(Error::output(
+                path,
+                format!(
+                    "the writer read {} of {} frames once through; the joints need exactly one pass",
+                    tee.frames_seen.get(),
+                    frames.n_frames
+                ),
+            ));
+        }
+        result = Some(r);
+        Ok(())
+    })?;
+    Ok(result.expect("set when write_atomic succeeds"))
 }
 
 /// Write one OBJ per frame (`frame_00000.obj`, ...) into a temporary folder

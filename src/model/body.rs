@@ -499,7 +499,8 @@ impl BodyModel {
             ("shapedirs", &p.shapedirs),
             ("posedirs", &p.posedirs),
         ] {
-            if let Some(i) = vals.iter().position(|x| !x.is_finite()) {
+            use rayon::prelude::*;
+            if let Some(i) = vals.par_iter().position_first(|x| !x.is_finite()) {
                 return Err(bad(
                     key,
                     "finite values".into(),
@@ -507,7 +508,10 @@ impl BodyModel {
                 ));
             }
         }
-        let posedirs_f32 = parts.posedirs.iter().map(|&x| x as f32).collect();
+        let posedirs_f32 = {
+            use rayon::prelude::*;
+            parts.posedirs.par_iter().map(|&x| x as f32).collect()
+        };
         Ok(BodyModel {
             parts,
             source: source.to_path_buf(),
@@ -924,12 +928,32 @@ fn read_hands(map: &ArrayMap, family: Family) -> Result<Vec<HandPca>> {
 }
 
 /// (V, 3, N) row-major → (N, V·3) row-major.
+///
+/// The transpose of the big bases (SMPL-X: 31,425 × 486) is the largest
+/// step of a load after reading: a plain double loop writes every value to
+/// another page. Here each task owns a band of `BAND` output rows (written
+/// in order, so a few pages are live at once) and reads the matching
+/// `BAND` consecutive values of every input row (one or two cache lines);
+/// the bands run in parallel.
 pub(crate) fn component_major(data: &[f64], v: usize, n: usize) -> Vec<f64> {
-    let mut out = vec![0.0; n * 3 * v];
-    for row in 0..3 * v {
-        for s in 0..n {
-            out[s * 3 * v + row] = data[row * n + s];
-        }
+    use rayon::prelude::*;
+    // not a tolerance: output rows per task (32 f64 = four cache lines per input row).
+    const BAND: usize = 32;
+    let n3 = 3 * v;
+    let mut out = vec![0.0; n * n3];
+    if n3 == 0 {
+        return out;
     }
+    out.par_chunks_mut(BAND * n3)
+        .enumerate()
+        .for_each(|(band, rows)| {
+            let s0 = band * BAND;
+            let width = rows.len() / n3;
+            for (row, src) in data.chunks_exact(n).enumerate() {
+                for (i, &x) in src[s0..s0 + width].iter().enumerate() {
+                    rows[i * n3 + row] = x;
+                }
+            }
+        });
     out
 }
