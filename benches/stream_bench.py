@@ -28,7 +28,7 @@ import fixtures  # noqa: E402
 from bm_ref import bm_model  # noqa: E402
 
 BIN = REPO / "target" / "release" / "bodyport"
-RUNS = 5
+RUNS = int(os.environ.get("RUNS", "5"))
 
 
 def clip(path, frames, rng):
@@ -45,13 +45,15 @@ def run(args):
     GNU time (a child forked from this Python process would count Python's
     own pages in its maxrss)."""
     t = time.perf_counter()
-    p = subprocess.run(["/usr/bin/time", "-f", "maxrss_kib=%M", str(BIN), *map(str, args)],
+    p = subprocess.run(["/usr/bin/time", "-f", "maxrss_kib=%M cpu=%U+%S", str(BIN), *map(str, args)],
                        stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     wall = time.perf_counter() - t
     if p.returncode != 0:
         raise SystemExit(f"bodyport {' '.join(map(str, args))} failed: {p.stderr}")
-    kib = int(p.stderr.rsplit("maxrss_kib=", 1)[1].split()[0])
-    return wall, kib / 1024.0
+    tail = p.stderr.rsplit("maxrss_kib=", 1)[1].split()
+    user, sys_ = tail[1].removeprefix("cpu=").split("+")
+    run.cpu = float(user) + float(sys_)  # CPU seconds of the last run (user + system)
+    return wall, int(tail[0]) / 1024.0
 
 
 def median(xs):
@@ -88,21 +90,28 @@ def main():
     pose, trans, betas = clip(clip1k, 1000, rng)
     out = tmp / "v.npy"
     run(["pose", model_path, "--motion", clip1k, "-o", out])  # warm the page cache
-    bp = [run(["pose", model_path, "--motion", clip1k, "-o", out]) for _ in range(RUNS)]
+    bp, bp_cpu = [], []
+    for _ in range(RUNS):
+        bp.append(run(["pose", model_path, "--motion", clip1k, "-o", out]))
+        bp_cpu.append(run.cpu)
     bp_wall = median([w for w, _ in bp])
     model = bm_model("smpl", str(model_path), True)
     shape = np.tile(betas, (1000, 1))
     model.forward_vertices(pose[:10, 1:], pelvis_rotation=pose[:10, 0], shape=shape[:10])
-    times = []
+    times, cpu = [], []
     for _ in range(RUNS):
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         model.forward_vertices(pose[:, 1:], pelvis_rotation=pose[:, 0], shape=shape, global_translation=trans)
         times.append(time.perf_counter() - t)
+        cpu.append(time.process_time() - c)
     bm = median(times)
     print(f"pose, 1000 SMPL frames -> .npy, whole process: median {bp_wall * 1e3:.0f} ms "
           f"(peak RSS {median([r for _, r in bp]):.0f} MiB)")
     print(f"body-models forward alone, same model and poses: median {bm * 1e3:.0f} ms")
     print(f"ratio: {bm / bp_wall:.1f}x")
+    print(f"CPU seconds (user + system, all threads): bodyport process {median(bp_cpu):.2f} s, "
+          f"body-models forward {median(cpu):.2f} s, ratio {median(cpu) / median(bp_cpu):.1f}x "
+          f"(load average {os.getloadavg()[0]:.1f})")
 
 
 

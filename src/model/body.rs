@@ -499,8 +499,7 @@ impl BodyModel {
             ("shapedirs", &p.shapedirs),
             ("posedirs", &p.posedirs),
         ] {
-            use rayon::prelude::*;
-            if let Some(i) = vals.par_iter().position_first(|x| !x.is_finite()) {
+            if let Some(i) = first_non_finite(vals) {
                 return Err(bad(
                     key,
                     "finite values".into(),
@@ -925,6 +924,18 @@ fn read_hands(map: &ArrayMap, family: Family) -> Result<Vec<HandPca>> {
         });
     }
     Ok(hands)
+}
+
+/// Index of the first non-finite value, scanning blocks in parallel (a
+/// per-element parallel search costs more than the scan itself).
+fn first_non_finite(vals: &[f64]) -> Option<usize> {
+    use rayon::prelude::*;
+    // not a tolerance: values per parallel task.
+    const BLOCK: usize = 1 << 16;
+    vals.par_chunks(BLOCK)
+        .enumerate()
+        .find_first(|(_, c)| !c.iter().all(|x| x.is_finite()))
+        .and_then(|(b, c)| c.iter().position(|x| !x.is_finite()).map(|i| b * BLOCK + i))
 }
 
 /// (V, 3, N) row-major → (N, V·3) row-major.
