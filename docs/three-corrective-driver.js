@@ -14,6 +14,12 @@
 //   drive();                                     // morphTargetInfluences follow the bones
 //
 // Only the corrective targets are written; shape, expression and DMPL weights stay as set.
+//
+// Two map forms (docs/GUIDE.md, map version 3): `correctives.form` "joints" lists one target per
+// entry of each joint's R - I; "basis" carries an eigen-corrective basis, N targets whose
+// weights are w = A f, A the N x F matrix `correctives.basis.matrix` (row-major) and f the pose
+// features: R - I of every joint in `featureJoints`, each row-major. Both are linear in R - I,
+// so the same bones drive either.
 // `bodyport view` embeds this file unchanged and its page calls updateCorrectives() every frame
 // (one driver for the viewer and for applications).
 
@@ -41,10 +47,63 @@ export function correctiveWeight(q, row, col) {
  */
 export function updateCorrectives(mesh, correctives, joints) {
   const influences = mesh.morphTargetInfluences;
+  if (correctives.form === 'basis') {
+    const w = basisWeights(correctives.basis, joints.map((o) => o.quaternion));
+    correctives.basis.targets.forEach((t, i) => {
+      influences[t] = w[i];
+    });
+    return;
+  }
   if (!correctives.targets.length) return; // a model without correctives (e.g. MakeHuman)
   for (const { target, joint, row, col } of correctives.targets) {
     influences[target] = correctiveWeight(joints[joint].quaternion, row, col);
   }
+}
+
+/**
+ * The pose features f of the basis form: for each joint of basis.featureJoints, the 9 entries of
+ * its R - I, row-major.
+ * @param {{featureJoints: number[]}} basis correctives.basis of the map
+ * @param {{x: number, y: number, z: number, w: number}[]} quats local quaternion of each joint
+ * @returns {Float64Array}
+ */
+export function poseFeatures(basis, quats) {
+  const f = new Float64Array(9 * basis.featureJoints.length);
+  basis.featureJoints.forEach((j, b) => {
+    for (let row = 0; row < 3; row++) {
+      for (let col = 0; col < 3; col++) f[9 * b + 3 * row + col] = correctiveWeight(quats[j], row, col);
+    }
+  });
+  return f;
+}
+
+/**
+ * The basis weights w = A f (one per row of basis.matrix, in basis.targets order).
+ * @param {{featureJoints: number[], matrix: number[], cols: number, targets: number[]}} basis
+ * @param {{x: number, y: number, z: number, w: number}[]} quats local quaternion of each joint
+ * @returns {Float64Array}
+ */
+export function basisWeights(basis, quats) {
+  const f = poseFeatures(basis, quats);
+  const { matrix, cols } = basis;
+  const w = new Float64Array(basis.targets.length);
+  for (let i = 0; i < w.length; i++) {
+    let s = 0;
+    const o = i * cols;
+    for (let c = 0; c < cols; c++) s += matrix[o + c] * f[c];
+    w[i] = s;
+  }
+  return w;
+}
+
+/**
+ * The target indices the correctives of a map drive, in either form.
+ * @returns {number[]}
+ */
+export function correctiveTargets(correctives) {
+  if (!correctives) return [];
+  if (correctives.form === 'basis') return correctives.basis.targets.slice();
+  return correctives.targets.map((t) => t.target);
 }
 
 /**

@@ -556,6 +556,11 @@ pub struct ExportSettings {
     /// File type of each output of a batch (--motion DIR).
     #[arg(long, value_enum, default_value = "glb")]
     pub format: BatchFormat,
+    // --- basis (issue 11) ---
+    /// Eigen-corrective basis and morph budget.
+    #[command(flatten)]
+    pub basis: crate::rig::basis::BasisRequest,
+    // --- end basis ---
 }
 
 impl ExportSettings {
@@ -576,6 +581,7 @@ impl ExportSettings {
             root_motion: RootMotion::None,
             world_up: None,
             format: BatchFormat::Glb,
+            basis: Default::default(),
         }
     }
 
@@ -600,9 +606,51 @@ impl ExportSettings {
                 Some(obj) => Some(crate::model::obj::read_uvs(obj, model)?),
                 None => None,
             },
+            basis: self.basis_plan(model)?,
             ..Default::default()
         })
     }
+
+    // --- basis (issue 11) ---
+    /// The basis options with the frames of `--basis-poses` read (every
+    /// frame at the clip's own rate, through the same preparation as
+    /// `--motion`, so hand PCA and joint counts are handled alike).
+    fn basis_plan(&self, model: &BodyModel) -> Result<crate::rig::basis::BasisPlan> {
+        use crate::rig::basis::{BasisPlan, PoseSet, WeightPoses};
+        let req = self.basis.clone();
+        if req.basis_poses.is_empty() {
+            return Ok(BasisPlan {
+                request: req,
+                weight: None,
+            });
+        }
+        let k = model.n_joints();
+        let mut poses = crate::learn::poses::Poses::new(k);
+        let mut clips = Vec::new();
+        for clip in &req.basis_poses {
+            let mut inp = self.input.clone();
+            inp.pose = None;
+            inp.motion = vec![clip.clone()];
+            inp.frames = None;
+            inp.fps = None;
+            let frames = read_frames(&inp, Some(clip), FrameRange::default())?;
+            let p = prepare(model, &inp, frames.source())?;
+            poses.rotations.extend_from_slice(&p.batch.rotations);
+            clips.push(
+                clip.file_name()
+                    .map_or(clip.display().to_string(), |n| n.to_string_lossy().into_owned()),
+            );
+        }
+        let label = format!("the frames of --basis-poses {}", clips.join(", "));
+        Ok(BasisPlan {
+            request: req,
+            weight: Some(WeightPoses {
+                poses: PoseSet::of(&poses, label),
+                clips,
+            }),
+        })
+    }
+    // --- end basis ---
 }
 
 /// What `bodyport export` did.
@@ -629,6 +677,9 @@ pub struct ExportReport {
     pub world_up: (Up, String),
     /// Warnings.
     pub warnings: Vec<String>,
+    /// The eigen-corrective basis written, when one replaced the per-joint
+    /// correctives (its error figures are in the map too).
+    pub corrective_basis: Option<std::sync::Arc<crate::rig::basis::CorrectiveBasis>>,
 }
 
 /// The content's up axis: as given, else detected from the first clip.
@@ -877,6 +928,7 @@ pub fn export_with(model: &BodyModel, s: &ExportSettings) -> Result<ExportReport
         seconds: t0.elapsed().as_secs_f64(),
         world_up,
         warnings,
+        corrective_basis: avatar.corrective_basis.clone(),
     })
 }
 

@@ -148,6 +148,14 @@ pub enum Setting {
     Vat,
     /// Texture coordinates file.
     Uv,
+    // --- basis (issue 11) ---
+    /// Eigen-corrective basis size or tolerance.
+    CorrectiveBasis,
+    /// Clips that weight the basis.
+    BasisPoses,
+    /// Total morph-target budget.
+    MorphBudget,
+    // --- end basis ---
 }
 
 impl std::fmt::Display for Setting {
@@ -177,6 +185,9 @@ impl std::fmt::Display for Setting {
             Setting::Format => "--format",
             Setting::Vat => "--mode/--offset-base/--precision/--normals/--max-width/--compression",
             Setting::Uv => "--uv",
+            Setting::CorrectiveBasis => "--corrective-basis/--corrective-tolerance",
+            Setting::BasisPoses => "--basis-poses",
+            Setting::MorphBudget => "--morph-budget",
         })
     }
 }

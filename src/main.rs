@@ -295,6 +295,9 @@ fn run(cli: Cli) -> Result<()> {
                     d * 1e3
                 );
             }
+            if let Some(b) = &r.corrective_basis {
+                eprintln!("{}", b.summary());
+            }
             if let Some(e) = r.fixed_skeleton_error {
                 eprintln!("note: --skeleton fixed: skinned vertices are up to {:.3} mm from the exact result", e * 1e3);
             }

@@ -39,6 +39,10 @@ pub struct ModelInfo {
     pub uvs: bool,
     /// PCA components per hand, where present.
     pub hand_pca: Vec<(String, usize)>,
+    /// Singular-value spectrum of the correctives: how many eigen-corrective
+    /// components reach 1 mm and 0.1 mm max vertex error on the default
+    /// pose set (`rig::basis`); null without correctives.
+    pub corrective_spectrum: Option<crate::rig::basis::Spectrum>,
 }
 
 impl ModelInfo {
@@ -76,6 +80,8 @@ impl ModelInfo {
                 .iter()
                 .map(|h| (format!("{:?}", h.side).to_lowercase(), h.n_components()))
                 .collect(),
+            // the plain factorisation cannot fail (only a pose weighting can)
+            corrective_spectrum: crate::rig::basis::spectrum(model).ok().flatten(),
         }
     }
 
@@ -95,6 +101,26 @@ impl ModelInfo {
         line("expression", self.expression_dims.to_string());
         line("DMPL components", self.dmpl_dims.to_string());
         line("pose correctives", self.corrective_dims.to_string());
+        if let Some(sp) = &self.corrective_spectrum {
+            line(
+                "corrective basis",
+                format!(
+                    "rank {} of {}; {} components for max 1 mm, {} for 0.1 mm (none: {:.2} mm), on {}",
+                    sp.rank,
+                    sp.features,
+                    sp.components_for_1mm,
+                    sp.components_for_0_1mm,
+                    sp.no_correctives_max_m * 1e3,
+                    sp.pose_set
+                ),
+            );
+            let sv: Vec<String> = sp
+                .leading_singular_values
+                .iter()
+                .map(|x| format!("{x:.4}"))
+                .collect();
+            line("  singular values", format!("{} ... (m per unit feature)", sv.join(" ")));
+        }
         line("max influences", self.max_influences.to_string());
         let hist: Vec<String> = self
             .influence_histogram

@@ -86,6 +86,8 @@ pub struct AvatarOptions {
     pub uvs: Option<Uvs>,
     /// Root motion with this world up direction (see [`Avatar::root_motion`]).
     pub root_motion: Option<Vector3<f64>>,
+    /// Eigen-corrective basis and morph budget ([`super::basis`]).
+    pub basis: super::basis::BasisPlan,
 }
 
 /// One frame's inputs: local rotations (K), translation, coefficients (S).
@@ -147,7 +149,7 @@ pub fn build_avatar(
     let uvs = opts.uvs.as_ref().or(model.uvs.as_ref());
     let mesh = build_mesh(model, &shaped, uvs)?;
     let skin = build_skin(model, &mesh.source, opts.max_influences)?;
-    let morphs = build_morphs(model, opts, &mesh.source)?;
+    let (morphs, corrective_basis) = build_morphs(model, opts, &mesh.source)?;
 
     let mut avatar = Avatar {
         family: model.family,
@@ -166,6 +168,7 @@ pub fn build_avatar(
         },
         skin,
         morphs,
+        corrective_basis,
         rest: FrameState {
             joints: Vec::new(),
             morph_weights: Vec::new(),
@@ -206,6 +209,8 @@ pub struct RigFrames<'a> {
     joint_basis: Vec<Vec<Vector3<f64>>>,
     /// Shape-basis components the morph targets carry (others must stay at the bind value).
     carried: Vec<bool>,
+    /// The corrective basis of [`MorphKind::Basis`] targets.
+    basis: Option<std::sync::Arc<super::basis::CorrectiveBasis>>,
 }
 
 impl<'a> RigFrames<'a> {
@@ -235,6 +240,7 @@ impl<'a> RigFrames<'a> {
             bind_joints: avatar.skeleton.bind_joints.clone(),
             joint_basis,
             carried,
+            basis: avatar.corrective_basis.clone(),
         }
     }
 
@@ -302,12 +308,21 @@ impl<'a> RigFrames<'a> {
                 }
             })
             .collect();
+        // Basis weights w = A f, from this frame's pose features.
+        let basis_w = self.basis.as_ref().map(|b| {
+            let mut f = vec![0.0; 9 * (k - 1)];
+            kernels::pose_features(&rots[..k], &mut f);
+            b.weights(&f)
+        });
         let morph_weights = self
             .kinds
             .iter()
             .map(|kind| match *kind {
                 MorphKind::Corrective { joint, row, col } => {
                     rots[joint][(row, col)] - if row == col { 1.0 } else { 0.0 }
+                }
+                MorphKind::Basis { component } => {
+                    basis_w.as_ref().map_or(0.0, |w| w[component])
                 }
                 ref other => {
                     let i = coeff_index(self.model, other).unwrap_or(0);
@@ -329,7 +344,7 @@ fn coeff_index(model: &BodyModel, kind: &MorphKind) -> Option<usize> {
         MorphKind::Shape { component } => at(ShapeKind::Shape, component),
         MorphKind::Expression { component } => at(ShapeKind::Expression, component),
         MorphKind::Dmpl { component } => at(ShapeKind::Dmpl, component),
-        MorphKind::Corrective { .. } => None,
+        MorphKind::Corrective { .. } | MorphKind::Basis { .. } => None,
     }
 }
 
@@ -465,7 +480,11 @@ fn build_skin(model: &BodyModel, source: &[u32], cap: Option<usize>) -> Result<S
     })
 }
 
-fn build_morphs(model: &BodyModel, opts: &AvatarOptions, source: &[u32]) -> Result<Vec<Morph>> {
+/// The morph targets, and the corrective basis when one replaces the
+/// per-joint correctives.
+type Morphs = (Vec<Morph>, Option<std::sync::Arc<super::basis::CorrectiveBasis>>);
+
+fn build_morphs(model: &BodyModel, opts: &AvatarOptions, source: &[u32]) -> Result<Morphs> {
     let v = model.n_verts();
     let n3 = 3 * v;
     let gather = |basis: &[f64], row: usize| -> Vec<[f32; 3]> {
@@ -575,7 +594,29 @@ fn build_morphs(model: &BodyModel, opts: &AvatarOptions, source: &[u32]) -> Resu
             })
             .collect::<Result<_>>()?,
     };
-    if model.n_pose_features() > 0 {
+    // --- basis (issue 11): a basis or the morph budget may replace the
+    // per-joint targets; the budget counts every target.
+    let dmpl = model.range(ShapeKind::Dmpl).map_or(0, |r| r.len);
+    let per_joint = if model.n_pose_features() > 0 { 9 * joints.len() } else { 0 };
+    let basis = super::basis::resolve(
+        model,
+        &opts.basis,
+        per_joint,
+        morphs.len() + dmpl,
+        matches!(opts.correctives, CorrectiveSel::All),
+    )?;
+    if let Some(b) = &basis {
+        for c in 0..b.len() {
+            morphs.push(Morph {
+                name: format!("corrective_basis_{c:03}"),
+                kind: MorphKind::Basis { component: c },
+                offsets: gather(&b.targets, c),
+                joint_offsets: Vec::new(),
+            });
+        }
+    }
+    // --- end basis ---
+    if model.n_pose_features() > 0 && basis.is_none() {
         for j in joints {
             for row in 0..3 {
                 for col in 0..3 {
@@ -599,7 +640,7 @@ fn build_morphs(model: &BodyModel, opts: &AvatarOptions, source: &[u32]) -> Resu
             });
         }
     }
-    Ok(morphs)
+    Ok((morphs, basis))
 }
 
 /// "no joint named X", with the nearest names first.

@@ -8,6 +8,7 @@
 //! corrective features (R − I of each joint's local rotation) stay valid.
 
 mod assemble;
+pub mod basis;
 mod build;
 pub mod driver;
 
@@ -123,6 +124,12 @@ pub enum MorphKind {
         /// Index within the DMPL range.
         component: usize,
     },
+    /// Eigen-corrective basis component: weight = row `component` of the
+    /// basis matrix A times the pose features ([`basis`]).
+    Basis {
+        /// Row of A.
+        component: usize,
+    },
 }
 
 /// A morph target: per-vertex offsets in rest model space.
@@ -229,6 +236,9 @@ pub struct Avatar {
     pub skin: Skin,
     /// Morph targets.
     pub morphs: Vec<Morph>,
+    /// The eigen-corrective basis the [`MorphKind::Basis`] targets carry
+    /// (None: per-joint correctives, if any).
+    pub corrective_basis: Option<std::sync::Arc<basis::CorrectiveBasis>>,
     /// The rest state (identity rotations, zero weights).
     pub rest: FrameState,
     /// A pose to show instead of the rest state.

@@ -120,7 +120,7 @@ def sample_glb(tmp_path_factory):
 def test_map_reads_joint_offsets_and_bind_joints(sample_glb):
     doc = gltf.load(sample_glb)
     m = bodymap.read(doc)
-    assert m.version == 2 and m.components("shape") == 3
+    assert m.version == 3 and m.components("shape") == 3
     k = len(m.joints)
     assert m.bind_joints.shape == (k, 3) and all(t.joint_offsets.shape == (k, 3) for t in m.coeff_targets["shape"])
     # one unit of the first component moves some joint (the sample's tallness component)

@@ -1,6 +1,8 @@
 //! Shared test support: the one tolerance helper and synthetic models.
 #![allow(dead_code)] // each test binary uses a different subset
 
+pub mod skin;
+
 use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
 

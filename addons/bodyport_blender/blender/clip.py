@@ -103,6 +103,11 @@ def _key(arm, m, keys):
         if kind not in keys.coeffs and kind != "shape":
             for t in targets:
                 blocks[t.target].value = 0.0
+    if m.basis is not None:
+        # a corrective basis is not driven live (see live.py): its weights w = A f are keyed
+        weights = np.array([m.basis.weights(r) for r in rots])
+        for t, col in zip(m.basis.targets, range(weights.shape[1] if weights.size else 0)):
+            _fcurve(kaction, key, f'key_blocks["{blocks[t].name}"].value', 0, "correctives", frames, weights[:, col])
     if not arm.get(av.LIVE_KEY):
         weights = np.array([rig.corrective_weights(r, m.correctives) for r in rots])
         for (t, *_), col in zip(m.correctives, range(weights.shape[1] if weights.size else 0)):

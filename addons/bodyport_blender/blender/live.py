@@ -14,6 +14,12 @@ def set_live_correctives(arm, on: bool) -> None:
     keyed track (the file's animation, or bake_correctives) plays, else the value is 0."""
     arm = av.armature_of(arm)
     m = av.body_map(arm)
+    if m.basis is not None and on:
+        # Each basis weight is a linear form in all joints' R − I (hundreds of terms), longer than
+        # a Blender simple expression may be: basis targets play from their keyed weights (the
+        # file's animation, or a clip loaded with this add-on) and are not driven live.
+        print(f"bodyport: {arm.name} carries a corrective basis of {len(m.basis.targets)} targets: "
+              "its weights play from keys, not live drivers")
     blocks = av.key_blocks(arm, m)
     key = av.mesh_of(arm).data.shape_keys
     for target, joint, row, col in m.correctives:

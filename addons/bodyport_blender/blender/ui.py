@@ -166,7 +166,8 @@ class BODYPORT_PT_panel(bpy.types.Panel):
             col.label(text="Select a bodyport avatar")
             return
         m = av.body_map(arm)
-        col.label(text=f"{m.family}: {len(m.joints)} joints, {len(m.correctives)} correctives")
+        n_corr = f"a {len(m.basis.targets)}-target corrective basis (keyed, not live)" if m.basis is not None else f"{len(m.correctives)} correctives"
+        col.label(text=f"{m.family}: {len(m.joints)} joints, {n_corr}")
         live = bool(arm.get(av.LIVE_KEY))
         row = col.row(align=True)
         row.operator(BODYPORT_OT_live.bl_idname, text="Live on", depress=live).on = True

@@ -10,7 +10,7 @@ import numpy as np
 
 from .gltf import Document, GltfError
 
-SUPPORTED_VERSIONS = (1, 2)
+SUPPORTED_VERSIONS = (1, 2, 3)
 KINDS = ("shape", "expression", "dmpl")
 
 
@@ -21,6 +21,23 @@ class CoeffTarget:
     target: int
     component: int
     joint_offsets: np.ndarray | None  # (K, 3) model space per unit of the coefficient; None in version 1 files
+
+
+@dataclass
+class CorrectiveBasis:
+    """The basis form of the correctives (map version 3): weights w = A f, f the pose features
+    (R − I of each joint in feature_joints, row-major)."""
+
+    targets: list  # morph target of each row of A
+    feature_joints: list  # joint of each block of 9 columns
+    matrix: np.ndarray  # A, (rows, 9 * len(feature_joints))
+    error: dict  # maxMetres, rmsMetres, poseSet, poses: the error against the full correctives
+
+    def weights(self, rotations) -> np.ndarray:
+        """w = A f for (K, 3, 3) local rotations."""
+        rotations = np.asarray(rotations, dtype=np.float64)
+        f = (rotations[self.feature_joints] - np.eye(3)).reshape(-1)
+        return self.matrix @ f
 
 
 @dataclass
@@ -39,6 +56,7 @@ class BodyMap:
     seam_sources: list
     version: int
     bind_joints: np.ndarray = field(default=None)  # (K, 3) model space, from the inverse binds
+    basis: CorrectiveBasis | None = None  # version 3 basis form (then `correctives` is empty)
 
     def to_json(self) -> str:
         """The map as stored on the Blender object (a string property)."""
@@ -53,6 +71,10 @@ class BodyMap:
                 "baked": self.baked, "up": self.up, "units": self.units, "worldUp": self.world_up,
                 "modelVertices": self.model_vertices, "seamSources": self.seam_sources,
                 "bindJoints": self.bind_joints.ravel().tolist(),
+                "basis": None if self.basis is None else {
+                    "targets": self.basis.targets, "featureJoints": self.basis.feature_joints,
+                    "matrix": self.basis.matrix.tolist(), "error": self.basis.error,
+                },
             }
         )  # fmt: skip
 
@@ -69,6 +91,8 @@ class BodyMap:
             },
             baked=d["baked"], up=d["up"], units=d["units"], world_up=d["worldUp"], model_vertices=d["modelVertices"],
             seam_sources=d["seamSources"], version=d["version"], bind_joints=np.asarray(d["bindJoints"], float).reshape(k, 3),
+            basis=None if d.get("basis") is None else CorrectiveBasis(
+                d["basis"]["targets"], d["basis"]["featureJoints"], np.asarray(d["basis"]["matrix"], float), d["basis"]["error"]),
         )  # fmt: skip
 
     def components(self, kind: str) -> int:
@@ -138,6 +162,7 @@ def read(doc: Document) -> BodyMap:
     for t, *_ in correctives:
         if not 0 <= t < n_targets:
             raise GltfError(f"{where}.correctives: target {t} out of range ({n_targets} targets)")
+    basis = _basis(m.get("correctives", {}), where, k, n_targets)
     ibm = doc.inverse_binds()
     if len(ibm) != k:
         raise GltfError(f"{doc.path}: skin has {len(ibm)} joints, the map {k}")
@@ -148,5 +173,25 @@ def read(doc: Document) -> BodyMap:
         baked={"shape": list(m.get("betas", [])), "expression": list(m.get("expression", [])), "dmpl": []},
         up=m.get("up", "y"), units=m.get("units", "m"), world_up=m.get("worldUp", "y"),
         model_vertices=int(m.get("modelVertices", 0)), seam_sources=list(m.get("seamSources", [])),
-        version=version, bind_joints=bind,
+        version=version, bind_joints=bind, basis=basis,
     )  # fmt: skip
+
+
+def _basis(c: dict, where: str, k: int, n_targets: int) -> CorrectiveBasis | None:
+    """The checked basis form of `correctives`, or None for the per-joint form."""
+    if c.get("form") != "basis":
+        return None
+    b = c.get("basis")
+    if not isinstance(b, dict):
+        raise GltfError(f"{where}.correctives.basis: missing (form is 'basis')")
+    targets = [int(t) for t in b.get("targets", [])]
+    joints = [int(j) for j in b.get("featureJoints", [])]
+    a = np.asarray(b.get("matrix", []), dtype=np.float64)
+    cols = 9 * len(joints)
+    if int(b.get("cols", -1)) != cols or a.size != len(targets) * cols:
+        raise GltfError(f"{where}.correctives.basis: {a.size} matrix values for {len(targets)} rows of {cols} columns")
+    if any(not 0 < j < k for j in joints):
+        raise GltfError(f"{where}.correctives.basis.featureJoints: a joint outside 1..{k - 1}")
+    if any(not 0 <= t < n_targets for t in targets):
+        raise GltfError(f"{where}.correctives.basis.targets: a target outside 0..{n_targets - 1}")
+    return CorrectiveBasis(targets, joints, a.reshape(len(targets), cols), dict(b.get("error", {})))

@@ -9,6 +9,7 @@
 //! and the map that drives them are named in `mesh.extras`.
 
 mod buffer;
+mod map;
 
 use std::borrow::Cow;
 
@@ -18,10 +19,9 @@ use gltf_json::mesh::{Mode, MorphTarget, Primitive, Semantic};
 use gltf_json::scene::UnitQuaternion as GQuat;
 use gltf_json::validation::{Checked, USize64};
 use gltf_json::{Index, Node, Root};
-use serde_json::json;
 
 use crate::error::{Error, Result};
-use crate::rig::{Avatar, FrameState, MorphKind, Units};
+use crate::rig::{Avatar, FrameState, Units};
 use buffer::{accessor, bounds3, flat3, Bin, Elem};
 
 /// Container of the written file.
@@ -331,7 +331,7 @@ pub fn build(avatar: &Avatar) -> Result<(Root, Vec<u8>, GltfReport)> {
     } else {
         Some(state.morph_weights.iter().map(|&w| w as f32).collect())
     };
-    let extras = mesh_extras(avatar, first_joint, motion_node.map(|m| m.value()))?;
+    let extras = map::mesh_extras(avatar, first_joint, motion_node.map(|m| m.value()))?;
     let mesh_index = root.push(gltf_json::Mesh {
         extensions: None,
         extras: Some(extras),
@@ -547,71 +547,6 @@ fn set_trs(node: &mut Node, state: &FrameState, j: usize) {
     if q.angle() != 0.0 {
         node.rotation = Some(GQuat([q.i as f32, q.j as f32, q.k as f32, q.w as f32]));
     }
-}
-
-/// `mesh.extras`: target names and the machine-readable map (schema in docs/GUIDE.md).
-fn mesh_extras(
-    avatar: &Avatar,
-    first_joint: u32,
-    motion_node: Option<usize>,
-) -> Result<Box<serde_json::value::RawValue>> {
-    let names: Vec<&str> = avatar.morphs.iter().map(|m| m.name.as_str()).collect();
-    let mut correctives = Vec::new();
-    let (mut shape, mut dmpl, mut expression) = (Vec::new(), Vec::new(), Vec::new());
-    // 𝒥 · S_c per target: how far one unit of the component moves each joint
-    let joints = |m: &crate::rig::Morph| {
-        m.joint_offsets
-            .iter()
-            .flatten()
-            .copied()
-            .collect::<Vec<f64>>()
-    };
-    for (i, m) in avatar.morphs.iter().enumerate() {
-        match m.kind {
-            MorphKind::Corrective { joint, row, col } => {
-                correctives.push(json!({"target": i, "joint": joint, "row": row, "col": col}))
-            }
-            MorphKind::Shape { component } => {
-                shape.push(json!({"target": i, "component": component, "jointOffsets": joints(m)}))
-            }
-            MorphKind::Dmpl { component } => {
-                dmpl.push(json!({"target": i, "component": component, "jointOffsets": joints(m)}))
-            }
-            MorphKind::Expression { component } => expression
-                .push(json!({"target": i, "component": component, "jointOffsets": joints(m)})),
-        }
-    }
-    let n_model = avatar.mesh.n_model_verts();
-    let extras = json!({
-        "targetNames": names,
-        "bodyport": {
-            "version": 2,
-            "family": avatar.family.name(),
-            "joints": avatar.skeleton.names,
-            "jointNodes": (0..avatar.skeleton.names.len()).map(|j| first_joint as usize + j).collect::<Vec<_>>(),
-            "parents": avatar.skeleton.parents.iter().map(|p| p.map_or(-1, |p| p as i64)).collect::<Vec<_>>(),
-            "betas": avatar.betas,
-            "expression": avatar.expression,
-            "up": avatar.axes.up,
-            "worldUp": avatar.axes.world_up,
-            "units": avatar.axes.units,
-            "correctives": {
-                "feature": "R - I of the joint's local rotation, row-major",
-                "targets": correctives,
-            },
-            "shape": {
-                "note": "glTF does not move joints with a target: a runtime adds jointOffsets (K x 3, model space) times the weight to the rest joints",
-                "targets": shape,
-            },
-            "expression_targets": expression,
-            "dmpl": {"targets": dmpl},
-            "rootMotion": avatar.root_motion.map(|u| json!({"node": motion_node, "up": [u.x, u.y, u.z]})),
-            "modelVertices": n_model,
-            "seamSources": avatar.mesh.source[n_model..],
-        }
-    });
-    serde_json::value::RawValue::from_string(extras.to_string())
-        .map_err(|e| Error::Usage(format!("internal: extras did not serialise: {e}")))
 }
 
 /// Serialise to `.glb` or `.gltf` bytes.

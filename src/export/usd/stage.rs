@@ -199,6 +199,7 @@ fn custom_data(t: &mut Text, avatar: &Avatar) {
             MorphKind::Expression { component } => format!("expression {component}"),
             MorphKind::Corrective { joint, row, col } => format!("corrective {joint} {row} {col}"),
             MorphKind::Dmpl { component } => format!("dmpl {component}"),
+            MorphKind::Basis { component } => format!("basis {component}"),
         })
         .map(|s| quote(&s))
         .collect();
@@ -206,7 +207,21 @@ fn custom_data(t: &mut Text, avatar: &Avatar) {
         "string[] blendShapeKinds = [{}]",
         kinds.join(", ")
     ));
-    t.line("int version = 1");
+    // --- basis (issue 11): weight of "basis i" = row i of A (F columns,
+    // the pose features in model joint order) times the features.
+    if let Some(b) = &avatar.corrective_basis {
+        t.line(&format!("int correctiveBasisColumns = {}", b.n_features));
+        t.start("float[] correctiveBasisMatrix = ");
+        t.f32_array(b.matrix.iter().map(|&x| x as f32));
+        t.end("");
+        t.line(&format!("double correctiveBasisMaxErrorMetres = {}", b.error.max_m));
+        t.line(&format!("double correctiveBasisRmsErrorMetres = {}", b.error.rms_m));
+        t.line(&format!("string correctiveBasisPoseSet = {}", quote(&b.pose_set)));
+    }
+    t.line(&format!(
+        "int version = {}",
+        if avatar.corrective_basis.is_some() { 2 } else { 1 }
+    ));
     t.close("}");
     t.close("}");
 }

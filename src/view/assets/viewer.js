@@ -4,7 +4,7 @@
 import * as THREE from 'three';
 import { GLTFLoader } from 'three/addons/loaders/GLTFLoader.js';
 import { OrbitControls } from 'three/addons/controls/OrbitControls.js';
-import { jointObjects, updateCorrectives } from '/three-corrective-driver.js';
+import { correctiveTargets, jointObjects, updateCorrectives } from '/three-corrective-driver.js';
 
 const $ = (id) => document.getElementById(id);
 const BACKGROUND = 0x1d2127;
@@ -446,7 +446,7 @@ async function load() {
   const names = (gltf.parser.json.meshes[0].extras || {}).targetNames || [];
   if (meta) {
     state.joints = jointObjects(gltf, meta.jointNodes);
-    state.correctiveTargets = (meta.correctives ? meta.correctives.targets : []).map((t) => t.target);
+    state.correctiveTargets = correctiveTargets(meta.correctives);
     meta.joints.forEach((name, j) => {
       const o = document.createElement('option');
       o.value = String(j);

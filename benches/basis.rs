@@ -1,0 +1,403 @@
+//! Benchmark: error against target count for the eigen-corrective basis
+//! (issue 11), held out: each factorisation is fitted on one clip's poses
+//! and the error is measured on another clip's. Side by side:
+//! - plain: the truncated SVD of the corrective matrix P (all features alike);
+//! - weighted: the pose-weighted basis (`--basis-poses` of the fitting clip);
+//! - strongest: only the N per-joint corrective targets with the largest
+//!   ‖column of P‖ × RMS of their feature on the fitting clip (what a runtime
+//!   that caps the correctives does, e.g. Unity's SMPL package);
+//! - drop: no correctives (what MHR's exporter does).
+//!
+//! Errors are max and RMS vertex distance of the corrective offset from the
+//! full correctives' (`rig::basis`: it bounds the posed vertex error).
+//!
+//! Models: SMPL, SMPL-H and SMPL-X sized synthetic bodies with structured
+//! correctives (see [`structured`]: the real model files are licensed and
+//! never used here), and the bundled MakeHuman sample with its 162 learned
+//! correctives (fitted on samples/makehuman_walk.npz, measured on
+//! samples/makehuman_reach.npz).
+//!
+//! Last, the SMPL-X case within 256 morph targets: 10 shape + 100
+//! expression targets + the basis, through the library's `export` with
+//! `--morph-budget 256`; the report line is printed.
+//!
+//! `cargo bench --bench basis` (add `--quick` to skip the SMPL-X export).
+
+use std::path::Path;
+use std::time::Instant;
+
+use bodyport::eval::kernels::rodrigues;
+use bodyport::learn::poses::Poses;
+use bodyport::model::{BodyModel, Family, ModelParts, ShapeKind, ShapeRange, SparseRows};
+use bodyport::rig::basis::{subset_error, ErrorFigures, Factorisation, PoseSet};
+
+/// splitmix64 in [0, 1).
+struct Rng(u64);
+impl Rng {
+    fn uniform(&mut self) -> f64 {
+        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        let mut z = self.0;
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        ((z ^ (z >> 31)) >> 11) as f64 / (1u64 << 53) as f64
+    }
+    fn range(&mut self, lo: f64, hi: f64) -> f64 {
+        lo + (hi - lo) * self.uniform()
+    }
+}
+
+/// The 22 SMPL body joints: (parent, rest position in metres, Y up, limb radius).
+const BODY: [(i64, [f64; 3], f64); 22] = [
+    (-1, [0.0, 0.0, 0.0], 0.12),
+    (0, [0.06, -0.09, 0.0], 0.08),
+    (0, [-0.06, -0.09, 0.0], 0.08),
+    (0, [0.0, 0.11, 0.0], 0.12),
+    (1, [0.1, -0.47, 0.0], 0.06),
+    (2, [-0.1, -0.47, 0.0], 0.06),
+    (3, [0.0, 0.24, 0.0], 0.12),
+    (4, [0.09, -0.87, -0.04], 0.045),
+    (5, [-0.09, -0.87, -0.04], 0.045),
+    (6, [0.0, 0.29, 0.0], 0.12),
+    (7, [0.11, -0.93, 0.08], 0.035),
+    (8, [-0.11, -0.93, 0.08], 0.035),
+    (9, [0.0, 0.5, 0.0], 0.05),
+    (9, [0.08, 0.41, 0.0], 0.06),
+    (9, [-0.08, 0.41, 0.0], 0.06),
+    (12, [0.0, 0.6, 0.03], 0.09),
+    (13, [0.18, 0.44, 0.0], 0.05),
+    (14, [-0.18, 0.44, 0.0], 0.05),
+    (16, [0.44, 0.42, 0.0], 0.04),
+    (17, [-0.44, 0.42, 0.0], 0.04),
+    (18, [0.7, 0.42, 0.0], 0.03),
+    (19, [-0.7, 0.42, 0.0], 0.03),
+];
+
+/// Joints of a family: parents, rest positions, radii, and the amplitude
+/// (rad) the synthetic clips move each with.
+struct Skeleton {
+    parents: Vec<Option<usize>>,
+    pos: Vec<[f64; 3]>,
+    radius: Vec<f64>,
+    amp: Vec<f64>,
+}
+
+fn skeleton(family: Family) -> Skeleton {
+    let mut s = Skeleton { parents: vec![], pos: vec![], radius: vec![], amp: vec![] };
+    let mut add = |s: &mut Skeleton, p: i64, x: [f64; 3], r: f64, a: f64| {
+        s.parents.push((p >= 0).then_some(p as usize));
+        s.pos.push(x);
+        s.radius.push(r);
+        s.amp.push(a);
+    };
+    for (j, &(p, x, r)) in BODY.iter().enumerate() {
+        // limbs swing most, the spine and collars less
+        let a = match j {
+            1 | 2 | 4 | 5 | 16..=19 => 0.8,
+            7 | 8 | 20 | 21 => 0.5,
+            _ => 0.25,
+        };
+        add(&mut s, p, x, r, a);
+    }
+    let hands = |s: &mut Skeleton, add: &mut dyn FnMut(&mut Skeleton, i64, [f64; 3], f64, f64)| {
+        for (wrist, side) in [(20usize, 1.0), (21, -1.0)] {
+            for finger in 0..5 {
+                let mut parent = wrist as i64;
+                for seg in 0..3 {
+                    let w = s.pos[wrist];
+                    let x = [w[0] + side * (0.04 + 0.028 * seg as f64), w[1] - 0.005 * seg as f64, w[2] + 0.02 * (finger as f64 - 2.0)];
+                    let j = s.pos.len() as i64;
+                    add(s, parent, x, 0.01, 0.6);
+                    parent = j;
+                }
+            }
+        }
+    };
+    match family {
+        Family::Smpl => {
+            add(&mut s, 20, [0.78, 0.42, 0.0], 0.03, 0.3);
+            add(&mut s, 21, [-0.78, 0.42, 0.0], 0.03, 0.3);
+        }
+        Family::SmplH => hands(&mut s, &mut add),
+        _ => {
+            add(&mut s, 15, [0.0, 0.56, 0.06], 0.04, 0.2);
+            add(&mut s, 15, [0.03, 0.64, 0.08], 0.012, 0.2);
+            add(&mut s, 15, [-0.03, 0.64, 0.08], 0.012, 0.2);
+            hands(&mut s, &mut add);
+        }
+    }
+    s
+}
+
+/// A body of `v` vertices around the bones of `family` with structured
+/// correctives: joint j's nine targets move the vertices within a few limb
+/// radii of the joint (Gaussian falloff, σ = 1.5 radius + 2 cm, zero below
+/// 1e-3 of the peak) by a smooth field g(x)·(M(x − J) + b), M and b random
+/// per target (M entries ±0.15, b ±1 cm scaled by the radius) — smooth and
+/// local, as learned correctives are. Skinning: each vertex to its bone.
+fn structured(family: Family, v: usize, seed: u64) -> BodyModel {
+    let sk = skeleton(family);
+    let k = sk.parents.len();
+    let mut rng = Rng(seed);
+    // vertices: per joint, around the bone from its parent (or itself)
+    let size: Vec<f64> = (0..k)
+        .map(|j| {
+            let len = sk.parents[j].map_or(0.1, |p| dist(sk.pos[j], sk.pos[p]).max(0.02));
+            len * sk.radius[j]
+        })
+        .collect();
+    let total: f64 = size.iter().sum();
+    let mut owner = Vec::with_capacity(v);
+    let mut xyz = Vec::with_capacity(3 * v);
+    for j in 0..k {
+        let n = if j + 1 == k { v - owner.len() } else { ((size[j] / total) * v as f64).round() as usize };
+        let a = sk.parents[j].map_or(sk.pos[j], |p| sk.pos[p]);
+        for _ in 0..n.min(v - owner.len()) {
+            let t = rng.uniform();
+            let r = sk.radius[j];
+            for c in 0..3 {
+                xyz.push(a[c] + t * (sk.pos[j][c] - a[c]) + rng.range(-r, r));
+            }
+            owner.push(j);
+        }
+    }
+    let v = owner.len();
+    let f = 9 * (k - 1);
+    let mut posedirs = vec![0.0; f * 3 * v];
+    for j in 1..k {
+        let jp = sk.pos[j];
+        let sigma = 1.5 * sk.radius[j] + 0.02;
+        for e in 0..9 {
+            let m: Vec<f64> = (0..9).map(|_| rng.range(-0.15, 0.15)).collect();
+            let b: Vec<f64> = (0..3).map(|_| rng.range(-0.01, 0.01) * sk.radius[j] / 0.05).collect();
+            let row = &mut posedirs[((j - 1) * 9 + e) * 3 * v..((j - 1) * 9 + e + 1) * 3 * v];
+            for vi in 0..v {
+                let d = [xyz[3 * vi] - jp[0], xyz[3 * vi + 1] - jp[1], xyz[3 * vi + 2] - jp[2]];
+                let g = (-(d[0] * d[0] + d[1] * d[1] + d[2] * d[2]) / (2.0 * sigma * sigma)).exp();
+                if g < 1e-3 {
+                    continue;
+                }
+                for c in 0..3 {
+                    row[3 * vi + c] = g * (m[3 * c] * d[0] + m[3 * c + 1] * d[1] + m[3 * c + 2] * d[2] + b[c]);
+                }
+            }
+        }
+    }
+    let mut w = vec![0.0; v * k];
+    let mut reg = vec![0.0; k * v];
+    for (vi, &j) in owner.iter().enumerate() {
+        w[vi * k + j] = 1.0;
+        reg[j * v + vi] = 1.0;
+    }
+    for j in 0..k {
+        let s: f64 = reg[j * v..(j + 1) * v].iter().sum();
+        if s == 0.0 {
+            reg[j * v] = 1.0;
+        } else {
+            reg[j * v..(j + 1) * v].iter_mut().for_each(|x| *x /= s);
+        }
+    }
+    let parts = ModelParts {
+        family,
+        gender: None,
+        v_template: xyz,
+        faces: (0..v as u32 - 2).map(|i| [i, i + 1, i + 2]).collect(),
+        joint_names: (0..k).map(|j| format!("joint_{j}")).collect(),
+        parents: sk.parents.clone(),
+        joint_regressor: SparseRows::from_dense(k, v, &reg),
+        weights: SparseRows::from_dense(v, k, &w),
+        shapedirs: vec![0.0; 3 * v],
+        shape_ranges: vec![ShapeRange { kind: ShapeKind::Shape, start: 0, len: 1 }],
+        shape_names: None,
+        posedirs,
+        uvs: None,
+        hands: vec![],
+    };
+    BodyModel::new(parts, Path::new("structured synthetic")).expect("valid model")
+}
+
+fn dist(a: [f64; 3], b: [f64; 3]) -> f64 {
+    ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt()
+}
+
+/// A synthetic clip: every joint axis a sum of two sinusoids of random
+/// phase, its amplitude the joint's (root at rest).
+fn clip(amp: &[f64], frames: usize, seed: u64) -> Poses {
+    let k = amp.len();
+    let mut rng = Rng(seed);
+    let params: Vec<[f64; 4]> = (0..3 * k)
+        .map(|_| [rng.range(0.5, 2.0), rng.range(0.0, 6.3), rng.range(1.5, 4.0), rng.range(0.0, 6.3)])
+        .collect();
+    let mut p = Poses::new(k);
+    for fr in 0..frames {
+        let t = fr as f64 / 30.0;
+        for j in 0..k {
+            let r: Vec<f64> = (0..3)
+                .map(|c| {
+                    let q = params[3 * j + c];
+                    let a = if j == 0 { 0.0 } else { amp[j] };
+                    a * (0.7 * (q[0] * t + q[1]).sin() + 0.3 * (q[2] * t + q[3]).sin())
+                })
+                .collect();
+            p.rotations.push(rodrigues([r[0], r[1], r[2]]));
+        }
+    }
+    p
+}
+
+/// One row per N: plain, weighted, strongest, drop.
+fn table(name: &str, model: &BodyModel, train: &Poses, test: &Poses) {
+    let f = model.n_pose_features();
+    let fit = PoseSet::of(train, "fit");
+    let held = PoseSet::of(test, "held out");
+    let t0 = Instant::now();
+    let plain = Factorisation::new(&model.posedirs, f, None).unwrap();
+    let t_plain = t0.elapsed().as_secs_f64();
+    let weighted = Factorisation::new(&model.posedirs, f, Some(&fit)).unwrap();
+    let cp = plain.error_curve(&held);
+    let cw = weighted.error_curve(&held);
+    // per-joint targets by strength on the fitting clip
+    let n3 = 3 * model.n_verts();
+    let mut strength: Vec<(f64, usize)> = (0..f)
+        .map(|c| {
+            let col: f64 = model.posedirs[c * n3..(c + 1) * n3].iter().map(|x| x * x).sum::<f64>().sqrt();
+            let rms = (fit.features.chunks_exact(f).map(|r| r[c] * r[c]).sum::<f64>() / fit.n as f64).sqrt();
+            (col * rms, c)
+        })
+        .collect();
+    strength.sort_by(|a, b| b.0.total_cmp(&a.0).then(a.1.cmp(&b.1)));
+    let mm = |e: ErrorFigures| format!("{:.2} / {:.3}", e.max_m * 1e3, e.rms_m * 1e3);
+    println!(
+        "\n{name}: {} vertices, {} joints, {f} corrective targets; plain rank {}, factorisation {:.2} s; fit {} poses, held out {} poses",
+        model.n_verts(),
+        model.n_joints(),
+        plain.rank,
+        t_plain,
+        fit.n,
+        held.n
+    );
+    println!("| N | plain max / rms (mm) | weighted | N strongest | drop | weighted ÷ strongest (max) | weighted ÷ drop (max) |");
+    println!("|---|---|---|---|---|---|---|");
+    let drop = cp[0];
+    for n in [16usize, 32, 64, 128, f] {
+        if n > f {
+            continue;
+        }
+        let keep: Vec<usize> = strength.iter().take(n).map(|s| s.1).collect();
+        let st = subset_error(&model.posedirs, f, &keep, &held);
+        let (p, w) = (cp[n.min(plain.rank)], cw[n.min(weighted.rank)]);
+        println!(
+            "| {} | {} | {} | {} | {} | {:.3} | {:.4} |",
+            if n == f { format!("{n} (full)") } else { n.to_string() },
+            mm(p),
+            mm(w),
+            mm(st),
+            mm(drop),
+            w.max_m / st.max_m.max(1e-300),
+            w.max_m / drop.max_m.max(1e-300)
+        );
+    }
+}
+
+fn main() {
+    let quick = std::env::args().any(|a| a == "--quick");
+    println!("eigen-corrective basis, held-out error (fit on one clip, measured on another)");
+    for (name, family, v) in [
+        ("SMPL (structured synthetic)", Family::Smpl, 6890),
+        ("SMPL-H (structured synthetic)", Family::SmplH, 6890),
+        ("SMPL-X (structured synthetic)", Family::SmplX, 10475),
+    ] {
+        let model = structured(family, v, 11);
+        let amp = skeleton(family).amp;
+        table(name, &model, &clip(&amp, 300, 1), &clip(&amp, 200, 2));
+    }
+    let repo = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let mh = bodyport::model::load(&repo.join("samples/makehuman.npz")).expect("bundled sample");
+    let read = |n: &str| {
+        let c = bodyport::motion::read_clip(&repo.join("samples").join(n)).expect("sample clip");
+        Poses::from_clip(&mh, &c).expect("sample clip fits the sample")
+    };
+    table(
+        "MakeHuman sample (learned correctives; walk -> reach)",
+        &mh,
+        &read("makehuman_walk.npz"),
+        &read("makehuman_reach.npz"),
+    );
+    if !quick {
+        smplx_within_256();
+    }
+}
+
+/// SMPL-X (structured, 300 shape + 100 expression components) animated
+/// with expression tracks within 256 morph targets.
+fn smplx_within_256() {
+    use bodyport::app::{export_with, ExportSettings, Inputs};
+    let base = structured(Family::SmplX, 10475, 11);
+    let mut parts = base.parts().clone();
+    let v = base.n_verts();
+    let mut rng = Rng(5);
+    parts.shapedirs = (0..400 * 3 * v).map(|_| rng.range(-0.002, 0.002)).collect();
+    parts.shape_ranges = vec![
+        ShapeRange { kind: ShapeKind::Shape, start: 0, len: 300 },
+        ShapeRange { kind: ShapeKind::Expression, start: 300, len: 100 },
+    ];
+    let model = BodyModel::new(parts, Path::new("structured SMPL-X")).unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let amp = skeleton(Family::SmplX).amp;
+    let write = |name: &str, p: &Poses| {
+        let path = dir.path().join(name);
+        let n = p.len();
+        let mut w = bodyport::model::npy::NpzWriter::new();
+        let aa: Vec<f64> = p
+            .rotations
+            .iter()
+            .flat_map(|r| {
+                let v = nalgebra::Rotation3::from_matrix_unchecked(*r).scaled_axis();
+                [v.x, v.y, v.z]
+            })
+            .collect();
+        w.add_f64("poses", &[n, 165], &aa);
+        w.add_f64("trans", &[n, 3], &vec![0.0; 3 * n]);
+        w.add_f64("betas", &[10], &[0.0; 10]);
+        let expr: Vec<f64> = (0..n * 10).map(|i| ((i as f64) * 0.1).sin()).collect();
+        w.add_f64("expression", &[n, 10], &expr);
+        w.add_f64("mocap_framerate", &[], &[30.0]);
+        w.write(&path).unwrap();
+        path
+    };
+    let train = write("train.npz", &clip(&amp, 300, 1));
+    let test = write("held_out.npz", &clip(&amp, 120, 2));
+    let out = dir.path().join("smplx.glb");
+    let input = Inputs { motion: vec![test.clone()], ..Default::default() };
+    let mut s = ExportSettings::new(input, out.to_str().unwrap().parse().unwrap());
+    s.shape_morphs = "10".parse().unwrap();
+    s.basis.morph_budget = Some(256);
+    s.basis.basis_poses = vec![train.clone()];
+    let t0 = Instant::now();
+    match export_with(&model, &s) {
+        Ok(r) => {
+            println!("\nSMPL-X within 256 targets: bodyport export SMPLX.npz --motion held_out.npz --shape-morphs 10 --morph-budget 256 --basis-poses train.npz -o smplx.glb");
+            println!(
+                "  {} morph targets, {} bytes, {:.1} s",
+                r.file.morph_targets,
+                r.file.bytes,
+                t0.elapsed().as_secs_f64()
+            );
+            if let Some(b) = &r.corrective_basis {
+                println!("  {}", b.summary());
+                // the same factorisation measured on the held-out clip's poses
+                let read = |p: &Path| {
+                    let c = bodyport::motion::read_clip(p).expect("clip");
+                    PoseSet::of(&Poses::from_clip(&model, &c).expect("clip fits"), "")
+                };
+                let fac = Factorisation::new(&model.posedirs, model.n_pose_features(), Some(&read(&train))).unwrap();
+                let e = fac.measured_error(&model.posedirs, b.len(), &read(&test));
+                println!(
+                    "  held out (the exported clip's own frames): max {:.3} mm, rms {:.4} mm",
+                    e.max_m * 1e3,
+                    e.rms_m * 1e3
+                );
+            }
+        }
+        Err(e) => println!("\nSMPL-X within 256 targets failed: {e}"),
+    }
+}
