@@ -82,7 +82,12 @@ struct Skeleton {
 }
 
 fn skeleton(family: Family) -> Skeleton {
-    let mut s = Skeleton { parents: vec![], pos: vec![], radius: vec![], amp: vec![] };
+    let mut s = Skeleton {
+        parents: vec![],
+        pos: vec![],
+        radius: vec![],
+        amp: vec![],
+    };
     let mut add = |s: &mut Skeleton, p: i64, x: [f64; 3], r: f64, a: f64| {
         s.parents.push((p >= 0).then_some(p as usize));
         s.pos.push(x);
@@ -104,7 +109,11 @@ fn skeleton(family: Family) -> Skeleton {
                 let mut parent = wrist as i64;
                 for seg in 0..3 {
                     let w = s.pos[wrist];
-                    let x = [w[0] + side * (0.04 + 0.028 * seg as f64), w[1] - 0.005 * seg as f64, w[2] + 0.02 * (finger as f64 - 2.0)];
+                    let x = [
+                        w[0] + side * (0.04 + 0.028 * seg as f64),
+                        w[1] - 0.005 * seg as f64,
+                        w[2] + 0.02 * (finger as f64 - 2.0),
+                    ];
                     let j = s.pos.len() as i64;
                     add(s, parent, x, 0.01, 0.6);
                     parent = j;
@@ -149,7 +158,11 @@ fn structured(family: Family, v: usize, seed: u64) -> BodyModel {
     let mut owner = Vec::with_capacity(v);
     let mut xyz = Vec::with_capacity(3 * v);
     for j in 0..k {
-        let n = if j + 1 == k { v - owner.len() } else { ((size[j] / total) * v as f64).round() as usize };
+        let n = if j + 1 == k {
+            v - owner.len()
+        } else {
+            ((size[j] / total) * v as f64).round() as usize
+        };
         let a = sk.parents[j].map_or(sk.pos[j], |p| sk.pos[p]);
         for _ in 0..n.min(v - owner.len()) {
             let t = rng.uniform();
@@ -168,16 +181,23 @@ fn structured(family: Family, v: usize, seed: u64) -> BodyModel {
         let sigma = 1.5 * sk.radius[j] + 0.02;
         for e in 0..9 {
             let m: Vec<f64> = (0..9).map(|_| rng.range(-0.15, 0.15)).collect();
-            let b: Vec<f64> = (0..3).map(|_| rng.range(-0.01, 0.01) * sk.radius[j] / 0.05).collect();
+            let b: Vec<f64> = (0..3)
+                .map(|_| rng.range(-0.01, 0.01) * sk.radius[j] / 0.05)
+                .collect();
             let row = &mut posedirs[((j - 1) * 9 + e) * 3 * v..((j - 1) * 9 + e + 1) * 3 * v];
             for vi in 0..v {
-                let d = [xyz[3 * vi] - jp[0], xyz[3 * vi + 1] - jp[1], xyz[3 * vi + 2] - jp[2]];
+                let d = [
+                    xyz[3 * vi] - jp[0],
+                    xyz[3 * vi + 1] - jp[1],
+                    xyz[3 * vi + 2] - jp[2],
+                ];
                 let g = (-(d[0] * d[0] + d[1] * d[1] + d[2] * d[2]) / (2.0 * sigma * sigma)).exp();
                 if g < 1e-3 {
                     continue;
                 }
                 for c in 0..3 {
-                    row[3 * vi + c] = g * (m[3 * c] * d[0] + m[3 * c + 1] * d[1] + m[3 * c + 2] * d[2] + b[c]);
+                    row[3 * vi + c] =
+                        g * (m[3 * c] * d[0] + m[3 * c + 1] * d[1] + m[3 * c + 2] * d[2] + b[c]);
                 }
             }
         }
@@ -206,7 +226,11 @@ fn structured(family: Family, v: usize, seed: u64) -> BodyModel {
         joint_regressor: SparseRows::from_dense(k, v, &reg),
         weights: SparseRows::from_dense(v, k, &w),
         shapedirs: vec![0.0; 3 * v],
-        shape_ranges: vec![ShapeRange { kind: ShapeKind::Shape, start: 0, len: 1 }],
+        shape_ranges: vec![ShapeRange {
+            kind: ShapeKind::Shape,
+            start: 0,
+            len: 1,
+        }],
         shape_names: None,
         posedirs,
         uvs: None,
@@ -225,7 +249,14 @@ fn clip(amp: &[f64], frames: usize, seed: u64) -> Poses {
     let k = amp.len();
     let mut rng = Rng(seed);
     let params: Vec<[f64; 4]> = (0..3 * k)
-        .map(|_| [rng.range(0.5, 2.0), rng.range(0.0, 6.3), rng.range(1.5, 4.0), rng.range(0.0, 6.3)])
+        .map(|_| {
+            [
+                rng.range(0.5, 2.0),
+                rng.range(0.0, 6.3),
+                rng.range(1.5, 4.0),
+                rng.range(0.0, 6.3),
+            ]
+        })
         .collect();
     let mut p = Poses::new(k);
     for fr in 0..frames {
@@ -259,8 +290,18 @@ fn table(name: &str, model: &BodyModel, train: &Poses, test: &Poses) {
     let n3 = 3 * model.n_verts();
     let mut strength: Vec<(f64, usize)> = (0..f)
         .map(|c| {
-            let col: f64 = model.posedirs[c * n3..(c + 1) * n3].iter().map(|x| x * x).sum::<f64>().sqrt();
-            let rms = (fit.features.chunks_exact(f).map(|r| r[c] * r[c]).sum::<f64>() / fit.n as f64).sqrt();
+            let col: f64 = model.posedirs[c * n3..(c + 1) * n3]
+                .iter()
+                .map(|x| x * x)
+                .sum::<f64>()
+                .sqrt();
+            let rms = (fit
+                .features
+                .chunks_exact(f)
+                .map(|r| r[c] * r[c])
+                .sum::<f64>()
+                / fit.n as f64)
+                .sqrt();
             (col * rms, c)
         })
         .collect();
@@ -287,7 +328,11 @@ fn table(name: &str, model: &BodyModel, train: &Poses, test: &Poses) {
         let (p, w) = (cp[n.min(plain.rank)], cw[n.min(weighted.rank)]);
         println!(
             "| {} | {} | {} | {} | {} | {:.3} | {:.4} |",
-            if n == f { format!("{n} (full)") } else { n.to_string() },
+            if n == f {
+                format!("{n} (full)")
+            } else {
+                n.to_string()
+            },
             mm(p),
             mm(w),
             mm(st),
@@ -337,8 +382,16 @@ fn smplx_within_256() {
     let mut rng = Rng(5);
     parts.shapedirs = (0..400 * 3 * v).map(|_| rng.range(-0.002, 0.002)).collect();
     parts.shape_ranges = vec![
-        ShapeRange { kind: ShapeKind::Shape, start: 0, len: 300 },
-        ShapeRange { kind: ShapeKind::Expression, start: 300, len: 100 },
+        ShapeRange {
+            kind: ShapeKind::Shape,
+            start: 0,
+            len: 300,
+        },
+        ShapeRange {
+            kind: ShapeKind::Expression,
+            start: 300,
+            len: 100,
+        },
     ];
     let model = BodyModel::new(parts, Path::new("structured SMPL-X")).unwrap();
     let dir = tempfile::tempdir().unwrap();
@@ -367,7 +420,10 @@ fn smplx_within_256() {
     let train = write("train.npz", &clip(&amp, 300, 1));
     let test = write("held_out.npz", &clip(&amp, 120, 2));
     let out = dir.path().join("smplx.glb");
-    let input = Inputs { motion: vec![test.clone()], ..Default::default() };
+    let input = Inputs {
+        motion: vec![test.clone()],
+        ..Default::default()
+    };
     let mut s = ExportSettings::new(input, out.to_str().unwrap().parse().unwrap());
     s.shape_morphs = "10".parse().unwrap();
     s.basis.morph_budget = Some(256);
@@ -389,7 +445,12 @@ fn smplx_within_256() {
                     let c = bodyport::motion::read_clip(p).expect("clip");
                     PoseSet::of(&Poses::from_clip(&model, &c).expect("clip fits"), "")
                 };
-                let fac = Factorisation::new(&model.posedirs, model.n_pose_features(), Some(&read(&train))).unwrap();
+                let fac = Factorisation::new(
+                    &model.posedirs,
+                    model.n_pose_features(),
+                    Some(&read(&train)),
+                )
+                .unwrap();
                 let e = fac.measured_error(&model.posedirs, b.len(), &read(&test));
                 println!(
                     "  held out (the exported clip's own frames): max {:.3} mm, rms {:.4} mm",

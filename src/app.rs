@@ -636,10 +636,9 @@ impl ExportSettings {
             let frames = read_frames(&inp, Some(clip), FrameRange::default())?;
             let p = prepare(model, &inp, frames.source())?;
             poses.rotations.extend_from_slice(&p.batch.rotations);
-            clips.push(
-                clip.file_name()
-                    .map_or(clip.display().to_string(), |n| n.to_string_lossy().into_owned()),
-            );
+            clips.push(clip.file_name().map_or(clip.display().to_string(), |n| {
+                n.to_string_lossy().into_owned()
+            }));
         }
         let label = format!("the frames of --basis-poses {}", clips.join(", "));
         Ok(BasisPlan {

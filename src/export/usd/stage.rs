@@ -214,13 +214,26 @@ fn custom_data(t: &mut Text, avatar: &Avatar) {
         t.start("float[] correctiveBasisMatrix = ");
         t.f32_array(b.matrix.iter().map(|&x| x as f32));
         t.end("");
-        t.line(&format!("double correctiveBasisMaxErrorMetres = {}", b.error.max_m));
-        t.line(&format!("double correctiveBasisRmsErrorMetres = {}", b.error.rms_m));
-        t.line(&format!("string correctiveBasisPoseSet = {}", quote(&b.pose_set)));
+        t.line(&format!(
+            "double correctiveBasisMaxErrorMetres = {}",
+            b.error.max_m
+        ));
+        t.line(&format!(
+            "double correctiveBasisRmsErrorMetres = {}",
+            b.error.rms_m
+        ));
+        t.line(&format!(
+            "string correctiveBasisPoseSet = {}",
+            quote(&b.pose_set)
+        ));
     }
     t.line(&format!(
         "int version = {}",
-        if avatar.corrective_basis.is_some() { 2 } else { 1 }
+        if avatar.corrective_basis.is_some() {
+            2
+        } else {
+            1
+        }
     ));
     t.close("}");
     t.close("}");
