@@ -72,7 +72,10 @@ impl Fixture {
 }
 
 fn read_npy(path: &str) -> Vec<f64> {
-    match bodyport::model::npy::read_npy(Path::new(path)).unwrap().data {
+    match bodyport::model::npy::read_npy(Path::new(path))
+        .unwrap()
+        .data
+    {
         bodyport::model::ArrayData::Float(v) => v,
         _ => unreachable!(),
     }
@@ -82,7 +85,8 @@ fn read_npy(path: &str) -> Vec<f64> {
 fn map_of(bytes: &[u8]) -> serde_json::Value {
     let g = gltf::Gltf::from_slice(bytes).unwrap();
     let mesh = g.document.meshes().next().unwrap();
-    let extras: serde_json::Value = serde_json::from_str(mesh.extras().as_ref().unwrap().get()).unwrap();
+    let extras: serde_json::Value =
+        serde_json::from_str(mesh.extras().as_ref().unwrap().get()).unwrap();
     extras["bodyport"].clone()
 }
 
@@ -120,28 +124,56 @@ fn driver_weights(map: &serde_json::Value, doc: &gltf::Document, trs: &[Trs]) ->
 fn max_distance(a: &[f64], b: &[f64]) -> f64 {
     a.chunks_exact(3)
         .zip(b.chunks_exact(3))
-        .map(|(x, y)| ((x[0] - y[0]).powi(2) + (x[1] - y[1]).powi(2) + (x[2] - y[2]).powi(2)).sqrt())
+        .map(|(x, y)| {
+            ((x[0] - y[0]).powi(2) + (x[1] - y[1]).powi(2) + (x[2] - y[2]).powi(2)).sqrt()
+        })
         .fold(0.0, f64::max)
 }
 
 /// Export posed in frame `frame` of `clip` with `extra`, skin it with the
 /// driver's weights; returns (distance from `pose`, reported max error, map).
-fn posed_case(fx: &Fixture, clip: &str, frame: usize, extra: &[&str], tag: &str) -> (f64, f64, serde_json::Value) {
+fn posed_case(
+    fx: &Fixture,
+    clip: &str,
+    frame: usize,
+    extra: &[&str],
+    tag: &str,
+) -> (f64, f64, serde_json::Value) {
     let (m, c) = (fx.p("m.npz"), fx.p(clip));
     let glb = fx.p(&format!("{tag}.glb"));
     let f = frame.to_string();
-    let mut args = vec!["export", &m, "--motion", &c, "--frame", &f, "--world-up", "y", "-o", &glb];
+    let mut args = vec![
+        "export",
+        &m,
+        "--motion",
+        &c,
+        "--frame",
+        &f,
+        "--world-up",
+        "y",
+        "-o",
+        &glb,
+    ];
     args.extend_from_slice(extra);
     let report = run(&args);
     let reference = fx.p(&format!("{tag}.npy"));
     let frames = format!("{frame}:{}", frame + 1);
-    run(&["pose", &m, "--motion", &c, "--frames", &frames, "-o", &reference]);
+    run(&[
+        "pose", &m, "--motion", &c, "--frames", &frames, "-o", &reference,
+    ]);
     let bytes = std::fs::read(&glb).unwrap();
     let map = map_of(&bytes);
-    let (skinned, _) = skin_gltf(&bytes, None, &|doc, trs| Some(driver_weights(&map, doc, trs)));
-    let reported = map["correctives"]["basis"]["error"]["maxMetres"].as_f64().unwrap_or(0.0);
+    let (skinned, _) = skin_gltf(&bytes, None, &|doc, trs| {
+        Some(driver_weights(&map, doc, trs))
+    });
+    let reported = map["correctives"]["basis"]["error"]["maxMetres"]
+        .as_f64()
+        .unwrap_or(0.0);
     if map["correctives"]["form"] == "basis" {
-        assert!(report.contains("corrective basis:"), "the export report names the basis: {report}");
+        assert!(
+            report.contains("corrective basis:"),
+            "the export report names the basis: {report}"
+        );
     }
     (max_distance(&skinned, &read_npy(&reference)), reported, map)
 }
@@ -164,11 +196,24 @@ fn basis_export_reproduces_pose_within_the_reported_error() {
     // the basis is lossy here (its error is above the shared vertex
     // tolerance), so the bound below is a real constraint
     assert!(reported > vertex_tolerance(), "reported {reported}");
-    assert!(d <= reported + vertex_tolerance(), "skinned {d} m from pose, reported {reported} m");
+    assert!(
+        d <= reported + vertex_tolerance(),
+        "skinned {d} m from pose, reported {reported} m"
+    );
     // and the driver's weights matter: without them the error is far larger
     let bytes = std::fs::read(fx.p("b12.glb")).unwrap();
     let (rest_weights, _) = skin_gltf(&bytes, None, &|doc, _| {
-        Some(vec![0.0; doc.meshes().next().unwrap().primitives().next().unwrap().morph_targets().count()])
+        Some(vec![
+            0.0;
+            doc.meshes()
+                .next()
+                .unwrap()
+                .primitives()
+                .next()
+                .unwrap()
+                .morph_targets()
+                .count()
+        ])
     });
     let reference = read_npy(&fx.p("b12.npy"));
     assert!(max_distance(&rest_weights, &reference) > reported + tolerance("significant_m"));
@@ -177,13 +222,24 @@ fn basis_export_reproduces_pose_within_the_reported_error() {
 #[test]
 fn full_rank_basis_reproduces_the_full_correctives() {
     let fx = Fixture::new();
-    let (d, reported, map) = posed_case(&fx, "other.npz", 11, &["--corrective-basis", "10000"], "full");
+    let (d, reported, map) = posed_case(
+        &fx,
+        "other.npz",
+        11,
+        &["--corrective-basis", "10000"],
+        "full",
+    );
     let rank = map["correctives"]["basis"]["rank"].as_u64().unwrap();
-    let set = map["correctives"]["basis"]["error"]["poseSet"].as_str().unwrap();
+    let set = map["correctives"]["basis"]["error"]["poseSet"]
+        .as_str()
+        .unwrap();
     assert!(set.starts_with("random"), "the default pose set: {set}");
     assert_eq!(map["correctives"]["basis"]["rows"].as_u64().unwrap(), rank);
     assert!(rank as usize <= 9 * (K - 1));
-    assert!(reported <= tolerance("f32_corrective_m"), "reported {reported}");
+    assert!(
+        reported <= tolerance("f32_corrective_m"),
+        "reported {reported}"
+    );
     assert!(d <= vertex_tolerance(), "{d}");
     // the per-joint export of the same frame agrees (the comparison can fail: see above)
     let (dj, _, mj) = posed_case(&fx, "other.npz", 11, &[], "joints");
@@ -197,26 +253,49 @@ fn animated_basis_export_writes_the_drivers_weights_in_its_tracks() {
     let (m, c) = (fx.p("m.npz"), fx.p("other.npz"));
     let glb = fx.p("anim.glb");
     run(&[
-        "export", &m, "--motion", &c, "--world-up", "y", "--corrective-basis", "20", "--basis-poses", &c, "-o", &glb,
+        "export",
+        &m,
+        "--motion",
+        &c,
+        "--world-up",
+        "y",
+        "--corrective-basis",
+        "20",
+        "--basis-poses",
+        &c,
+        "-o",
+        &glb,
     ]);
     let bytes = std::fs::read(&glb).unwrap();
     let map = map_of(&bytes);
     let reference = fx.p("anim.npy");
     run(&["pose", &m, "--motion", &c, "-o", &reference]);
     let reference = read_npy(&reference);
-    let reported = map["correctives"]["basis"]["error"]["maxMetres"].as_f64().unwrap();
-    let set = map["correctives"]["basis"]["error"]["poseSet"].as_str().unwrap();
+    let reported = map["correctives"]["basis"]["error"]["maxMetres"]
+        .as_f64()
+        .unwrap();
+    let set = map["correctives"]["basis"]["error"]["poseSet"]
+        .as_str()
+        .unwrap();
     assert!(set.contains("other.npz"), "{set}");
     let n3 = 3 * V;
     for key in [0, 7, 59] {
         // the file's own weight track at this key ...
         let (tracked, _) = skin_gltf(&bytes, Some(key), &|_, _| None);
         // ... equals the driver's weights from the key's rotations
-        let (driven, _) = skin_gltf(&bytes, Some(key), &|doc, trs| Some(driver_weights(&map, doc, trs)));
-        assert!(max_distance(&tracked, &driven) <= vertex_tolerance(), "key {key}");
+        let (driven, _) = skin_gltf(&bytes, Some(key), &|doc, trs| {
+            Some(driver_weights(&map, doc, trs))
+        });
+        assert!(
+            max_distance(&tracked, &driven) <= vertex_tolerance(),
+            "key {key}"
+        );
         // the error was measured on this clip's frames
         let d = max_distance(&tracked, &reference[key * n3..(key + 1) * n3]);
-        assert!(d <= reported + vertex_tolerance(), "key {key}: {d} > {reported}");
+        assert!(
+            d <= reported + vertex_tolerance(),
+            "key {key}: {d} > {reported}"
+        );
     }
 }
 
@@ -226,7 +305,13 @@ fn pose_weighting_lowers_the_error_on_its_clip() {
     let train = fx.p("train.npz");
     let mut worst = [0.0f64; 2];
     for frame in [3, 30, 61, 88] {
-        let (plain, _, _) = posed_case(&fx, "train.npz", frame, &["--corrective-basis", "8"], "plain");
+        let (plain, _, _) = posed_case(
+            &fx,
+            "train.npz",
+            frame,
+            &["--corrective-basis", "8"],
+            "plain",
+        );
         let (weighted, _, _) = posed_case(
             &fx,
             "train.npz",
@@ -265,7 +350,16 @@ fn tolerance_picks_a_basis_that_meets_it() {
 fn morph_budget_fits_the_correctives_into_what_is_left() {
     let fx = Fixture::new();
     let (m, glb) = (fx.p("m.npz"), fx.p("budget.glb"));
-    let report = run(&["export", &m, "--shape-morphs", "10", "--morph-budget", "40", "-o", &glb]);
+    let report = run(&[
+        "export",
+        &m,
+        "--shape-morphs",
+        "10",
+        "--morph-budget",
+        "40",
+        "-o",
+        &glb,
+    ]);
     let map = map_of(&std::fs::read(&glb).unwrap());
     assert_eq!(map["correctives"]["basis"]["rows"], 30);
     assert_eq!(map["shape"]["targets"].as_array().unwrap().len(), 10);
@@ -283,10 +377,22 @@ fn bad_combinations_fail_clearly() {
     for (args, expect) in [
         (vec!["--corrective-basis", "0"], "--corrective-basis 0"),
         (vec!["--corrective-tolerance=-1mm"], "positive length"),
-        (vec!["--corrective-basis", "4", "--corrective-tolerance", "1mm"], "not both"),
-        (vec!["--shape-morphs", "10", "--morph-budget", "10"], "leaving nothing"),
-        (vec!["--corrective-basis", "50", "--morph-budget", "20"], "does not fit"),
-        (vec!["--corrective-basis", "5", "--correctives", "left_knee"], "every joint"),
+        (
+            vec!["--corrective-basis", "4", "--corrective-tolerance", "1mm"],
+            "not both",
+        ),
+        (
+            vec!["--shape-morphs", "10", "--morph-budget", "10"],
+            "leaving nothing",
+        ),
+        (
+            vec!["--corrective-basis", "50", "--morph-budget", "20"],
+            "does not fit",
+        ),
+        (
+            vec!["--corrective-basis", "5", "--correctives", "left_knee"],
+            "every joint",
+        ),
     ] {
         let mut a = vec!["export", m.as_str(), "-o", glb.as_str()];
         a.extend(args.iter().copied());
@@ -307,12 +413,21 @@ fn bad_combinations_fail_clearly() {
 fn info_reports_the_spectrum() {
     let fx = Fixture::new();
     let m = fx.p("m.npz");
-    let o = Command::new(bin()).args(["info", &m, "--json"]).output().unwrap();
+    let o = Command::new(bin())
+        .args(["info", &m, "--json"])
+        .output()
+        .unwrap();
     assert!(o.status.success());
     let info: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
     let sp = &info["corrective_spectrum"];
-    let (one, tenth) = (sp["components_for_1mm"].as_u64().unwrap(), sp["components_for_0_1mm"].as_u64().unwrap());
-    assert!(one <= tenth && tenth <= sp["rank"].as_u64().unwrap(), "{sp}");
+    let (one, tenth) = (
+        sp["components_for_1mm"].as_u64().unwrap(),
+        sp["components_for_0_1mm"].as_u64().unwrap(),
+    );
+    assert!(
+        one <= tenth && tenth <= sp["rank"].as_u64().unwrap(),
+        "{sp}"
+    );
     assert!(sp["no_correctives_max_m"].as_f64().unwrap() > tolerance("significant_m"));
     let text = Command::new(bin()).args(["info", &m]).output().unwrap();
     assert!(String::from_utf8_lossy(&text.stdout).contains("components for max 1 mm"));
@@ -322,9 +437,21 @@ fn info_reports_the_spectrum() {
 fn usd_export_carries_the_basis_and_its_weights() {
     let fx = Fixture::new();
     let (m, c, usda) = (fx.p("m.npz"), fx.p("other.npz"), fx.p("b.usda"));
-    run(&["export", &m, "--motion", &c, "--corrective-basis", "6", "-o", &usda]);
+    run(&[
+        "export",
+        &m,
+        "--motion",
+        &c,
+        "--corrective-basis",
+        "6",
+        "-o",
+        &usda,
+    ]);
     let text = std::fs::read_to_string(&usda).unwrap();
-    assert!(text.contains("\"basis 5\""), "blend shape kinds name the basis rows");
+    assert!(
+        text.contains("\"basis 5\""),
+        "blend shape kinds name the basis rows"
+    );
     assert!(!text.contains("\"corrective "), "no per-joint correctives");
     assert!(text.contains("float[] correctiveBasisMatrix = ["));
     assert!(text.contains("blendShapeWeights.timeSamples"));

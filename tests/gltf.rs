@@ -9,8 +9,8 @@ use std::path::Path;
 use std::process::Command;
 
 use bodyport::model::npy::{encode_npy, NpyData};
-use common::{assert_close, bin, synth_parts, tolerance, vertex_tolerance, Rng};
 use common::skin::m4;
+use common::{assert_close, bin, synth_parts, tolerance, vertex_tolerance, Rng};
 use nalgebra::Vector4;
 
 fn write_model(parts: &bodyport::model::ModelParts, path: &Path) {

@@ -119,7 +119,10 @@ impl ModelInfo {
                 .iter()
                 .map(|x| format!("{x:.4}"))
                 .collect();
-            line("  singular values", format!("{} ... (m per unit feature)", sv.join(" ")));
+            line(
+                "  singular values",
+                format!("{} ... (m per unit feature)", sv.join(" ")),
+            );
         }
         line("max influences", self.max_influences.to_string());
         let hist: Vec<String> = self

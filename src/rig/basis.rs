@@ -167,7 +167,12 @@ impl PoseSet {
             out.extend_from_slice(&self.features[s * f..(s + 1) * f]);
         }
         PoseSet {
-            label: format!("{} (every {:.1}th of {} frames)", self.label, (self.n - 1) as f64 / (max - 1) as f64, self.n),
+            label: format!(
+                "{} (every {:.1}th of {} frames)",
+                self.label,
+                (self.n - 1) as f64 / (max - 1) as f64,
+                self.n
+            ),
             features: out,
             n: max,
         }
@@ -204,7 +209,17 @@ pub struct Factorisation {
 
 /// `c = a · b` for row-major (m × k) and (k × n) with the given strides of b.
 #[allow(clippy::too_many_arguments)]
-fn gemm(m: usize, k: usize, n: usize, a: &[f64], rsa: isize, csa: isize, b: &[f64], rsb: isize, csb: isize) -> Vec<f64> {
+fn gemm(
+    m: usize,
+    k: usize,
+    n: usize,
+    a: &[f64],
+    rsa: isize,
+    csa: isize,
+    b: &[f64],
+    rsb: isize,
+    csb: isize,
+) -> Vec<f64> {
     let mut c = vec![0.0; m * n];
     if m == 0 || n == 0 || k == 0 {
         return c;
@@ -213,7 +228,20 @@ fn gemm(m: usize, k: usize, n: usize, a: &[f64], rsa: isize, csa: isize, b: &[f6
     // `b` and the row-major (m × n) `c`, all within their slices.
     unsafe {
         matrixmultiply::dgemm(
-            m, k, n, 1.0, a.as_ptr(), rsa, csa, b.as_ptr(), rsb, csb, 0.0, c.as_mut_ptr(), n as isize, 1,
+            m,
+            k,
+            n,
+            1.0,
+            a.as_ptr(),
+            rsa,
+            csa,
+            b.as_ptr(),
+            rsb,
+            csb,
+            0.0,
+            c.as_mut_ptr(),
+            n as isize,
+            1,
         );
     }
     c
@@ -222,10 +250,18 @@ fn gemm(m: usize, k: usize, n: usize, a: &[f64], rsa: isize, csa: isize, b: &[f6
 impl Factorisation {
     /// Factor `posedirs` ((F, 3V) feature-major, as [`BodyModel::posedirs`]),
     /// plain or weighted by the poses of `weight`.
-    pub fn new(posedirs: &[f64], n_features: usize, weight: Option<&PoseSet>) -> Result<Factorisation> {
+    pub fn new(
+        posedirs: &[f64],
+        n_features: usize,
+        weight: Option<&PoseSet>,
+    ) -> Result<Factorisation> {
         // Features whose corrective is all zero (joints without learned
         // correctives) take no part: factor the others, give A zero columns.
-        let n3 = if n_features == 0 { 0 } else { posedirs.len() / n_features };
+        let n3 = if n_features == 0 {
+            0
+        } else {
+            posedirs.len() / n_features
+        };
         let active: Vec<usize> = (0..n_features)
             .filter(|&c| posedirs[c * n3..(c + 1) * n3].iter().any(|&x| x != 0.0))
             .collect();
@@ -259,7 +295,11 @@ impl Factorisation {
         Ok(fac)
     }
 
-    fn dense(posedirs: &[f64], n_features: usize, weight: Option<&PoseSet>) -> Result<Factorisation> {
+    fn dense(
+        posedirs: &[f64],
+        n_features: usize,
+        weight: Option<&PoseSet>,
+    ) -> Result<Factorisation> {
         let f = n_features;
         let n3 = if f == 0 { 0 } else { posedirs.len() / f };
         // Gram G0 = PᵀP (F × F).
@@ -283,7 +323,9 @@ impl Factorisation {
                     c[(i, i)] += POSE_RIDGE * mean_diag;
                 }
                 let chol = nalgebra::Cholesky::new(c).ok_or_else(|| {
-                    Error::Usage("internal: the ridged pose second moment is not positive definite".into())
+                    Error::Usage(
+                        "internal: the ridged pose second moment is not positive definite".into(),
+                    )
                 })?;
                 Some(chol.l())
             }
@@ -294,16 +336,32 @@ impl Factorisation {
         };
         let eig = nalgebra::SymmetricEigen::new(g);
         let mut order: Vec<usize> = (0..f).collect();
-        order.sort_by(|&i, &j| eig.eigenvalues[j].total_cmp(&eig.eigenvalues[i]).then(i.cmp(&j)));
-        let singular: Vec<f64> = order.iter().map(|&i| eig.eigenvalues[i].max(0.0).sqrt()).collect();
+        order.sort_by(|&i, &j| {
+            eig.eigenvalues[j]
+                .total_cmp(&eig.eigenvalues[i])
+                .then(i.cmp(&j))
+        });
+        let singular: Vec<f64> = order
+            .iter()
+            .map(|&i| eig.eigenvalues[i].max(0.0).sqrt())
+            .collect();
         let top = singular.first().copied().unwrap_or(0.0);
-        let rank = singular.iter().take_while(|&&s| s > top * RANK_TOLERANCE && s > 0.0).count();
+        let rank = singular
+            .iter()
+            .take_while(|&&s| s > top * RANK_TOLERANCE && s > 0.0)
+            .count();
         // Columns w_i of W (kept components), with a deterministic sign: the
         // largest-magnitude entry positive.
         let mut w = DMatrix::<f64>::zeros(f, rank);
         for (c, &i) in order.iter().take(rank).enumerate() {
             let col = eig.eigenvectors.column(i);
-            let big = col.iter().enumerate().fold((0, 0.0f64), |b, (r, &x)| if x.abs() > b.1.abs() { (r, x) } else { b });
+            let big = col.iter().enumerate().fold((0, 0.0f64), |b, (r, &x)| {
+                if x.abs() > b.1.abs() {
+                    (r, x)
+                } else {
+                    b
+                }
+            });
             let sign = if big.1 < 0.0 { -1.0 } else { 1.0 };
             w.set_column(c, &(col * sign));
         }
@@ -336,7 +394,15 @@ impl Factorisation {
         for (i, row) in targets.chunks_exact_mut(n3.max(1)).enumerate().take(rank) {
             row.iter_mut().for_each(|x| *x *= scale[i]);
         }
-        Ok(Factorisation { n_features: f, n3, singular, rank, a: a_rows, targets, weighted: l.is_some() })
+        Ok(Factorisation {
+            n_features: f,
+            n3,
+            singular,
+            rank,
+            a: a_rows,
+            targets,
+            weighted: l.is_some(),
+        })
     }
 
     /// Rows of A of the first `n` components, (n, F) row-major.
@@ -362,7 +428,17 @@ impl Factorisation {
             let feats = &poses.features[s0 * f..(s0 + b) * f];
             let full = gemm(b, f, n3, feats, f as isize, 1, posedirs, n3 as isize, 1);
             let coeff = gemm(b, f, n, feats, f as isize, 1, &self.a, 1, f as isize);
-            let approx = gemm(b, n, n3, &coeff, n as isize, 1, &self.targets, n3 as isize, 1);
+            let approx = gemm(
+                b,
+                n,
+                n3,
+                &coeff,
+                n as isize,
+                1,
+                &self.targets,
+                n3 as isize,
+                1,
+            );
             for (x, y) in full.chunks_exact(3).zip(approx.chunks_exact(3)) {
                 let d = (x[0] - y[0]).powi(2) + (x[1] - y[1]).powi(2) + (x[2] - y[2]).powi(2);
                 sq += d;
@@ -381,10 +457,26 @@ impl Factorisation {
         let (f, r, n3) = (self.n_features, self.rank, self.n3);
         let nv = n3 / 3;
         if poses.n == 0 || nv == 0 {
-            return vec![ErrorFigures { max_m: 0.0, rms_m: 0.0 }; r + 1];
+            return vec![
+                ErrorFigures {
+                    max_m: 0.0,
+                    rms_m: 0.0
+                };
+                r + 1
+            ];
         }
         // Weights of every component in every pose, (S, r).
-        let coeff = gemm(poses.n, f, r, &poses.features, f as isize, 1, &self.a, 1, f as isize);
+        let coeff = gemm(
+            poses.n,
+            f,
+            r,
+            &poses.features,
+            f as isize,
+            1,
+            &self.a,
+            1,
+            f as isize,
+        );
         // Residual of N components = Σ_{i ≥ N} t_i c_i: accumulate from the
         // last component down, recording before each addition. Poses go in
         // blocks so each target is streamed once per block.
@@ -429,7 +521,10 @@ impl Factorisation {
             .map(|i| {
                 let max = blocks.iter().map(|b| b.0[i]).fold(0.0, f64::max).sqrt();
                 let sq: f64 = blocks.iter().map(|b| b.1[i]).sum();
-                ErrorFigures { max_m: max, rms_m: (sq / (poses.n * nv) as f64).sqrt() }
+                ErrorFigures {
+                    max_m: max,
+                    rms_m: (sq / (poses.n * nv) as f64).sqrt(),
+                }
             })
             .collect()
     }
@@ -438,7 +533,12 @@ impl Factorisation {
 /// The error of keeping only the per-joint corrective targets `keep`
 /// (feature indices) and dropping the rest, on `poses`: the comparison of
 /// the benchmark with what engines do when they cap the target count.
-pub fn subset_error(posedirs: &[f64], n_features: usize, keep: &[usize], poses: &PoseSet) -> ErrorFigures {
+pub fn subset_error(
+    posedirs: &[f64],
+    n_features: usize,
+    keep: &[usize],
+    poses: &PoseSet,
+) -> ErrorFigures {
     let f = n_features;
     let n3 = posedirs.len() / f.max(1);
     let dropped: Vec<usize> = (0..f).filter(|c| !keep.contains(c)).collect();
@@ -558,7 +658,9 @@ pub fn resolve(
 ) -> Result<Option<Arc<CorrectiveBasis>>> {
     let req = &plan.request;
     let f = model.n_pose_features();
-    let wants_basis = req.corrective_basis.is_some() || req.corrective_tolerance.is_some() || !req.basis_poses.is_empty();
+    let wants_basis = req.corrective_basis.is_some()
+        || req.corrective_tolerance.is_some()
+        || !req.basis_poses.is_empty();
     if req.corrective_basis == Some(0) {
         return Err(Error::setting(
             Setting::CorrectiveBasis,
@@ -575,7 +677,10 @@ pub fn resolve(
     if wants_basis && no_correctives {
         return Err(Error::setting(
             Setting::CorrectiveBasis,
-            format!("{} has no pose correctives to factor", model.source().display()),
+            format!(
+                "{} has no pose correctives to factor",
+                model.source().display()
+            ),
         ));
     }
     if wants_basis && !selected_all {
@@ -626,10 +731,16 @@ pub fn resolve(
                 ));
             }
         }
-        let why = if n >= fac.rank { format!("--corrective-basis {n} ≥ rank: the full set") } else { format!("--corrective-basis {n}") };
+        let why = if n >= fac.rank {
+            format!("--corrective-basis {n} ≥ rank: the full set")
+        } else {
+            format!("--corrective-basis {n}")
+        };
         (cap(n), why)
     } else if let Some(tol) = req.corrective_tolerance {
-        let n = (1..=fac.rank).find(|&n| curve[n].max_m <= tol.0).unwrap_or(fac.rank);
+        let n = (1..=fac.rank)
+            .find(|&n| curve[n].max_m <= tol.0)
+            .unwrap_or(fac.rank);
         if let Some(l) = left {
             if n > l {
                 return Err(Error::setting(
@@ -696,7 +807,11 @@ pub fn spectrum(model: &BodyModel) -> Result<Option<Spectrum>> {
     let fac = Factorisation::new(&model.posedirs, f, None)?;
     let poses = PoseSet::default_for(model);
     let curve = fac.error_curve(&poses);
-    let first = |tol: f64| (0..=fac.rank).find(|&n| curve[n].max_m <= tol).unwrap_or(fac.rank);
+    let first = |tol: f64| {
+        (0..=fac.rank)
+            .find(|&n| curve[n].max_m <= tol)
+            .unwrap_or(fac.rank)
+    };
     Ok(Some(Spectrum {
         features: f,
         rank: fac.rank,
@@ -716,7 +831,9 @@ mod tests {
     fn low_rank(f: usize, n3: usize, r: usize, seed: u64) -> Vec<f64> {
         let mut s = seed;
         let mut rnd = || {
-            s = s.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            s = s
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
             ((s >> 11) as f64 / (1u64 << 53) as f64) - 0.5
         };
         let u: Vec<f64> = (0..f * r).map(|_| rnd()).collect();
@@ -741,11 +858,21 @@ mod tests {
         let p = low_rank(f, n3, r, 7);
         let fac = Factorisation::new(&p, f, None).unwrap();
         assert_eq!(fac.rank, r);
-        let feats: Vec<f64> = (0..4 * f).map(|i| ((i * 37 % 11) as f64 - 5.0) * 0.1).collect();
-        let set = PoseSet { label: "t".into(), features: feats, n: 4 };
+        let feats: Vec<f64> = (0..4 * f)
+            .map(|i| ((i * 37 % 11) as f64 - 5.0) * 0.1)
+            .collect();
+        let set = PoseSet {
+            label: "t".into(),
+            features: feats,
+            n: 4,
+        };
         let curve = fac.error_curve(&set);
         assert!(curve[0].max_m > 0.0);
-        assert!(curve[r].max_m < 1e-12 * curve[0].max_m.max(1.0), "{:?}", curve[r]);
+        assert!(
+            curve[r].max_m < 1e-12 * curve[0].max_m.max(1.0),
+            "{:?}",
+            curve[r]
+        );
         // the curve is non-increasing in RMS
         for w in curve.windows(2) {
             assert!(w[1].rms_m <= w[0].rms_m * (1.0 + 1e-12));
@@ -754,13 +881,23 @@ mod tests {
 
     #[test]
     fn unit_rows_and_weighted_beats_plain_on_its_poses() {
-        let (f, n3) = (27, 90, );
+        let (f, n3) = (27, 90);
         let p = low_rank(f, n3, 27, 3);
         // poses that move only the first 9 features
         let feats: Vec<f64> = (0..32 * f)
-            .map(|i| if i % f < 9 { (((i * 7919) % 13) as f64 - 6.0) * 0.05 } else { 0.0 })
+            .map(|i| {
+                if i % f < 9 {
+                    (((i * 7919) % 13) as f64 - 6.0) * 0.05
+                } else {
+                    0.0
+                }
+            })
             .collect();
-        let set = PoseSet { label: "clip".into(), features: feats, n: 32 };
+        let set = PoseSet {
+            label: "clip".into(),
+            features: feats,
+            n: 32,
+        };
         let plain = Factorisation::new(&p, f, None).unwrap();
         let weighted = Factorisation::new(&p, f, Some(&set)).unwrap();
         for row in weighted.matrix(5).chunks_exact(f) {

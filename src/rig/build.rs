@@ -321,9 +321,7 @@ impl<'a> RigFrames<'a> {
                 MorphKind::Corrective { joint, row, col } => {
                     rots[joint][(row, col)] - if row == col { 1.0 } else { 0.0 }
                 }
-                MorphKind::Basis { component } => {
-                    basis_w.as_ref().map_or(0.0, |w| w[component])
-                }
+                MorphKind::Basis { component } => basis_w.as_ref().map_or(0.0, |w| w[component]),
                 ref other => {
                     let i = coeff_index(self.model, other).unwrap_or(0);
                     coeffs[i] - self.bind_coeffs[i]
@@ -482,7 +480,10 @@ fn build_skin(model: &BodyModel, source: &[u32], cap: Option<usize>) -> Result<S
 
 /// The morph targets, and the corrective basis when one replaces the
 /// per-joint correctives.
-type Morphs = (Vec<Morph>, Option<std::sync::Arc<super::basis::CorrectiveBasis>>);
+type Morphs = (
+    Vec<Morph>,
+    Option<std::sync::Arc<super::basis::CorrectiveBasis>>,
+);
 
 fn build_morphs(model: &BodyModel, opts: &AvatarOptions, source: &[u32]) -> Result<Morphs> {
     let v = model.n_verts();
@@ -597,7 +598,11 @@ fn build_morphs(model: &BodyModel, opts: &AvatarOptions, source: &[u32]) -> Resu
     // --- basis (issue 11): a basis or the morph budget may replace the
     // per-joint targets; the budget counts every target.
     let dmpl = model.range(ShapeKind::Dmpl).map_or(0, |r| r.len);
-    let per_joint = if model.n_pose_features() > 0 { 9 * joints.len() } else { 0 };
+    let per_joint = if model.n_pose_features() > 0 {
+        9 * joints.len()
+    } else {
+        0
+    };
     let basis = super::basis::resolve(
         model,
         &opts.basis,

@@ -69,9 +69,9 @@ impl Correctives {
     pub fn from_map(map: &Value) -> Result<Correctives, String> {
         let c = &map["correctives"];
         let num = |v: &Value, what: &str| -> Result<usize, String> {
-            v.as_u64()
-                .map(|x| x as usize)
-                .ok_or_else(|| format!("correctives.{what}: expected a non-negative integer, got {v}"))
+            v.as_u64().map(|x| x as usize).ok_or_else(|| {
+                format!("correctives.{what}: expected a non-negative integer, got {v}")
+            })
         };
         if c["form"].as_str() == Some("basis") {
             let b = &c["basis"];
@@ -90,7 +90,10 @@ impl Correctives {
                 .as_array()
                 .ok_or("correctives.basis.matrix: expected an array")?
                 .iter()
-                .map(|v| v.as_f64().ok_or_else(|| format!("correctives.basis.matrix: {v} is not a number")))
+                .map(|v| {
+                    v.as_f64()
+                        .ok_or_else(|| format!("correctives.basis.matrix: {v} is not a number"))
+                })
                 .collect::<Result<_, String>>()?;
             if cols != 9 * feature_joints.len() || matrix.len() != targets.len() * cols {
                 return Err(format!(
@@ -100,7 +103,12 @@ impl Correctives {
                     feature_joints.len()
                 ));
             }
-            return Ok(Correctives::Basis(BasisMap { targets, feature_joints, matrix, cols }));
+            return Ok(Correctives::Basis(BasisMap {
+                targets,
+                feature_joints,
+                matrix,
+                cols,
+            }));
         }
         let list = c["targets"].as_array().map(Vec::as_slice).unwrap_or(&[]);
         list.iter()
@@ -190,6 +198,8 @@ mod tests {
         assert!((w[1].1 - 2.0 * ((0.5f64).cos() - 1.0)).abs() < 1e-15);
         let bad = serde_json::json!({"correctives": {"form": "basis", "basis": {
             "targets": [3], "featureJoints": [1], "cols": 9, "matrix": [1.0]}}});
-        assert!(Correctives::from_map(&bad).unwrap_err().contains("matrix values"));
+        assert!(Correctives::from_map(&bad)
+            .unwrap_err()
+            .contains("matrix values"));
     }
 }

@@ -136,3 +136,31 @@ def test_map_reader_names_the_file_on_a_non_bodyport_gltf(tmp_path):
     p.write_text('{"asset": {"version": "2.0"}, "nodes": [{"mesh": 0, "skin": 0}], "meshes": [{"primitives": [{"attributes": {}}]}]}')
     with pytest.raises(gltf.GltfError, match="other.gltf.*not a bodyport export"):
         bodymap.read(gltf.load(p))
+
+
+def test_map_reads_a_corrective_basis_and_its_weights_follow_the_rotations(tmp_path):
+    """A map-version-3 basis file: the add-on reads the basis (no per-joint correctives) and its
+    weights w = A f match the file's own weight track (keyed by bodyport's Rust rig)."""
+    binary = Path(os.environ.get("BODYPORT_BIN", REPO / "target" / "release" / "bodyport"))
+    out = tmp_path / "basis.glb"
+    clip = REPO / "samples" / "makehuman_walk.npz"
+    subprocess.run([binary, "export", "--motion", clip, "--frames", "0:12", "--corrective-basis", "10", "-o", out],
+                   check=True, capture_output=True)  # fmt: skip
+    doc = gltf.load(out)
+    m = bodymap.read(doc)
+    assert m.version == 3 and m.correctives == [] and m.basis is not None
+    assert m.basis.matrix.shape == (10, 9 * len(m.basis.feature_joints))
+    assert m.basis.error["maxMetres"] > 0.0
+    back = bodymap.BodyMap.from_json(m.to_json())
+    assert np.array_equal(back.basis.matrix, m.basis.matrix) and back.basis.targets == m.basis.targets
+    # the first frame's weights from the rotation track, by the add-on's reader
+    anim = doc.animations()[0]
+    joint_nodes = doc.extras()["bodyport"]["jointNodes"]
+    rots = np.tile(np.eye(3), (len(m.joints), 1, 1))
+    for j, node in enumerate(joint_nodes):
+        x, y, z, w = anim["tracks"][(node, "rotation")][0]
+        rots[j] = Rotation.from_quat([x, y, z, w]).as_matrix()  # scipy: scalar last
+    weights = anim["tracks"][(doc.skinned_mesh_node(), "weights")][0]
+    got = m.basis.weights(rots)
+    assert np.abs(got).max() > tolerance("significant_m")
+    assert np.abs(got - weights[m.basis.targets]).max() < tolerance("morph_weight")

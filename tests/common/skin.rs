@@ -133,4 +133,3 @@ pub fn skin_gltf(
     let nm = extras["bodyport"]["modelVertices"].as_u64().unwrap() as usize;
     (out[..nm].iter().flatten().copied().collect(), doc)
 }
-
