@@ -23,6 +23,8 @@
 //!
 //! `cargo bench --bench basis` (add `--quick` to skip the SMPL-X export).
 
+#![allow(clippy::needless_range_loop)] // index loops over parallel arrays read best here
+
 use std::path::Path;
 use std::time::Instant;
 

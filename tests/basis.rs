@@ -342,7 +342,7 @@ fn tolerance_picks_a_basis_that_meets_it() {
         assert!(reported <= want.0, "{tol}: {reported}");
         assert!(d <= reported + vertex_tolerance(), "{tol}: {d}");
         let rows = map["correctives"]["basis"]["rows"].as_u64().unwrap();
-        assert!(rows >= 1 && rows <= 9 * (K as u64 - 1));
+        assert!((1..=9 * (K as u64 - 1)).contains(&rows), "{rows}");
     }
 }
 

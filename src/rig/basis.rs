@@ -313,7 +313,7 @@ impl Factorisation {
                 let fm = DMatrix::from_row_slice(p.n, f, &p.features);
                 let mut c = fm.transpose() * &fm / s;
                 let mean_diag = c.trace() / f as f64;
-                if !(mean_diag > 0.0) {
+                if mean_diag.is_nan() || mean_diag <= 0.0 {
                     return Err(Error::setting(
                         Setting::BasisPoses,
                         format!("{}: no frame bends a joint, so the clips say nothing about which correctives matter", p.label),
@@ -380,12 +380,12 @@ impl Factorisation {
         // Unit rows of A; the targets take the scale.
         let mut a_rows = vec![0.0; rank * f];
         let mut scale = vec![1.0; rank];
-        for i in 0..rank {
+        for (i, s) in scale.iter_mut().enumerate() {
             let norm = a.row(i).norm();
-            scale[i] = norm;
-            for j in 0..f {
+            *s = norm;
+            for (j, x) in a_rows[i * f..(i + 1) * f].iter_mut().enumerate() {
                 // rounded to f32, as the file stores it
-                a_rows[i * f + j] = (a[(i, j)] / norm) as f32 as f64;
+                *x = (a[(i, j)] / norm) as f32 as f64;
             }
         }
         // Mᵀ as row-major (r × F): element (i, j) = m[(j, i)], column-major storage.
@@ -761,7 +761,7 @@ pub fn resolve(
             None => (cap(l), "the full rank".to_string()),
         }
     };
-    let n = n.max(1).min(fac.rank);
+    let n = n.clamp(1, fac.rank);
     let mut targets = Vec::with_capacity(n * fac.n3);
     for i in 0..n {
         targets.extend_from_slice(fac.target(i));
