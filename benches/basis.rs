@@ -83,18 +83,41 @@ struct Skeleton {
     amp: Vec<f64>,
 }
 
+impl Skeleton {
+    fn add(&mut self, p: i64, x: [f64; 3], r: f64, a: f64) {
+        self.parents.push((p >= 0).then_some(p as usize));
+        self.pos.push(x);
+        self.radius.push(r);
+        self.amp.push(a);
+    }
+
+    /// Five three-joint fingers on each wrist (joints 20 and 21).
+    fn hands(&mut self) {
+        for (wrist, side) in [(20usize, 1.0), (21, -1.0)] {
+            for finger in 0..5 {
+                let mut parent = wrist as i64;
+                for seg in 0..3 {
+                    let w = self.pos[wrist];
+                    let x = [
+                        w[0] + side * (0.04 + 0.028 * seg as f64),
+                        w[1] - 0.005 * seg as f64,
+                        w[2] + 0.02 * (finger as f64 - 2.0),
+                    ];
+                    let j = self.pos.len() as i64;
+                    self.add(parent, x, 0.01, 0.6);
+                    parent = j;
+                }
+            }
+        }
+    }
+}
+
 fn skeleton(family: Family) -> Skeleton {
     let mut s = Skeleton {
         parents: vec![],
         pos: vec![],
         radius: vec![],
         amp: vec![],
-    };
-    let mut add = |s: &mut Skeleton, p: i64, x: [f64; 3], r: f64, a: f64| {
-        s.parents.push((p >= 0).then_some(p as usize));
-        s.pos.push(x);
-        s.radius.push(r);
-        s.amp.push(a);
     };
     for (j, &(p, x, r)) in BODY.iter().enumerate() {
         // limbs swing most, the spine and collars less
@@ -103,37 +126,19 @@ fn skeleton(family: Family) -> Skeleton {
             7 | 8 | 20 | 21 => 0.5,
             _ => 0.25,
         };
-        add(&mut s, p, x, r, a);
+        s.add(p, x, r, a);
     }
-    let hands = |s: &mut Skeleton, add: &mut dyn FnMut(&mut Skeleton, i64, [f64; 3], f64, f64)| {
-        for (wrist, side) in [(20usize, 1.0), (21, -1.0)] {
-            for finger in 0..5 {
-                let mut parent = wrist as i64;
-                for seg in 0..3 {
-                    let w = s.pos[wrist];
-                    let x = [
-                        w[0] + side * (0.04 + 0.028 * seg as f64),
-                        w[1] - 0.005 * seg as f64,
-                        w[2] + 0.02 * (finger as f64 - 2.0),
-                    ];
-                    let j = s.pos.len() as i64;
-                    add(s, parent, x, 0.01, 0.6);
-                    parent = j;
-                }
-            }
-        }
-    };
     match family {
         Family::Smpl => {
-            add(&mut s, 20, [0.78, 0.42, 0.0], 0.03, 0.3);
-            add(&mut s, 21, [-0.78, 0.42, 0.0], 0.03, 0.3);
+            s.add(20, [0.78, 0.42, 0.0], 0.03, 0.3);
+            s.add(21, [-0.78, 0.42, 0.0], 0.03, 0.3);
         }
-        Family::SmplH => hands(&mut s, &mut add),
+        Family::SmplH => s.hands(),
         _ => {
-            add(&mut s, 15, [0.0, 0.56, 0.06], 0.04, 0.2);
-            add(&mut s, 15, [0.03, 0.64, 0.08], 0.012, 0.2);
-            add(&mut s, 15, [-0.03, 0.64, 0.08], 0.012, 0.2);
-            hands(&mut s, &mut add);
+            s.add(15, [0.0, 0.56, 0.06], 0.04, 0.2);
+            s.add(15, [0.03, 0.64, 0.08], 0.012, 0.2);
+            s.add(15, [-0.03, 0.64, 0.08], 0.012, 0.2);
+            s.hands();
         }
     }
     s

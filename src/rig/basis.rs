@@ -257,11 +257,7 @@ impl Factorisation {
     ) -> Result<Factorisation> {
         // Features whose corrective is all zero (joints without learned
         // correctives) take no part: factor the others, give A zero columns.
-        let n3 = if n_features == 0 {
-            0
-        } else {
-            posedirs.len() / n_features
-        };
+        let n3 = posedirs.len().checked_div(n_features).unwrap_or(0);
         let active: Vec<usize> = (0..n_features)
             .filter(|&c| posedirs[c * n3..(c + 1) * n3].iter().any(|&x| x != 0.0))
             .collect();
@@ -301,7 +297,7 @@ impl Factorisation {
         weight: Option<&PoseSet>,
     ) -> Result<Factorisation> {
         let f = n_features;
-        let n3 = if f == 0 { 0 } else { posedirs.len() / f };
+        let n3 = posedirs.len().checked_div(f).unwrap_or(0);
         // Gram G0 = PᵀP (F × F).
         let g0 = gemm(f, n3, f, posedirs, n3 as isize, 1, posedirs, 1, n3 as isize);
         let g0 = DMatrix::from_row_slice(f, f, &g0);

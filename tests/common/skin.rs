@@ -16,6 +16,9 @@ pub fn m4(a: [[f32; 4]; 4]) -> M4 {
 /// Local (translation, rotation xyzw, scale) of a node.
 pub type Trs = ([f32; 3], [f32; 4], [f32; 3]);
 
+/// Replacement morph weights from the document and every node's local TRS.
+pub type WeightsFn<'a> = &'a dyn Fn(&gltf::Document, &[Trs]) -> Option<Vec<f32>>;
+
 /// Skin the first mesh of a glTF file by the spec's rules (global joint
 /// transform × inverse bind, morph targets before skinning) at key `key` of
 /// the first animation (the file's own values when None); returns model
@@ -25,7 +28,7 @@ pub type Trs = ([f32; 3], [f32; 4], [f32; 3]);
 pub fn skin_gltf(
     bytes: &[u8],
     key: Option<usize>,
-    weights: &dyn Fn(&gltf::Document, &[Trs]) -> Option<Vec<f32>>,
+    weights: WeightsFn,
 ) -> (Vec<f64>, gltf::Document) {
     use gltf::animation::util::ReadOutputs;
     let g = gltf::Gltf::from_slice(bytes).expect("parses");
