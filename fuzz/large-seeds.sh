@@ -7,8 +7,9 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 out=fuzz/corpus-large
 mkdir -p "$out"/{npy,clip,obj,pickle}
-cargo build --quiet
-bp=target/debug/bodyport
+# The release build the test suites use (no second, debug build of the crate).
+cargo build --release --quiet
+bp=target/release/bodyport
 cp samples/makehuman.npz "$out/npy/makehuman.npz"
 cp samples/makehuman_walk.npz "$out/npy/makehuman_walk.npz"
 cp samples/makehuman_walk.npz "$out/clip/makehuman_walk.npz"
@@ -21,7 +22,9 @@ import pickle, sys
 import numpy as np
 out = sys.argv[1]
 d = np.load("samples/makehuman.npz")
-arrays = {k: d[k] for k in d.files if d[k].dtype.kind in "fiub"}
+# Without the dense corrective basis (75 MB as float32): a 10 MB pickle keeps
+# every other array of the model and libFuzzer's executions fast.
+arrays = {k: d[k] for k in d.files if d[k].dtype.kind in "fiub" and k != "posedirs"}
 with open(f"{out}/pickle/makehuman_p2.pkl", "wb") as f:
     pickle.dump(arrays, f, protocol=2)
 with open(f"{out}/pickle/makehuman_p4.pkl", "wb") as f:

@@ -763,7 +763,8 @@ pub fn export_with(model: &BodyModel, s: &ExportSettings) -> Result<ExportReport
     let range = match s.frame {
         Some(f) => FrameRange {
             start: Some(f),
-            end: Some(f + 1),
+            // harden2: saturating, so a huge --frame is out of range, not frame 0.
+            end: Some(f.saturating_add(1)),
             step: None,
         },
         None => i.frames.unwrap_or_default(),
@@ -790,6 +791,11 @@ pub fn export_with(model: &BodyModel, s: &ExportSettings) -> Result<ExportReport
                 ) => Error::setting(
                     Setting::Frame,
                     format!("{f} is not a frame of the input ({e})"),
+                ),
+                // harden2: a clip's empty selection names the clip's frame count.
+                (Error::Usage(m), Some(f)) if m.contains("selects no frames") => Error::setting(
+                    Setting::Frame,
+                    format!("{f} is not a frame of the input ({m})"),
                 ),
                 _ => e,
             })?;
@@ -826,6 +832,17 @@ pub fn export_with(model: &BodyModel, s: &ExportSettings) -> Result<ExportReport
             batch,
         })
         .collect();
+    // harden2: the keyframe data of an animation is bounded before anything is evaluated.
+    if animate {
+        let frames: usize = takes.iter().map(|t| t.batch.n_frames).sum();
+        let bytes = crate::model::limits::animation_bytes(
+            frames,
+            model.n_joints(),
+            model.n_pose_features(),
+            model.n_shape_total(),
+        );
+        crate::model::limits::check_animation(&s.output.path, frames, bytes)?;
+    }
     let posed = !animate
         && (i.pose.is_some() || !clips.is_empty() || i.trans.is_some() || i.dmpl_coeffs.is_some());
     let world_up = world_up_of(s.world_up, first_clip.as_ref());

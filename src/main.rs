@@ -1,5 +1,6 @@
 //! The `bodyport` command line: arguments → settings → library call.
 
+use std::io::Write;
 use std::path::PathBuf;
 use std::process::ExitCode;
 
@@ -119,6 +120,23 @@ enum Command {
         /// Ridge weight on the mean normal equations.
         #[arg(long, default_value_t = 1e-3)]
         ridge: f64,
+        /// Random validation poses (seed + 2) on which each vertex's
+        /// correctives are shrunk until none is worse than LBS by more than
+        /// --max-increase (0: no shrinking).
+        #[arg(long, default_value_t = 0)]
+        validation: usize,
+        /// Metres a vertex may get further from the target than plain LBS
+        /// on the training and validation poses.
+        #[arg(long, default_value_t = 5e-4)]
+        max_increase: f64,
+        /// Rounds of the reweighted refit: training poses on which a vertex
+        /// gets more than --max-increase worse than LBS weigh --robust-factor
+        /// times more, and the vertex is solved again (0: least squares).
+        #[arg(long, default_value_t = 0)]
+        robust: usize,
+        /// Weight multiplier per round of --robust.
+        #[arg(long, default_value_t = 4.0)]
+        robust_factor: f64,
         /// Joint-name prefixes that get no correctives (comma-separated).
         #[arg(long, value_delimiter = ',')]
         leave_out: Vec<String>,
@@ -184,9 +202,9 @@ fn run(cli: Cli) -> Result<()> {
         Command::Info { model, dmpl, json } => {
             let info = app::info(model.as_deref(), dmpl.as_deref())?;
             if json {
-                println!("{}", serde_json::to_string_pretty(&info)?);
+                to_stdout(&format!("{}\n", serde_json::to_string_pretty(&info)?))?;
             } else {
-                print!("{}", info.to_text());
+                to_stdout(&info.to_text())?;
             }
         }
         Command::Bake(settings) => {
@@ -317,6 +335,10 @@ fn run(cli: Cli) -> Result<()> {
             test,
             seed,
             ridge,
+            validation,
+            max_increase,
+            robust,
+            robust_factor,
             leave_out,
             precision,
             compress,
@@ -333,6 +355,10 @@ fn run(cli: Cli) -> Result<()> {
                     seed,
                     ridge,
                     leave_out,
+                    n_validation: validation,
+                    max_increase,
+                    robust_iterations: robust,
+                    robust_factor,
                     ..Default::default()
                 },
                 write: WriteOptions {
@@ -348,6 +374,14 @@ fn run(cli: Cli) -> Result<()> {
                 r.fit.vertices,
                 r.fit.poses,
                 r.fit.nonzeros
+            );
+            eprintln!(
+                "shrunk the correctives of {} vertices ({} removed, smallest scale kept {:.3}) to stay within {:.2} mm of LBS on {} training + validation poses",
+                r.shrink.shrunk,
+                r.shrink.removed,
+                r.shrink.smallest_scale,
+                max_increase * 1e3,
+                r.shrink.poses
             );
             let line = |what: &str, h: &bodyport::learn::HeldOut| {
                 eprintln!(
@@ -366,6 +400,22 @@ fn run(cli: Cli) -> Result<()> {
         Command::Fit(c) => run_fit(c)?,
     }
     Ok(())
+}
+
+/// Write `text` to standard output. A reader that went away (`bodyport
+/// info | head -c 10`: EPIPE) ends the process quietly with the status a
+/// shell gives a program killed by SIGPIPE, 128 + 13, after removing any
+/// registered temporaries; Rust ignores SIGPIPE, so `println!` would panic.
+fn to_stdout(text: &str) -> Result<()> {
+    let mut out = std::io::stdout().lock();
+    match out.write_all(text.as_bytes()).and_then(|()| out.flush()) {
+        Err(e) if e.kind() == std::io::ErrorKind::BrokenPipe => {
+            bodyport::io::cleanup_registered();
+            // not a tolerance: 128 + SIGPIPE (13), the shell's status for a closed pipe.
+            std::process::exit(141)
+        }
+        r => Ok(r?),
+    }
 }
 
 fn main() -> ExitCode {
@@ -608,7 +658,6 @@ struct ViewArgs {
 }
 
 fn run_view(a: ViewArgs) -> Result<()> {
-    use std::io::Write as _;
     // the output name only selects the glTF writer: the avatar goes to memory
     let mut settings = app::ExportSettings::new(a.input, "avatar.glb".parse()?);
     settings.frame = a.frame;
@@ -625,8 +674,9 @@ fn run_view(a: ViewArgs) -> Result<()> {
     }
     let server = bodyport::view::Server::bind(a.port)?;
     let url = server.url();
-    println!("bodyport view: {url}  (Ctrl-C stops the server)");
-    std::io::stdout().flush()?;
+    to_stdout(&format!(
+        "bodyport view: {url}  (Ctrl-C stops the server)\n"
+    ))?;
     if !a.no_open {
         if let Err(why) = bodyport::view::open_browser(&url) {
             eprintln!("note: could not open a browser ({why}); open {url} yourself");

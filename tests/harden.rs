@@ -809,3 +809,121 @@ fn dmpl_coefficients_move_the_rest_mesh_by_the_eigenvectors() {
     }
     assert!(moved > sig, "the fixture must move vertices measurably");
 }
+
+// ---------------------------------------------------------------- harden2: issue 15 leftovers
+
+#[test]
+fn a_huge_frame_index_is_out_of_range_not_wrapped() {
+    let d = tempfile::tempdir().unwrap();
+    let (model, _) = write_model(d.path());
+    let clip = d.path().join("c.npz");
+    write_clip(&clip, 10, false);
+    let glb = d.path().join("a.glb");
+    for f in ["18446744073709551615", "18446744073709551614", "10"] {
+        let o = run(&[
+            "export",
+            s(&model),
+            "--motion",
+            s(&clip),
+            "--frame",
+            f,
+            "-o",
+            s(&glb),
+        ]);
+        // The option, the value and the clip's frame count.
+        assert_fails_with(&o, &["--frame", f, "10 output frames"]);
+        assert!(!glb.exists());
+    }
+    // The last frame is a frame.
+    let o = run(&[
+        "export",
+        s(&model),
+        "--motion",
+        s(&clip),
+        "--frame",
+        "9",
+        "-o",
+        s(&glb),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+}
+
+#[test]
+fn every_output_refuses_a_200000_frame_clip_it_cannot_hold_before_evaluating() {
+    let d = tempfile::tempdir().unwrap();
+    let (model, _) = write_model(d.path());
+    let clip = d.path().join("long.npz");
+    // not a tolerance: the frame count of issue 15's hostile clip.
+    write_clip(&clip, 200_000, true);
+    assert!(std::fs::metadata(&clip).unwrap().len() < 1_000_000);
+    // One-frame files: refused from the frame count, nothing evaluated.
+    for name in ["x.obj", "x.ply"] {
+        let out = d.path().join(name);
+        let o = run_timeout(
+            &["pose", s(&model), "--motion", s(&clip), "-o", s(&out)],
+            Duration::from_secs(120),
+        );
+        assert_fails_with(&o, &["200000 frames do not fit one mesh file"]);
+        assert!(!out.exists());
+    }
+    // glTF / USD animations hold every keyframe in memory: bounded up front
+    // (about 1.9 kB per frame here, 370 MB in all; the limit lowered to 64 MB).
+    for name in ["x.glb", "x.gltf", "x.usda", "x.usdz"] {
+        let out = d.path().join(name);
+        let o = run_env(
+            &["export", s(&model), "--motion", s(&clip), "-o", s(&out)],
+            &[("BODYPORT_MAX_ANIMATION_BYTES", "64M")],
+        );
+        assert_fails_with(
+            &o,
+            &[
+                name,
+                "200000 frames",
+                "limit of 67108864",
+                "BODYPORT_MAX_ANIMATION_BYTES",
+            ],
+        );
+        assert!(!out.exists());
+    }
+    // A selection within the bound goes through with the same limit.
+    let out = d.path().join("part.glb");
+    let o = run_env(
+        &[
+            "export",
+            s(&model),
+            "--motion",
+            s(&clip),
+            "--frames",
+            "0:200",
+            "-o",
+            s(&out),
+        ],
+        &[("BODYPORT_MAX_ANIMATION_BYTES", "64M")],
+    );
+    assert!(o.status.success(), "{}", stderr(&o));
+    let o = run_env(
+        &["export", s(&model), "--motion", s(&clip), "-o", s(&out)],
+        &[("BODYPORT_MAX_ANIMATION_BYTES", "lots")],
+    );
+    assert_fails_with(&o, &["BODYPORT_MAX_ANIMATION_BYTES"]);
+}
+
+#[test]
+fn a_closed_stdout_ends_quietly_with_the_sigpipe_status() {
+    for args in [&["info", "--json"][..], &["info"][..]] {
+        let mut child = Command::new(bin())
+            .args(args)
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap();
+        // The reader goes away before bodyport writes (`| head -c 0`).
+        drop(child.stdout.take());
+        let o = child.wait_with_output().unwrap();
+        let e = stderr(&o);
+        assert!(!e.contains("panicked"), "{e}");
+        assert!(e.is_empty(), "quiet: {e}");
+        // not a tolerance: 128 + SIGPIPE, the status a shell reports.
+        assert_eq!(o.status.code(), Some(141), "{args:?}: {e}");
+    }
+}

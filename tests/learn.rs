@@ -233,3 +233,40 @@ fn sample_export_carries_the_corrective_targets_and_map() {
         .iter()
         .any(|n| n.as_str().unwrap().starts_with("index_")));
 }
+
+#[test]
+fn shrinking_bounds_how_much_worse_than_lbs_any_vertex_gets_on_the_checked_poses() {
+    // Learn DQS-targeted correctives on the synthetic model, then shrink
+    // them on the same poses: no vertex may end up more than the bound
+    // worse than LBS there, and the unshrunk fit does break the bound (so
+    // the check can fail).
+    let model = synthetic_without_correctives();
+    let poses = wide_poses(model.n_joints(), 60, 11);
+    let skin = learn::pose_skinning(&model, &poses);
+    let target = learn::DqsTarget::new(&model, &skin);
+    let learned = learn::learned_joints(&model, &[]);
+    let opts = LearnOptions {
+        min_offset: 0.0,
+        ..LearnOptions::default()
+    };
+    let (basis, _) = learn::fit(&model, &poses, &skin, &learned, &opts, &target).unwrap();
+    let with = |b: Vec<f64>| {
+        let mut parts = model.parts().clone();
+        parts.posedirs = b;
+        BodyModel::new(parts, Path::new("learned")).unwrap()
+    };
+    let bound = tolerance("learn_worst_increase_m") / 10.0;
+    let before = learn::held_out(&with(basis.clone()), &poses);
+    assert!(
+        before.worst_increase > bound,
+        "least squares alone stays within {bound} m: {before:?}"
+    );
+    let mut shrunk = basis;
+    let r = learn::shrink(&model, &mut shrunk, &poses, &skin, &target, bound);
+    assert!(r.shrunk > 0, "{r:?}");
+    let after = learn::held_out(&with(shrunk), &poses);
+    assert!(
+        after.worst_increase <= bound + tolerance("vertex_m"),
+        "after shrinking: {after:?}"
+    );
+}

@@ -247,6 +247,52 @@ fn a_missing_rig_is_reported_with_its_path() {
 }
 
 #[test]
+fn an_out_of_range_weight_vertex_is_an_error_naming_file_bone_and_count() {
+    // A copy of the data folder (symlinks) whose weights name vertex
+    // 99999999, far past base.obj's vertices: once silently skipped.
+    let src = data_dir();
+    let dir = tempfile::tempdir().unwrap();
+    for e in std::fs::read_dir(&src).unwrap() {
+        let e = e.unwrap();
+        if e.file_name() != "rigs" {
+            std::os::unix::fs::symlink(e.path(), dir.path().join(e.file_name())).unwrap();
+        }
+    }
+    let rigs = dir.path().join("rigs/standard");
+    std::fs::create_dir_all(&rigs).unwrap();
+    let rig = test_options().rig;
+    let rig_file = format!("rig.{rig}.json");
+    std::os::unix::fs::symlink(
+        src.join("rigs/standard").join(&rig_file),
+        rigs.join(&rig_file),
+    )
+    .unwrap();
+    let weights_file = format!("weights.{rig}.json");
+    let text = std::fs::read_to_string(src.join("rigs/standard").join(&weights_file)).unwrap();
+    let mut json: serde_json::Value = serde_json::from_str(&text).unwrap();
+    let w = json["weights"].as_object_mut().unwrap();
+    let bone = w.keys().next().unwrap().clone();
+    w[&bone]
+        .as_array_mut()
+        .unwrap()
+        .push(serde_json::json!([99999999, 0.5]));
+    std::fs::write(rigs.join(&weights_file), json.to_string()).unwrap();
+    let err = makehuman::import(dir.path(), &test_options())
+        .unwrap_err()
+        .to_string();
+    // The vertex count expected: base.obj's `v` lines.
+    let n_full = std::fs::read_to_string(src.join("3dobjs/base.obj"))
+        .unwrap()
+        .lines()
+        .filter(|l| l.starts_with("v "))
+        .count();
+    assert!(err.contains(&weights_file), "{err}");
+    assert!(err.contains(&format!("weights.{bone}")), "{err}");
+    assert!(err.contains("99999999"), "{err}");
+    assert!(err.contains(&format!("below {n_full}")), "{err}");
+}
+
+#[test]
 fn bundled_sample_loads_with_the_expected_counts() {
     let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("samples/makehuman.npz");
     let m = bodyport::model::load(&path).unwrap();

@@ -57,6 +57,19 @@ pub struct LearnOptions {
     /// 2.1× with moving clavicles; the antisymmetric terms fit one-sided
     /// ranges such as the knee's).
     pub symmetric: bool,
+    /// Random validation poses (seed + 2, never measured as held out) on
+    /// which, together with the training poses, each vertex's correctives
+    /// are shrunk ([`shrink`]); 0 skips the shrinking.
+    pub n_validation: usize,
+    /// The most a vertex may get further from the target than plain LBS on
+    /// the training and validation poses (metres); see [`shrink`].
+    pub max_increase: f64,
+    /// Rounds of the reweighted refit (0: plain least squares): poses on
+    /// which a vertex ends up more than `max_increase` worse than LBS get
+    /// `robust_factor` times the weight, and the vertex is solved again.
+    pub robust_iterations: usize,
+    /// Weight multiplier of a violating pose per round.
+    pub robust_factor: f64,
 }
 
 impl Default for LearnOptions {
@@ -69,6 +82,10 @@ impl Default for LearnOptions {
             leave_out: Vec::new(),
             min_offset: 1e-4,
             symmetric: false,
+            n_validation: 0,
+            max_increase: 5e-4,
+            robust_iterations: 0,
+            robust_factor: 4.0,
         }
     }
 }
@@ -320,6 +337,9 @@ pub fn fit(
             let mut rhs = DMatrix::<f64>::zeros(idx.len(), 3);
             let rest = Vector3::new(shaped[3 * vi], shaped[3 * vi + 1], shaped[3 * vi + 2]);
             let mut largest = 0.0f64;
+            let robust = opts.robust_iterations > 0;
+            // Per pose (robust refit only): the target offset and the blended matrix.
+            let mut kept: Vec<(usize, Vector3<f64>, Matrix3<f64>)> = Vec::new();
             for i in 0..n {
                 let c = match unpose(
                     model,
@@ -330,6 +350,9 @@ pub fn fit(
                     Some(x) => x - rest,
                     None => continue,
                 };
+                if robust {
+                    kept.push((i, c, blended(model, &skinning[i], vi)));
+                }
                 largest = largest.max(c.amax());
                 let f = &feats[i * p..(i + 1) * p];
                 for (r, &col) in idx.iter().enumerate() {
@@ -345,7 +368,11 @@ pub fn fit(
                 return None;
             }
             rhs /= n as f64;
-            Some(factors[g].solve(&rhs))
+            let mut x = factors[g].solve(&rhs);
+            if robust {
+                x = robust_refit(&feats, p, &idx, &kept, n, x, opts);
+            }
+            Some(x)
         })
         .collect();
 
@@ -377,6 +404,215 @@ pub fn fit(
         nonzeros,
     };
     Ok((basis, report))
+}
+
+/// The blended LBS matrix `M_v = Σ_k W[v,k]·R_k` of vertex `v`.
+fn blended(model: &BodyModel, skinning: &[Rigid], v: usize) -> Matrix3<f64> {
+    let mut m = Matrix3::zeros();
+    for (j, w) in model.weights.row(v) {
+        m += skinning[j].rot * w;
+    }
+    m
+}
+
+/// Reweighted refit of one vertex ([`LearnOptions::robust_iterations`]):
+/// each round, every training pose on which the fitted correctives put the
+/// vertex more than `max_increase` further from the target than plain LBS
+/// (posed space: `|M·(y − c)|` against `|M·c|`) has its weight multiplied
+/// by `robust_factor`, and the weighted ridge normal equations are solved
+/// again; stops early when no pose violates the bound. `kept` holds
+/// (pose, target offset c, M) of the poses with an offset, `x0` the
+/// unweighted solution (rows: the entries `idx` of the features).
+fn robust_refit(
+    feats: &[f64],
+    p: usize,
+    idx: &[usize],
+    kept: &[(usize, Vector3<f64>, Matrix3<f64>)],
+    n: usize,
+    x0: DMatrix<f64>,
+    opts: &LearnOptions,
+) -> DMatrix<f64> {
+    let m = idx.len();
+    let mut w = vec![1.0f64; kept.len()];
+    let mut x = x0;
+    let mut fs = vec![0.0; m];
+    for _ in 0..opts.robust_iterations {
+        let mut any = false;
+        for (k, (i, c, mv)) in kept.iter().enumerate() {
+            let f = &feats[i * p..(i + 1) * p];
+            let mut y = Vector3::zeros();
+            for (r, &col) in idx.iter().enumerate() {
+                let a = f[col];
+                if a != 0.0 {
+                    for d in 0..3 {
+                        y[d] += a * x[(r, d)];
+                    }
+                }
+            }
+            if (mv * (y - c)).norm() > (mv * c).norm() + opts.max_increase {
+                w[k] *= opts.robust_factor;
+                any = true;
+            }
+        }
+        if !any {
+            break;
+        }
+        // Weighted mean normal equations; poses without an offset keep
+        // weight 1 with a zero right-hand side, as in the plain fit.
+        let mut g = DMatrix::<f64>::zeros(m, m);
+        let mut rhs = DMatrix::<f64>::zeros(m, 3);
+        let mut seen = vec![false; n];
+        for (k, (i, c, _)) in kept.iter().enumerate() {
+            seen[*i] = true;
+            let f = &feats[i * p..(i + 1) * p];
+            for (r, &col) in idx.iter().enumerate() {
+                fs[r] = f[col];
+            }
+            add_outer(&mut g, &fs, w[k]);
+            for r in 0..m {
+                for d in 0..3 {
+                    rhs[(r, d)] += w[k] * fs[r] * c[d];
+                }
+            }
+        }
+        for i in (0..n).filter(|&i| !seen[i]) {
+            let f = &feats[i * p..(i + 1) * p];
+            for (r, &col) in idx.iter().enumerate() {
+                fs[r] = f[col];
+            }
+            add_outer(&mut g, &fs, 1.0);
+        }
+        g /= n as f64;
+        rhs /= n as f64;
+        for r in 0..m {
+            g[(r, r)] += opts.ridge;
+        }
+        match g.cholesky() {
+            Some(ch) => x = ch.solve(&rhs),
+            None => break,
+        }
+    }
+    x
+}
+
+/// `g += w·f·fᵀ`.
+fn add_outer(g: &mut DMatrix<f64>, f: &[f64], w: f64) {
+    for (r, &a) in f.iter().enumerate() {
+        if a == 0.0 {
+            continue;
+        }
+        let wa = w * a;
+        for (c, &b) in f.iter().enumerate() {
+            g[(r, c)] += wa * b;
+        }
+    }
+}
+
+/// What [`shrink`] did.
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct ShrinkReport {
+    /// Poses checked (training + validation).
+    pub poses: usize,
+    /// Vertices whose correctives were scaled down.
+    pub shrunk: usize,
+    /// Vertices whose correctives were removed (scale 0).
+    pub removed: usize,
+    /// The smallest scale kept above 0.
+    pub smallest_scale: f64,
+}
+
+/// Scale each vertex's correctives by the largest `α ∈ [0, 1]` for which
+/// no pose of `poses` puts the vertex more than `max_increase` further from
+/// the target than plain LBS.
+///
+/// With `a = LBS − target` and `b = M_v·c` the posed displacement of the
+/// vertex's corrective `c` (`M_v` its blended LBS matrix), the corrected
+/// error is `|a + α·b|`; `|a + α·b| ≤ |a| + m` holds at `α = 0` and, being
+/// convex in α, on an interval whose upper end is the positive root of
+/// `α²|b|² + 2α·a·b − (2m|a| + m²) = 0`. The least-squares fit trades a
+/// few poses' overshoot for the many it corrects; this bounds the
+/// overshoot per vertex on poses the fit may not have seen (a held-out
+/// validation set), at the price of a smaller correction where the bound
+/// binds.
+pub fn shrink(
+    model: &BodyModel,
+    basis: &mut [f64],
+    poses: &Poses,
+    skinning: &[Vec<Rigid>],
+    target: &dyn Target,
+    max_increase: f64,
+) -> ShrinkReport {
+    let k = model.n_joints();
+    let v = model.n_verts();
+    let n3 = 3 * v;
+    let p = 9 * (k - 1);
+    let n = poses.len();
+    let feats = features(poses);
+    let shaped = &model.v_template;
+    let m = max_increase;
+    let scales: Vec<f64> = (0..v)
+        .into_par_iter()
+        .map(|vi| {
+            let entries: Vec<(usize, Vector3<f64>)> = (0..p)
+                .filter_map(|e| {
+                    let b = Vector3::new(
+                        basis[e * n3 + 3 * vi],
+                        basis[e * n3 + 3 * vi + 1],
+                        basis[e * n3 + 3 * vi + 2],
+                    );
+                    (b != Vector3::zeros()).then_some((e, b))
+                })
+                .collect();
+            if entries.is_empty() {
+                return 1.0;
+            }
+            let rest = Vector3::new(shaped[3 * vi], shaped[3 * vi + 1], shaped[3 * vi + 2]);
+            let mut alpha = 1.0f64;
+            for i in 0..n {
+                let f = &feats[i * p..(i + 1) * p];
+                let c: Vector3<f64> = entries.iter().map(|(e, b)| b * f[*e]).sum();
+                let mut mv = Matrix3::zeros();
+                let mut t = Vector3::zeros();
+                for (j, w) in model.weights.row(vi) {
+                    mv += skinning[i][j].rot * w;
+                    t += skinning[i][j].trans * w;
+                }
+                let a = mv * rest + t - target.posed(i, vi, &skinning[i], shaped);
+                let b = mv * c;
+                let bb = b.norm_squared();
+                if bb == 0.0 {
+                    continue;
+                }
+                let ab = a.dot(&b);
+                let kk = 2.0 * m * a.norm() + m * m;
+                let hi = (-ab + (ab * ab + bb * kk).sqrt()) / bb;
+                alpha = alpha.min(hi.max(0.0));
+            }
+            alpha
+        })
+        .collect();
+    let mut report = ShrinkReport {
+        poses: n,
+        smallest_scale: 1.0,
+        ..Default::default()
+    };
+    for (vi, &a) in scales.iter().enumerate() {
+        if a >= 1.0 {
+            continue;
+        }
+        report.shrunk += 1;
+        if a <= 0.0 {
+            report.removed += 1;
+        } else {
+            report.smallest_scale = report.smallest_scale.min(a);
+        }
+        for e in 0..p {
+            for d in 0..3 {
+                basis[e * n3 + 3 * vi + d] *= a;
+            }
+        }
+    }
+    report
 }
 
 /// The rest-space point whose LBS (without correctives) is `posed`:
@@ -516,6 +752,8 @@ pub fn held_out(model: &BodyModel, poses: &Poses) -> HeldOut {
 pub struct LearnReport {
     /// The fit.
     pub fit: FitReport,
+    /// The shrinking on training + validation poses.
+    pub shrink: ShrinkReport,
     /// Held-out random poses (seed + 1).
     pub random: HeldOut,
     /// Each held-out clip, by file.
@@ -539,8 +777,23 @@ pub fn learn(
     let skin = pose_skinning(model, &train);
     let target = DqsTarget::new(model, &skin);
     let learned = learned_joints(model, &opts.leave_out);
-    let (basis, fit_report) = fit(model, &train, &skin, &learned, opts, &target)?;
+    let (mut basis, mut fit_report) = fit(model, &train, &skin, &learned, opts, &target)?;
     drop(target);
+    let shrink_report = if opts.n_validation > 0 {
+        let mut check = train;
+        check.extend(&random_poses(
+            model,
+            opts.n_validation,
+            opts.seed.wrapping_add(2),
+        ));
+        let skin = pose_skinning(model, &check);
+        let target = DqsTarget::new(model, &skin);
+        shrink(model, &mut basis, &check, &skin, &target, opts.max_increase)
+    } else {
+        ShrinkReport::default()
+    };
+    fit_report.vertices -= shrink_report.removed;
+    fit_report.nonzeros = basis.iter().filter(|&&x| x != 0.0).count();
     let mut parts = model.parts().clone();
     parts.posedirs = basis;
     let out = BodyModel::new(parts, model.source())?;
@@ -556,6 +809,7 @@ pub fn learn(
         out,
         LearnReport {
             fit: fit_report,
+            shrink: shrink_report,
             random,
             clips,
         },

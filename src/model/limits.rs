@@ -133,6 +133,50 @@ pub fn check_output_f32(output: &Path, what: &str, v: &[f64]) -> Result<()> {
     }
 }
 
+/// Environment variable that overrides [`DEFAULT_ANIMATION`].
+pub const ANIMATION_ENV_VAR: &str = "BODYPORT_MAX_ANIMATION_BYTES";
+
+/// Default bound on the keyframe data of one glTF or USD animation export
+/// (1 GiB). glTF and USD writers hold every keyframe in memory and a GLB
+/// cannot exceed 4 GiB; a 10-minute SMPL-X clip at 120 fps needs about
+/// 0.4 GiB by [`animation_bytes`].
+pub const DEFAULT_ANIMATION: u64 = 1 << 30;
+
+/// Keyframe bytes of an animation of `frames` frames (all takes) for a
+/// rig of `joints` joints, `pose_features` corrective weights and
+/// `shape` shape/expression/DMPL weights, as float32: per frame a time, a
+/// rotation, translation and scale per joint and every morph weight (an
+/// upper bound: writers may leave constant tracks out).
+pub fn animation_bytes(frames: usize, joints: usize, pose_features: usize, shape: usize) -> u64 {
+    let per_frame = 1 + 10 * joints as u64 + pose_features as u64 + shape as u64;
+    (frames as u64).saturating_mul(per_frame).saturating_mul(4)
+}
+
+/// Refuse, before anything is evaluated, an animation export to `output`
+/// whose keyframe data ([`animation_bytes`]) exceeds the bound: the
+/// default, or [`ANIMATION_ENV_VAR`] when set.
+pub fn check_animation(output: &Path, frames: usize, bytes: u64) -> Result<()> {
+    let limit = match std::env::var(ANIMATION_ENV_VAR) {
+        Ok(v) => parse_bytes(&v).ok_or_else(|| {
+            Error::Usage(format!(
+                "{ANIMATION_ENV_VAR}={v:?}: expected a byte count such as 2000000000 or 2G"
+            ))
+        })?,
+        Err(_) => DEFAULT_ANIMATION,
+    };
+    if bytes > limit {
+        return Err(Error::output(
+            output,
+            format!(
+                "an animation of {frames} frames needs about {bytes} bytes of keyframes, above \
+                 the limit of {limit}: select frames (--frames A:B), lower the rate (--fps), \
+                 bake a vertex cache (bodyport bake) or raise the limit with {ANIMATION_ENV_VAR}"
+            ),
+        ));
+    }
+    Ok(())
+}
+
 /// `123`, `4k`, `5M`, `2G` (powers of 1024).
 pub fn parse_bytes(s: &str) -> Option<u64> {
     let s = s.trim();

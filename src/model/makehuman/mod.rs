@@ -331,7 +331,8 @@ pub fn import_with_report(dir: &Path, opts: &ImportOptions) -> Result<(BodyModel
     let joint_regressor = rows_to_sparse(jr_rows, vb);
 
     // Skinning weights.
-    let mut per_vertex = rig::read_weights(&weights_path, &bones, |v| mesh.body_index(v), vb)?;
+    let mut per_vertex =
+        rig::read_weights(&weights_path, &bones, |v| mesh.body_index(v), vb, n_full)?;
     let missing: Vec<usize> = (0..vb).filter(|&i| per_vertex[i].is_empty()).collect();
     if missing.len() == vb {
         return Err(Error::bad(

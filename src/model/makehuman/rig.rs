@@ -157,11 +157,14 @@ pub(crate) fn read_rig(
 
 /// Read skinning weights: per kept vertex (indexed by `body_index`), the
 /// (joint, weight) pairs in joint order, duplicates summed, zeros dropped.
+/// A vertex index must name one of the `n_full` vertices of the base mesh
+/// (helper geometry included): anything else is an error, not skipped.
 pub(crate) fn read_weights(
     path: &Path,
     bones: &[Bone],
     body_index: impl Fn(usize) -> Option<usize>,
     n_body: usize,
+    n_full: usize,
 ) -> Result<Vec<Vec<(usize, f64)>>> {
     let json = json_file(path)?;
     let w = json
@@ -185,7 +188,7 @@ pub(crate) fn read_weights(
         for pair in list {
             let p = pair.as_array().filter(|p| p.len() == 2);
             let (v, x) = match p.map(|p| (p[0].as_u64(), p[1].as_f64())) {
-                Some((Some(v), Some(x))) if x.is_finite() && x >= 0.0 => (v as usize, x),
+                Some((Some(v), Some(x))) if x.is_finite() && x >= 0.0 => (v, x),
                 _ => {
                     return Err(Error::bad(
                         path,
@@ -195,8 +198,16 @@ pub(crate) fn read_weights(
                     ))
                 }
             };
+            if v >= n_full as u64 {
+                return Err(Error::bad(
+                    path,
+                    &key,
+                    format!("vertex indices below {n_full} (the vertices of base.obj)"),
+                    format!("vertex {v}"),
+                ));
+            }
             // Helper geometry carries weights too; only the body is kept.
-            if let Some(b) = body_index(v) {
+            if let Some(b) = body_index(v as usize) {
                 *per_vertex[b].entry(j).or_insert(0.0) += x;
             }
         }
