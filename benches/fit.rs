@@ -63,10 +63,16 @@ fn main() {
     };
     let mut times = Vec::new();
     let mut worst = 0.0f64;
-    for _ in 0..3 {
+    let mut iters = 0.0;
+    let runs: usize = std::env::var("BODYPORT_BENCH_RUNS")
+        .ok()
+        .and_then(|r| r.parse().ok())
+        .unwrap_or(3);
+    for _ in 0..runs {
         let t0 = Instant::now();
         let fit = fit_sequence(&pts, &targets, &opts);
         times.push(t0.elapsed().as_secs_f64());
+        iters = fit.frames.iter().map(|f| f.iterations as f64).sum::<f64>() / frames as f64;
         for (f, t) in fit.frames.iter().zip(&targets) {
             let v = solver::evaluate(&pts, &f.params, None).posed;
             worst = v
@@ -79,7 +85,7 @@ fn main() {
     times.sort_by(f64::total_cmp);
     let med = times[times.len() / 2];
     println!(
-        "fit {frames} frames, {} vertices, {} joints, shape {}, {} threads: median {:.3} s, {:.1} frames/s (max vertex error {worst:.1e} m)",
+        "fit {frames} frames, {} vertices, {} joints, shape {}, {} threads: median {:.3} s, {:.1} frames/s, {iters:.1} iterations per frame (max vertex error {worst:.1e} m)",
         model.n_verts(),
         k,
         if shared { "shared" } else { "fixed" },

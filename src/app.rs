@@ -797,6 +797,14 @@ pub fn export_with(model: &BodyModel, s: &ExportSettings) -> Result<ExportReport
             Frames::Clip(sampled) => {
                 warnings.extend(sampled.warnings.iter().cloned());
                 warnings.extend(gender_warning(model, sampled));
+                // fitspeed: per-frame β (fit --shape per-frame) on a skinned avatar.
+                if animate && sampled.betas_per_frame.is_some() {
+                    warnings.push(format!(
+                        "{}: β varies per frame, but a skinned avatar has one rest shape: the \
+                         first frame's β is baked into it (bake writes every frame's own shape)",
+                        sampled.source.display()
+                    ));
+                }
                 if first_clip.is_none() {
                     // Only the root rotations are needed to detect the up axis.
                     first_clip = Some(sampled.clone());

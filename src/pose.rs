@@ -461,6 +461,11 @@ pub fn prepare(model: &BodyModel, input: &Inputs, source: Source) -> Result<Prep
                 per_frame.push((ShapeKind::Expression, *e, vals, "clip expression"));
             }
         }
+        if let Some((n, vals)) = &m.betas_per_frame {
+            if input.betas.is_none() && model.range(ShapeKind::Shape).is_some() {
+                per_frame.push((ShapeKind::Shape, *n, vals, "clip betas"));
+            }
+        }
     }
     let coeffs = if per_frame.is_empty() {
         Coeffs::Constant(base)

@@ -119,6 +119,123 @@ fn jacobian_matches_central_differences() {
     assert_eq!(checked, 3 * 180 * (3 * 7 + 3 + 5), "entries checked");
 }
 
+/// A model whose points hang from one joint and its parent, with
+/// correctives only near their joint, as a body's do: most θ columns of a
+/// point then take the grouped (moment) path of the normal equations.
+fn chain_local_model(k: usize, v: usize, seed: u64) -> BodyModel {
+    let mut parts = synth_parts(k, v, 5, seed);
+    let mut rng = Rng(seed + 1);
+    let mut dense = vec![0.0; v * k];
+    let mut near = vec![0usize; v];
+    for (vi, nj) in near.iter_mut().enumerate() {
+        let j = (rng.uniform() * k as f64) as usize % k;
+        *nj = j;
+        match parts.parents[j] {
+            Some(q) if rng.uniform() < 0.6 => {
+                let w = rng.range(0.2, 0.8);
+                dense[vi * k + j] = w;
+                dense[vi * k + q] = 1.0 - w;
+            }
+            _ => dense[vi * k + j] = 1.0,
+        }
+    }
+    parts.weights = bodyport::model::SparseRows::from_dense(v, k, &dense);
+    // Corrective rows (joint c, feature e) only on points near c or its parent.
+    let n3 = 3 * v;
+    for c in 1..k {
+        for e in 0..9 {
+            let row = &mut parts.posedirs[((c - 1) * 9 + e) * n3..((c - 1) * 9 + e + 1) * n3];
+            for (vi, nj) in near.iter().enumerate() {
+                if *nj != c && parts.parents[c] != Some(*nj) {
+                    row[3 * vi..3 * vi + 3].fill(0.0);
+                }
+            }
+        }
+    }
+    parts.shape_ranges = vec![
+        ShapeRange {
+            kind: ShapeKind::Shape,
+            start: 0,
+            len: 3,
+        },
+        ShapeRange {
+            kind: ShapeKind::Expression,
+            start: 3,
+            len: 2,
+        },
+    ];
+    BodyModel::new(parts, Path::new("synthetic")).unwrap()
+}
+
+#[test]
+fn normal_equations_equal_the_dense_product() {
+    // JᵀWJ and JᵀWr from the grouped accumulation against the dense
+    // Jacobian (whose columns the finite-difference test checks), with a
+    // robust loss so that the weights differ per point.
+    let layout = Layout {
+        frame_coeffs: vec![3, 4],
+        shared_coeffs: vec![0, 1, 2],
+    };
+    let mut rng = Rng(17);
+    for (name, m) in [
+        ("random weights", model(9, 80, 6)),
+        ("chain-local weights", chain_local_model(12, 150, 8)),
+    ] {
+        let pts = Points::of_model(&m);
+        let p = random_params(&mut rng, m.n_joints(), 5, 0.9);
+        let ev = solver::evaluate(&pts, &p, None);
+        let target: Vec<f64> = ev
+            .posed
+            .iter()
+            .map(|x| x + rng.range(-0.05, 0.05))
+            .collect();
+        let loss = solver::Loss::Cauchy(0.03);
+        let ne =
+            solver::normal_equations(&pts, &layout, &p, &ev, &target, loss, solver::Active::All);
+        let jac = solver::jacobian_dense(&pts, &layout, &p);
+        let mut wj = jac.clone();
+        let mut wr = nalgebra::DVector::zeros(jac.nrows());
+        for i in 0..pts.n() {
+            let r: Vec<f64> = (0..3)
+                .map(|c| ev.posed[3 * i + c] - target[3 * i + c])
+                .collect();
+            let (_, w) = loss.eval(r.iter().map(|x| x * x).sum());
+            for c in 0..3 {
+                wj.row_mut(3 * i + c).scale_mut(w);
+                wr[3 * i + c] = w * r[c];
+            }
+        }
+        let h = jac.transpose() * &wj;
+        let g = jac.transpose() * &wr;
+        let scale = h.abs().max();
+        let err_h = (&ne.h - &h).abs().max() / scale;
+        let err_g = (&ne.g - &g).abs().max() / g.abs().max();
+        let tol = tolerance("fit_normal_rel");
+        assert!(
+            err_h <= tol && err_g <= tol,
+            "{name}: H {err_h:e}, g {err_g:e}"
+        );
+        // Without the correctives in JᵀWJ the gradient stays exact (the
+        // minimum is the same); the matrix is the skinning part alone.
+        let approx = solver::normal_equations(
+            &pts,
+            &layout,
+            &p,
+            &ev,
+            &target,
+            loss,
+            solver::Active::AllSkinningHessian,
+        );
+        let err_ga = (&approx.g - &g).abs().max() / g.abs().max();
+        assert!(
+            err_ga <= tol,
+            "{name}: skinning-Hessian gradient {err_ga:e}"
+        );
+        let differs = (&approx.h - &h).abs().max() / scale;
+        assert!(differs > tol, "{name}: the correctives take part in H");
+    }
+}
+
 #[test]
 fn point_form_evaluates_like_the_forward_pass() {
     let m = model(6, 50, 5);
@@ -494,4 +611,43 @@ fn bad_targets_are_refused_with_a_clear_message_and_no_output() {
     assert!(out.exists());
     let clip = bodyport::motion::read_clip(&out).unwrap();
     assert_eq!((clip.n_frames, clip.n_joints, clip.fps), (1, 5, Some(30.0)));
+}
+
+#[test]
+fn clips_with_a_beta_per_frame_are_read_and_wrong_row_counts_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let write = |name: &str, rows: usize| {
+        let mut w = bodyport::model::npy::NpzWriter::new();
+        w.add_f64("poses", &[3, 15], &[0.0; 45]);
+        w.add_f64("trans", &[3, 3], &[0.0; 9]);
+        let b: Vec<f64> = (0..rows * 2).map(|i| i as f64 * 0.1).collect();
+        w.add_f64("betas", &[rows, 2], &b);
+        w.add_f64("mocap_framerate", &[], &[30.0]);
+        let p = dir.path().join(name);
+        w.write(&p).unwrap();
+        p
+    };
+    let clip = bodyport::motion::read_clip(&write("three.npz", 3)).unwrap();
+    assert_eq!(clip.betas, [0.0, 0.1]);
+    let (n, rows) = clip.betas_per_frame.clone().expect("per-frame β");
+    assert_eq!((n, rows.len()), (2, 6));
+    let s = bodyport::motion::sample(&clip, Default::default(), None).unwrap();
+    assert_eq!(s.betas_per_frame.as_ref().map(|b| b.1.len()), Some(6));
+    // Identical rows stay one β.
+    let mut w = bodyport::model::npy::NpzWriter::new();
+    w.add_f64("poses", &[3, 15], &[0.0; 45]);
+    w.add_f64("trans", &[3, 3], &[0.0; 9]);
+    w.add_f64("betas", &[3, 2], &[0.5, 1.0, 0.5, 1.0, 0.5, 1.0]);
+    let same = dir.path().join("same.npz");
+    w.write(&same).unwrap();
+    let c = bodyport::motion::read_clip(&same).unwrap();
+    assert!(c.betas_per_frame.is_none() && c.betas == [0.5, 1.0]);
+    // Differing rows that are not one per frame: refused, naming the key.
+    let err = bodyport::motion::read_clip(&write("two.npz", 2))
+        .unwrap_err()
+        .to_string();
+    assert!(
+        err.contains("betas") && err.contains("one row per pose frame (T = 3)"),
+        "{err}"
+    );
 }

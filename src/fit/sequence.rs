@@ -109,14 +109,38 @@ fn fit_runs(
         .map(|&(a, b)| {
             let mut fits: Vec<FrameFit> = Vec::with_capacity(b - a);
             for target in &targets[a..b] {
-                let cold = || {
-                    let start = init::kabsch_start(pts, layout, sets, coeffs, target, &opts.lm);
-                    solver::fit_frame(pts, layout, start, target, &opts.lm, Active::All)
-                };
+                let cold = || init::cold_fit(pts, layout, sets, coeffs, target, &opts.lm);
                 let fit = match fits.last() {
                     None => cold(),
                     Some(prev) => {
                         let mut start = prev.params.clone();
+                        // Two frames back: continue the motion at constant
+                        // velocity (θ, t and the per-frame coefficients), so
+                        // that a fast but smooth motion starts within the
+                        // change of its velocity, not of its position.
+                        if fits.len() >= 2 {
+                            let pp = &fits[fits.len() - 2].params;
+                            for (r, (a, b)) in start
+                                .theta
+                                .iter_mut()
+                                .zip(prev.params.theta.iter().zip(&pp.theta))
+                            {
+                                // Only where the axis-angle vectors are on the
+                                // same branch (no wrap at π between them).
+                                let d2: f64 = (0..3).map(|m| (a[m] - b[m]).powi(2)).sum();
+                                if d2 < 0.25 {
+                                    for m in 0..3 {
+                                        r[m] = 2.0 * a[m] - b[m];
+                                    }
+                                }
+                            }
+                            for m in 0..3 {
+                                start.trans[m] = 2.0 * prev.params.trans[m] - pp.trans[m];
+                            }
+                            for &c in &layout.frame_coeffs {
+                                start.coeffs[c] = 2.0 * prev.params.coeffs[c] - pp.coeffs[c];
+                            }
+                        }
                         // Held coefficients come from the caller, not the
                         // previous frame.
                         for (c, x) in start.coeffs.iter_mut().enumerate() {
@@ -133,12 +157,20 @@ fn fit_runs(
                         };
                         // A start this far off is a jump, not motion: the
                         // cold start is tried too and the better one kept.
-                        let jump = rms(pts, &start, target) > opts.jump_rms;
+                        // With the plain loss the costs are the squared
+                        // distances: no evaluation of their own.
+                        let l2 = opts.lm.loss == solver::Loss::L2;
+                        let n = pts.n().max(1) as f64;
+                        let jump_l = (!l2).then(|| rms(pts, &start, target) > opts.jump_rms);
                         let warm = solver::fit_frame(pts, layout, start, target, &lm, Active::All);
-                        if !warm.converged
-                            || jump
-                            || rms(pts, &warm.params, target) > opts.restart_rms
-                        {
+                        let jump =
+                            jump_l.unwrap_or_else(|| (warm.start_cost / n).sqrt() > opts.jump_rms);
+                        let end_rms = if l2 {
+                            (warm.cost / n).sqrt()
+                        } else {
+                            rms(pts, &warm.params, target)
+                        };
+                        if !warm.converged || jump || end_rms > opts.restart_rms {
                             let c = cold();
                             if c.cost < warm.cost {
                                 c
@@ -194,8 +226,7 @@ pub fn fit_sequence(pts: &Points<'_>, targets: &[Vec<f64>], opts: &SeqOptions) -
                 frame_coeffs: cols,
                 shared_coeffs: Vec::new(),
             };
-            let start = init::kabsch_start(pts, &first, &sets, &coeffs, &targets[0], &opts.lm);
-            let f0 = solver::fit_frame(pts, &first, start, &targets[0], &opts.lm, Active::All);
+            let f0 = init::cold_fit(pts, &first, &sets, &coeffs, &targets[0], &opts.lm);
             for &c in &opts.beta_cols {
                 coeffs[c] = f0.params.coeffs[c];
             }
@@ -255,17 +286,20 @@ fn joint_lm(
     let mut total: f64 = evs.iter().map(|e| e.1).sum();
     let mut lambda = 1e-4;
     let mut accepted = 0;
-    for _ in 0..opts.shared_iter {
+    for it in 0..opts.shared_iter {
         if total == 0.0 {
             break;
         }
+        let mode = if it >= opts.lm.exact_iters {
+            Active::AllSkinningHessian
+        } else {
+            Active::All
+        };
         let normals: Vec<solver::Normal> = params
             .par_iter()
             .zip(&evs)
             .zip(targets)
-            .map(|((p, (ev, _)), t)| {
-                solver::normal_equations(pts, layout, p, ev, t, loss, Active::All)
-            })
+            .map(|((p, (ev, _)), t)| solver::normal_equations(pts, layout, p, ev, t, loss, mode))
             .collect();
         let mut hss = DMatrix::<f64>::zeros(ns, ns);
         let mut gs = DVector::<f64>::zeros(ns);
@@ -311,7 +345,7 @@ fn joint_lm(
                 continue;
             };
             let ds = -ch.solve(&rhs);
-            let trial: Vec<FrameParams> = params
+            let (trial, steps): (Vec<FrameParams>, Vec<f64>) = params
                 .par_iter()
                 .zip(&elim)
                 .map(|(p, e)| {
@@ -321,9 +355,10 @@ fn joint_lm(
                     for (si, &c) in layout.shared_coeffs.iter().enumerate() {
                         q.coeffs[c] += ds[si];
                     }
-                    q
+                    (q, df.amax())
                 })
-                .collect();
+                .unzip();
+            let step = steps.iter().copied().fold(ds.amax(), f64::max);
             let evs_t = eval_all(&trial);
             let total_t: f64 = evs_t.iter().map(|e| e.1).sum();
             if total_t < total {
@@ -333,7 +368,7 @@ fn joint_lm(
                 total = total_t;
                 lambda = (lambda / 10.0).max(1e-12);
                 accepted += 1;
-                step_ok = drop >= opts.lm.rel_tol;
+                step_ok = drop >= opts.lm.rel_tol && step >= opts.lm.step_tol;
                 break;
             }
             lambda *= 10.0;

@@ -395,6 +395,14 @@ pub struct Normal {
 pub enum Active {
     /// Every parameter.
     All,
+    /// Every parameter, with the pose correctives left out of JᵀWJ (not
+    /// of the gradient JᵀWr, which stays exact): a Gauss–Newton matrix of
+    /// the skinning alone. The correctives move a point by millimetres per
+    /// radian where the chain moves it by decimetres, so steps stay nearly
+    /// Newton steps, the minimum is the same (the gradient is exact), and
+    /// a point's product then involves only the joints below its
+    /// influences' common ancestor.
+    AllSkinningHessian,
     /// Translation and coefficients only (θ held).
     Linear,
 }
@@ -443,8 +451,101 @@ fn frame_jac(pts: &Points<'_>, p: &FrameParams, ev: &Evaluated, cols: &[usize]) 
     FrameJac { wrot, drot, u }
 }
 
+/// Sums over the points of one group (the points whose moment joints are
+/// the path from the root to the group's joint), in the residual weight
+/// `wl` and the points' total skinning weight `w`, of the skinned point
+/// `y = Σ_k W_k A_k x` (without t).
+#[derive(Debug, Clone, Copy, Default)]
+struct Moments {
+    used: bool,
+    /// Σ wl·w².
+    s0: f64,
+    /// Σ wl·w·y.
+    s1: Vector3<f64>,
+    /// Σ wl·y·yᵀ.
+    s2: Matrix3<f64>,
+    /// Σ wl·y × r.
+    g1: Vector3<f64>,
+    /// Σ wl·w·r.
+    g0: Vector3<f64>,
+}
+
+/// The joints one point depends on, with what its Jacobian needs of each.
+struct PointJoints {
+    /// Slot of each joint, `usize::MAX` when absent.
+    slot: Vec<usize>,
+    joints: Vec<usize>,
+    /// Σ over the influences in the joint's subtree of W_k A_k x, Σ W_k,
+    /// and their number.
+    ysum: Vec<Vector3<f64>>,
+    wsum: Vec<f64>,
+    count: Vec<usize>,
+    /// Corrective block of the point at the joint.
+    corr: Vec<usize>,
+    /// A moment joint (see [`normal_equations`]).
+    moment: Vec<bool>,
+}
+
+impl PointJoints {
+    fn new(k: usize) -> Self {
+        PointJoints {
+            slot: vec![usize::MAX; k],
+            joints: Vec::with_capacity(k),
+            ysum: Vec::with_capacity(k),
+            wsum: Vec::with_capacity(k),
+            count: Vec::with_capacity(k),
+            corr: Vec::with_capacity(k),
+            moment: Vec::with_capacity(k),
+        }
+    }
+    fn of(&mut self, j: usize) -> usize {
+        if self.slot[j] == usize::MAX {
+            self.slot[j] = self.joints.len();
+            self.joints.push(j);
+            self.ysum.push(Vector3::zeros());
+            self.wsum.push(0.0);
+            self.count.push(0);
+            self.corr.push(usize::MAX);
+            self.moment.push(false);
+        }
+        self.slot[j]
+    }
+    fn clear(&mut self) {
+        for &j in &self.joints {
+            self.slot[j] = usize::MAX;
+        }
+        self.joints.clear();
+        self.ysum.clear();
+        self.wsum.clear();
+        self.count.clear();
+        self.corr.clear();
+        self.moment.clear();
+    }
+}
+
+/// Add `v` to the symmetric matrix's entry (a, b), stored in the upper triangle.
+#[inline]
+fn add_sym(hf: &mut [f64], n: usize, a: usize, b: usize, v: f64) {
+    let (lo, hi) = if a <= b { (a, b) } else { (b, a) };
+    hf[lo * n + hi] += v;
+}
+
 /// Build the normal equations of one frame. Columns: 3K θ, 3 t, the
 /// layout's frame coefficients, then its shared coefficients.
+///
+/// Most θ columns need no per-point products. A joint j whose subtree
+/// holds every influence of a point and that has no corrective block on
+/// it turns the point rigidly about the posed joint o_j:
+/// `∂v/∂θ_j = −[y − w·o_j]× · R^G_parent(j) J_l(θ_j)`, with y the skinned
+/// point without t and w its total weight. Those joints form a path from
+/// the root (the point's *moment joints*); their products with each other,
+/// with the residual and with the point's other columns are linear in
+/// y·yᵀ, y, w and those columns, so they are summed per group of points
+/// that share the path's end and expanded per joint once per frame. Only
+/// the other columns (joints below the lowest common ancestor of the
+/// point's influences, joints with correctives on it, t and the
+/// coefficients) are multiplied point by point. The result is the exact
+/// JᵀWJ and JᵀWr, to rounding.
 pub fn normal_equations(
     pts: &Points<'_>,
     layout: &Layout,
@@ -468,15 +569,20 @@ pub fn normal_equations(
     // Upper triangle, row-major.
     let mut hf = vec![0.0f64; n * n];
     let mut g = vec![0.0f64; n];
-    // Scratch per point: slots of the joints it depends on.
-    let mut slot = vec![usize::MAX; k];
-    let mut anc: Vec<usize> = Vec::with_capacity(k);
-    let mut ysum: Vec<Vector3<f64>> = Vec::with_capacity(k);
-    let mut wsum: Vec<f64> = Vec::with_capacity(k);
-    let mut corr_of: Vec<usize> = Vec::with_capacity(k);
-    // Compact Jacobian of a point: column index and its 3 entries.
+    let theta_cols = active != Active::Linear;
+    let exact_corr = active == Active::All;
+    // Corrective gradient per joint when the correctives are left out of
+    // JᵀWJ: Σ_points P_ijᵀ M_iᵀ wl·r, a 9-vector per joint.
+    let mut corr_g = vec![[0.0f64; 9]; if exact_corr { 0 } else { k }];
+    // Per group (indexed by the path's last joint): moments, and for every
+    // column c the sums X1 = Σ wl·y × J_c and X0 = Σ wl·w·J_c.
+    let ng = if theta_cols { k } else { 0 };
+    let mut mom = vec![Moments::default(); ng];
+    let mut x1 = vec![Vector3::<f64>::zeros(); ng * n];
+    let mut x0 = vec![Vector3::<f64>::zeros(); ng * n];
+    let mut pj = PointJoints::new(k);
+    // Compact Jacobian of a point's explicit columns: index and 3 entries.
     let mut jc: Vec<(usize, [f64; 3])> = Vec::with_capacity(3 * k + 3 + cols.len());
-    let theta_cols = active == Active::All;
     for i in 0..pts.n() {
         let r = Vector3::new(
             ev.posed[3 * i] - target[3 * i],
@@ -486,27 +592,25 @@ pub fn normal_equations(
         let (_, wl) = loss.eval(r.norm_squared());
         let x = Vector3::new(ev.rest[3 * i], ev.rest[3 * i + 1], ev.rest[3 * i + 2]);
         let mut m_i = Matrix3::zeros();
-        anc.clear();
-        ysum.clear();
-        wsum.clear();
-        corr_of.clear();
+        let mut y_i = Vector3::zeros();
+        let mut w_i = 0.0;
+        let mut n_infl = 0usize;
+        pj.clear();
         for (kk, w) in pts.weights.row(i) {
             m_i += ev.skinning[kk].rot * w;
             if !theta_cols {
                 continue;
             }
             let y = ev.skinning[kk].apply(&x) * w;
+            y_i += y;
+            w_i += w;
+            n_infl += 1;
             let mut j = kk;
             loop {
-                if slot[j] == usize::MAX {
-                    slot[j] = anc.len();
-                    anc.push(j);
-                    ysum.push(Vector3::zeros());
-                    wsum.push(0.0);
-                    corr_of.push(usize::MAX);
-                }
-                ysum[slot[j]] += y;
-                wsum[slot[j]] += w;
+                let s = pj.of(j);
+                pj.ysum[s] += y;
+                pj.wsum[s] += w;
+                pj.count[s] += 1;
                 match pts.parents[j] {
                     Some(q) => j = q,
                     None => break,
@@ -514,22 +618,58 @@ pub fn normal_equations(
             }
         }
         jc.clear();
-        if theta_cols {
+        let mut group = None;
+        if theta_cols && !exact_corr {
+            let q = m_i.transpose() * r * wl;
             for b in pts.corr_ptr[i]..pts.corr_ptr[i + 1] {
-                let j = pts.corr_joint[b] as usize;
-                if slot[j] == usize::MAX {
-                    slot[j] = anc.len();
-                    anc.push(j);
-                    ysum.push(Vector3::zeros());
-                    wsum.push(0.0);
-                    corr_of.push(usize::MAX);
+                let pv = &pts.corr_vals[b];
+                let acc = &mut corr_g[pts.corr_joint[b] as usize];
+                for (e, a) in acc.iter_mut().enumerate() {
+                    *a += pv[e] * q.x + pv[9 + e] * q.y + pv[18 + e] * q.z;
                 }
-                corr_of[slot[j]] = b;
             }
-            for (si, &j) in anc.iter().enumerate() {
-                let d = ysum[si] - ev.global[j].trans * wsum[si];
+        }
+        if theta_cols {
+            if exact_corr {
+                for b in pts.corr_ptr[i]..pts.corr_ptr[i + 1] {
+                    let s = pj.of(pts.corr_joint[b] as usize);
+                    pj.corr[s] = b;
+                }
+            }
+            // The joints holding every influence form a path from the root
+            // to the deepest of them (children have larger indices); the
+            // moment joints are that path above its first corrective.
+            let deepest = pj
+                .joints
+                .iter()
+                .zip(&pj.count)
+                .filter(|&(_, &c)| n_infl > 0 && c == n_infl)
+                .map(|(&j, _)| j)
+                .max();
+            if let Some(d) = deepest {
+                let mut end = Some(d);
+                let mut j = Some(d);
+                while let Some(q) = j {
+                    if pj.corr[pj.slot[q]] != usize::MAX {
+                        end = pts.parents[q];
+                    }
+                    j = pts.parents[q];
+                }
+                group = end;
+                let mut j = end;
+                while let Some(q) = j {
+                    let s = pj.slot[q];
+                    pj.moment[s] = true;
+                    j = pts.parents[q];
+                }
+            }
+            for (si, &j) in pj.joints.iter().enumerate() {
+                if pj.moment[si] {
+                    continue;
+                }
+                let d = pj.ysum[si] - ev.global[j].trans * pj.wsum[si];
                 let mut blk = -skew(&d) * fj.wrot[j];
-                let b = corr_of[si];
+                let b = pj.corr[si];
                 if b != usize::MAX {
                     // M_i · P_ij · ∂vec(R_j − I)/∂θ_j.
                     let pv = &pts.corr_vals[b];
@@ -549,7 +689,6 @@ pub fn normal_equations(
                 for m in 0..3 {
                     jc.push((3 * j + m, [blk[(0, m)], blk[(1, m)], blk[(2, m)]]));
                 }
-                slot[j] = usize::MAX;
             }
         }
         for m in 0..3 {
@@ -577,6 +716,87 @@ pub fn normal_equations(
             let row = &mut hf[ca * n..(ca + 1) * n];
             for &(cb, vb) in &jc[a..] {
                 row[cb] += wa[0] * vb[0] + wa[1] * vb[1] + wa[2] * vb[2];
+            }
+        }
+        if let Some(gk) = group {
+            let mo = &mut mom[gk];
+            mo.used = true;
+            mo.s0 += wl * w_i * w_i;
+            mo.s1 += y_i * (wl * w_i);
+            mo.s2 += (y_i * y_i.transpose()) * wl;
+            mo.g1 += y_i.cross(&r) * wl;
+            mo.g0 += r * (wl * w_i);
+            let (xa, xb) = (&mut x1[gk * n..(gk + 1) * n], &mut x0[gk * n..(gk + 1) * n]);
+            for &(c, v) in &jc {
+                let v = Vector3::new(v[0], v[1], v[2]);
+                xa[c] += y_i.cross(&v) * wl;
+                xb[c] += v * (wl * w_i);
+            }
+        }
+    }
+    for (j, acc) in corr_g.iter().enumerate() {
+        for m in 0..3 {
+            let dr = &fj.drot[j][m];
+            let mut v = 0.0;
+            for (e, a) in acc.iter().enumerate() {
+                v += a * dr[(e / 3, e % 3)];
+            }
+            g[3 * j + m] += v;
+        }
+    }
+    // The moment joints of every group: B_j = −[y − w·o_j]× Q_j with
+    // Q_j = R^G_parent(j) J_l(θ_j), so B_jᵀ v = Q_jᵀ (y − w·o_j) × v and
+    // B_jᵀ B_l = Q_jᵀ ((a_j·a_l) I − a_l a_jᵀ) Q_l, a_j = y − w·o_j.
+    let mut path = Vec::with_capacity(k);
+    for (gk, mo) in mom.iter().enumerate() {
+        if !mo.used {
+            continue;
+        }
+        path.clear();
+        let mut j = Some(gk);
+        while let Some(q) = j {
+            path.push(q);
+            j = pts.parents[q];
+        }
+        path.reverse();
+        let xa = &x1[gk * n..(gk + 1) * n];
+        let xb = &x0[gk * n..(gk + 1) * n];
+        for &j in &path {
+            let o = ev.global[j].trans;
+            let qt = fj.wrot[j].transpose();
+            let gj = qt * (mo.g1 - o.cross(&mo.g0));
+            for m in 0..3 {
+                g[3 * j + m] += gj[m];
+            }
+            for c in 0..n {
+                if xa[c] == Vector3::zeros() && xb[c] == Vector3::zeros() {
+                    continue;
+                }
+                let v = qt * (xa[c] - o.cross(&xb[c]));
+                for m in 0..3 {
+                    add_sym(&mut hf, n, 3 * j + m, c, v[m]);
+                }
+            }
+        }
+        let tr = mo.s2.trace();
+        for (a, &j) in path.iter().enumerate() {
+            let oj = ev.global[j].trans;
+            let qt = fj.wrot[j].transpose();
+            for &l in &path[a..] {
+                let ol = ev.global[l].trans;
+                let dot = tr - mo.s1.dot(&(oj + ol)) + mo.s0 * oj.dot(&ol);
+                let outer = mo.s2 - mo.s1 * oj.transpose() - ol * mo.s1.transpose()
+                    + ol * oj.transpose() * mo.s0;
+                let c = Matrix3::identity() * dot - outer;
+                let blk = qt * c * fj.wrot[l];
+                for m in 0..3 {
+                    let row = &mut hf[(3 * j + m) * n..(3 * j + m + 1) * n];
+                    for q in 0..3 {
+                        if j < l || q >= m {
+                            row[3 * l + q] += blk[(m, q)];
+                        }
+                    }
+                }
             }
         }
     }
@@ -662,9 +882,18 @@ pub fn damped_solve(h: &DMatrix<f64>, g: &DVector<f64>, lambda: f64) -> Option<D
 pub struct LmOptions {
     /// Iteration limit.
     pub max_iter: usize,
-    /// Stop when the cost falls by less than this fraction, or the step
-    /// moves no parameter by more than `rel_tol` (radians, metres, units).
+    /// Stop when an accepted step lowers the cost by less than this
+    /// fraction.
     pub rel_tol: f64,
+    /// Stop after an accepted step that moves no parameter by more than
+    /// this (radians, metres, coefficient units). Near the minimum the
+    /// steps shrink quadratically, so the point after a step of 1e-7 is
+    /// within about 1e-14 of the minimum: the step that would confirm it
+    /// is not taken.
+    pub step_tol: f64,
+    /// Iterations with the exact JᵀWJ; later ones use
+    /// [`Active::AllSkinningHessian`] (the same minimum, cheaper steps).
+    pub exact_iters: usize,
     /// Robust loss.
     pub loss: Loss,
 }
@@ -674,6 +903,8 @@ impl Default for LmOptions {
         LmOptions {
             max_iter: 60,
             rel_tol: 1e-9,
+            step_tol: 1e-7,
+            exact_iters: usize::MAX,
             loss: Loss::L2,
         }
     }
@@ -690,6 +921,8 @@ pub struct FrameFit {
     pub iterations: usize,
     /// False when the iteration limit stopped the solve.
     pub converged: bool,
+    /// Cost at the start.
+    pub start_cost: f64,
 }
 
 /// Levenberg–Marquardt on one frame's free parameters (the layout's
@@ -713,15 +946,21 @@ pub fn fit_frame(
     let mut p = start;
     let mut ev = evaluate(pts, &p, shape.as_ref());
     let mut c = cost(&ev.posed, target, opts.loss);
+    let start_cost = c;
     let mut lambda = 1e-4;
     let mut iterations = 0;
-    for _ in 0..opts.max_iter {
+    for it in 0..opts.max_iter {
         if c == 0.0 {
             break;
         }
-        let ne = normal_equations(pts, &frame_only, &p, &ev, target, opts.loss, active);
+        let mode = if active == Active::All && it >= opts.exact_iters {
+            Active::AllSkinningHessian
+        } else {
+            active
+        };
+        let ne = normal_equations(pts, &frame_only, &p, &ev, target, opts.loss, mode);
         let (h, g) = match active {
-            Active::All => (ne.h, ne.g),
+            Active::All | Active::AllSkinningHessian => (ne.h, ne.g),
             Active::Linear => {
                 // Hold θ: keep the t and coefficient rows and columns.
                 let idx: Vec<usize> = (3 * k..nf).collect();
@@ -738,7 +977,7 @@ pub fn fit_frame(
                 continue;
             };
             let full: Vec<f64> = match active {
-                Active::All => dx.iter().copied().collect(),
+                Active::All | Active::AllSkinningHessian => dx.iter().copied().collect(),
                 Active::Linear => {
                     let mut v = vec![0.0; nf];
                     v[3 * k..].copy_from_slice(dx.as_slice());
@@ -750,7 +989,7 @@ pub fn fit_frame(
             let c_q = cost(&ev_q.posed, target, opts.loss);
             if c_q < c {
                 let drop = (c - c_q) / c;
-                let small = full.iter().all(|x| x.abs() < opts.rel_tol);
+                let small = full.iter().all(|x| x.abs() < opts.step_tol);
                 p = q;
                 ev = ev_q;
                 c = c_q;
@@ -763,6 +1002,7 @@ pub fn fit_frame(
                         cost: c,
                         iterations,
                         converged: true,
+                        start_cost,
                     };
                 }
                 break;
@@ -776,6 +1016,7 @@ pub fn fit_frame(
                 cost: c,
                 iterations,
                 converged: true,
+                start_cost,
             };
         }
     }
@@ -784,5 +1025,6 @@ pub fn fit_frame(
         cost: c,
         iterations,
         converged: c == 0.0,
+        start_cost,
     }
 }

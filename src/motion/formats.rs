@@ -86,26 +86,44 @@ fn per_frame(
     Ok(Some((w, data)))
 }
 
-/// β: (N,), or (1, N) / (T, N) with identical rows. Absent → empty.
-fn betas(map: &ArrayMap, key: &str) -> Result<Vec<f64>> {
+/// β as a clip stores it: the first (or only) row, and all T rows when
+/// they differ.
+type ClipBetas = (Vec<f64>, Option<(usize, Vec<f64>)>);
+
+/// β: (N,), or (1, N) / (T, N) with identical rows (constant), or (T, N)
+/// with one row per pose frame (a shape per frame, as `fit --shape
+/// per-frame` writes). Absent → empty.
+fn betas(map: &ArrayMap, key: &str, t: usize) -> Result<ClipBetas> {
     let expected = "(N,) shape coefficients";
     let Some((shape, data)) = map.floats_opt(key, expected, |s| s.len() == 1 || s.len() == 2)?
     else {
-        return Ok(Vec::new());
+        return Ok((Vec::new(), None));
     };
     if shape.len() == 1 {
-        return Ok(data);
+        return Ok((data, None));
     }
     let n = shape[1];
     let first = &data[..n.min(data.len())];
-    if shape[0] == 0 || data.chunks(n.max(1)).any(|row| row != first) {
+    if shape[0] == 0 || n == 0 {
         return Err(map.bad(
             key,
-            format!("{expected}, constant over the clip"),
+            format!("{expected}, or (T, N) with one row per pose frame (T = {t})"),
+            format!("shape {}", shape_str(&shape)),
+        ));
+    }
+    if data.chunks(n).all(|row| row == first) {
+        return Ok((first.to_vec(), None));
+    }
+    if shape[0] != t {
+        return Err(map.bad(
+            key,
+            format!(
+                "{expected} constant over the clip, or (T, N) with one row per pose frame (T = {t})"
+            ),
             format!("shape {} with differing rows", shape_str(&shape)),
         ));
     }
-    Ok(first.to_vec())
+    Ok((first.to_vec(), Some((n, data))))
 }
 
 /// A frame rate from the first of `keys` present; implausible → None and
@@ -185,6 +203,7 @@ fn read_amass(map: &ArrayMap) -> Result<Clip> {
             expected: format!("(T, 3) root translation, T = {n_frames} frames"),
         })?
         .1;
+    let betas = betas(map, "betas", n_frames)?;
     Ok(Clip {
         source: map.path().to_path_buf(),
         format,
@@ -193,7 +212,8 @@ fn read_amass(map: &ArrayMap) -> Result<Clip> {
         n_joints,
         poses,
         trans,
-        betas: betas(map, "betas")?,
+        betas: betas.0,
+        betas_per_frame: betas.1,
         dmpls: per_frame(map, "dmpls", "(T, D) DMPL coefficients", n_frames, None)?,
         expression: per_frame(map, "expression", "(T, E) expression", n_frames, None)?,
         gender: gender(map, "gender")?,
@@ -336,6 +356,7 @@ fn read_meshcapade(map: &ArrayMap) -> Result<Clip> {
     let n_joints = blocks.iter().map(|b| b.0).sum();
     let trans = per_frame(map, "bodyTranslation", "(T, 3) translation", t, Some(3))?
         .map_or_else(|| vec![0.0; t * 3], |p| p.1);
+    let betas = betas(map, "shapeParameters", t)?;
     Ok(Clip {
         source: map.path().to_path_buf(),
         format: ClipFormat::Meshcapade,
@@ -344,7 +365,8 @@ fn read_meshcapade(map: &ArrayMap) -> Result<Clip> {
         n_joints,
         poses: interleave(t, &blocks),
         trans,
-        betas: betas(map, "shapeParameters")?,
+        betas: betas.0,
+        betas_per_frame: betas.1,
         expression: expression_params(map, t)?,
         dmpls: None,
         gender: gender(map, "gender")?,

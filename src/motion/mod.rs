@@ -20,6 +20,11 @@
 //!   joints); root and body alone give a 22-joint generic clip.
 //! - Any other `poses` width 3·J (or a (T, J, 3) array) is
 //!   [`ClipFormat::Generic`].
+//! - `betas` may also be (T, N) with a row per frame (a shape per frame,
+//!   as `bodyport fit --shape per-frame` writes): identical rows read as
+//!   one β, differing rows as [`Clip::betas_per_frame`], which `pose` and
+//!   `bake` evaluate frame by frame (joints included); `export` bakes the
+//!   first frame's β into the avatar's one rest shape, with a warning.
 //! - **Meshcapade `.smpl`**, as written by Meshcapade's `smplcodec`
 //!   package (checked against its source): an npz of int32/float32 arrays
 //!   with camelCase keys. `smplVersion` 0-d int (0 SMPL, 1 SMPL-H,
@@ -98,8 +103,11 @@ pub struct Clip {
     pub poses: Vec<f64>,
     /// Root translation, (T, 3).
     pub trans: Vec<f64>,
-    /// Shape coefficients β (constant over the clip).
+    /// Shape coefficients β: constant over the clip, or the first frame's
+    /// when [`Clip::betas_per_frame`] is set.
     pub betas: Vec<f64>,
+    /// β per frame, (T, N), when the clip stores differing rows.
+    pub betas_per_frame: Option<(usize, Vec<f64>)>,
     /// DMPL coefficients per frame, (T, D), if present.
     pub dmpls: Option<(usize, Vec<f64>)>,
     /// Expression coefficients per frame, (T, E), if present.
@@ -229,8 +237,10 @@ pub struct Sampled {
     pub rotations: Vec<UnitQuaternion<f64>>,
     /// Root translation, (F, 3), linearly interpolated.
     pub trans: Vec<f64>,
-    /// β, constant.
+    /// β: constant, or the first frame's when `betas_per_frame` is set.
     pub betas: Vec<f64>,
+    /// β per output frame, (F, N), linearly interpolated.
+    pub betas_per_frame: Option<(usize, Vec<f64>)>,
     /// DMPL coefficients per output frame, (F, D), linearly interpolated.
     pub dmpls: Option<(usize, Vec<f64>)>,
     /// Expression per output frame, (F, E), linearly interpolated.

@@ -227,6 +227,7 @@ pub(super) fn sample(clip: &Clip, range: FrameRange, fps: Option<Fps>) -> Result
         rotations: Vec::with_capacity(count * j),
         trans: Vec::with_capacity(count * 3),
         betas: clip.betas.clone(),
+        betas_per_frame: clip.betas_per_frame.as_ref().map(|(w, _)| (*w, Vec::new())),
         dmpls: clip.dmpls.as_ref().map(|(w, _)| (*w, Vec::new())),
         expression: clip.expression.as_ref().map(|(w, _)| (*w, Vec::new())),
         gender: clip.gender.clone(),
@@ -250,6 +251,7 @@ pub(super) fn sample(clip: &Clip, range: FrameRange, fps: Option<Fps>) -> Result
         for (src_rows, dst) in [
             (&clip.dmpls, &mut out.dmpls),
             (&clip.expression, &mut out.expression),
+            (&clip.betas_per_frame, &mut out.betas_per_frame),
         ] {
             if let (Some((w, data)), Some((_, rows))) = (src_rows, dst) {
                 lerp_rows(rows, data, *w, s, frac);

@@ -109,6 +109,46 @@ def test_noise_free_targets_are_fitted_within_tolerance(bodyport, fx, tmp_path, 
     assert max(fr["max_m"] for fr in report["frames"]) <= tolerance("vertex_m")
 
 
+def _finger_axis(name):
+    """Direction of a finger segment in its parent's frame at rest (the fixtures' fingers
+    point along FINGER_DIR, mirrored in x for the right hand)."""
+    from fixtures import FINGER_DIR
+
+    word = next(w for w in FINGER_WORDS if w in name)
+    d = np.array(FINGER_DIR[word], dtype=np.float64)
+    if name.startswith("right"):
+        d[0] = -d[0]
+    return d / np.linalg.norm(d)
+
+
+@pytest.mark.parametrize("name,family,n_betas", [("smplh_npz", "smplh", 16), ("smplx_npz", "smplx", 10)])
+def test_large_finger_twists_are_fitted_from_a_cold_start(bodyport, fx, tmp_path, name, family, n_betas):
+    """Every finger segment twisted 0.8-1.5 rad about its own axis (with a bend): frames far
+    apart, so each starts cold; every frame within vertex_m."""
+    rng = _rng("twist", name)
+    names = fx.models[name].joint_names
+    K = len(names)
+    F = 4
+    pose = _plausible(rng, F, K, names)
+    for j, n in enumerate(names):
+        if any(w in n for w in FINGER_WORDS):
+            a = rng.uniform(0.8, 1.5, size=F) * rng.choice([-1.0, 1.0], size=F)
+            bend = rng.uniform(-0.5, 0.5, size=F)
+            pose[:, j] = a[:, None] * _finger_axis(n)[None] + bend[:, None] * np.array([0.0, 0.0, 1.0])
+    betas = np.clip(rng.normal(size=n_betas), -2.0, 2.0)
+    trans = rng.normal(size=(F, 3)) * 0.3
+    expr = rng.normal(size=(F, 10)) * 0.5 if family == "smplx" else None
+    target = bm_ref.bm_forward(family, fx.paths[name], pose, betas, trans, expr)[0]
+    tpath = tmp_path / "twist.npy"
+    np.save(tpath, target)
+    clip, report = _fit(fx.paths[name], tpath, tmp_path)
+    v = _clip_forward(family, fx.paths[name], clip)
+    worst = [float(np.abs(v[f] - target[f]).max()) for f in range(F)]
+    print("largest vertex error per frame (m):", worst)
+    for f in range(F):
+        assert_close(v[f], target[f], f"{name} twisted fingers, frame {f}")
+
+
 def _smpl_forward_batch(path, x, n_betas):
     """Vertices (B, V, 3) of parameter rows x (B, 72 + 3 + n_betas) through body-models."""
     model = bm_ref.bm_model("smpl", str(path), True)
@@ -238,3 +278,49 @@ def test_map_of_the_wrong_size_names_both_shapes(bodyport, fx, tmp_path):
     assert r.returncode != 0
     assert "(6890, 778)" in r.stderr and "(10475, 6890)" in r.stderr, r.stderr
     assert not out.exists()
+
+
+def test_per_frame_betas_clip_is_read_by_pose_bake_and_export(bodyport, fx, tmp_path):
+    """`fit --shape per-frame` writes betas (F, N); `pose` evaluates each frame with its own
+    β (joints included) as body-models does, `bake` round-trips through `fit`, `export`
+    warns that one rest shape is baked."""
+    name, path = "smpl_npz", fx.paths["smpl_npz"]
+    rng = _rng("per-frame betas")
+    F, nb = 3, 10
+    pose = _plausible(rng, F, 24, fx.models[name].joint_names)
+    betas = np.clip(rng.normal(size=(F, nb)) * 1.5, -2.5, 2.5)  # a different body per frame
+    trans = rng.normal(size=(F, 3)) * 0.3
+    target = bm_ref.bm_forward("smpl", path, pose, betas, trans)[0]
+    tpath = tmp_path / "bodies.npy"
+    np.save(tpath, target)
+    clip, _ = _fit(path, tpath, tmp_path, "--shape", "per-frame", "--num-betas", str(nb))
+    assert clip["betas"].shape == (F, nb)
+    cpath = tmp_path / "fit.npz"
+    # pose: every frame with its own β, against body-models with the clip's per-frame β.
+    out = tmp_path / "posed.npy"
+    r = cli.run(["pose", path, "--motion", cpath, "-o", out])
+    assert r.returncode == 0, r.stderr
+    posed = np.load(out).astype(np.float64)
+    ref = bm_ref.bm_forward("smpl", path, clip["poses"].reshape(F, 24, 3), clip["betas"], clip["trans"])[0]
+    assert_close(posed, ref, "pose of a per-frame-β clip vs body-models", key="fit_f32_roundtrip_m")
+    assert_close(posed, target, "pose of a per-frame-β clip vs the targets", key="fit_f32_roundtrip_m")
+    # The joints move with β: the skeleton of frame 0's β would miss the other frames.
+    one = bm_ref.bm_forward("smpl", path, clip["poses"].reshape(F, 24, 3), clip["betas"][0], clip["trans"])[0]
+    assert np.abs(one[1:] - posed[1:]).max() > 100 * tolerance("fit_f32_roundtrip_m")
+    # bake: the texture holds every frame's own shape (read back through fit).
+    exr = tmp_path / "bodies.exr"
+    r = cli.run(["bake", path, "--motion", cpath, "-o", exr])
+    assert r.returncode == 0, r.stderr
+    back = tmp_path / "back.npz"
+    r = cli.run(["fit", path, "--target", exr, "--shape", "per-frame", "--num-betas", str(nb), "-o", back])
+    assert r.returncode == 0, r.stderr
+    again = tmp_path / "again.npy"
+    r = cli.run(["pose", path, "--motion", back, "-o", again])
+    assert r.returncode == 0, r.stderr
+    assert_close(np.load(again), posed, "bake -> fit -> pose, per-frame β", key="fit_f32_roundtrip_m")
+    # export: readable; one rest shape, said so.
+    glb = tmp_path / "bodies.glb"
+    r = cli.run(["export", path, "--motion", cpath, "-o", glb])
+    assert r.returncode == 0, r.stderr
+    assert "β varies per frame" in r.stderr, r.stderr
+    assert glb.is_file()
