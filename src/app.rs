@@ -103,6 +103,7 @@ pub fn info(path: Option<&Path>, dmpl: Option<&Path>) -> Result<ModelInfo> {
 
 /// The rotations an input asks for, read from their file.
 #[derive(Debug, Clone)]
+#[allow(clippy::large_enum_variant)] // fitspeed: one per command; Sampled carries per-frame β
 pub enum Frames {
     /// The rest pose (one frame).
     Rest,

@@ -4,7 +4,7 @@
 
 use nalgebra::{Matrix3, Vector3};
 
-use super::solver::{self, Active, FrameFit, FrameParams, Layout, LmOptions, Points};
+use super::solver::{self, Active, FrameParams, Layout, LmOptions, Points};
 
 /// Largest local rotation the cold start accepts from a joint's own
 /// alignment (radians); beyond it the joint starts at its parent's.
@@ -71,17 +71,6 @@ pub fn kabsch(src: &[Vector3<f64>], dst: &[Vector3<f64>]) -> Option<(Matrix3<f64
     Some((r, cd - r * cs))
 }
 
-/// How the cold start turns an elongated, nearly round part (a finger
-/// segment), whose alignment fixes its axis well and its twist poorly.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Twist {
-    /// The smallest turn from the parent's frame that puts the axis where
-    /// the alignment says (no twist of its own).
-    FromParent,
-    /// The part's own alignment, twist included.
-    FromAlignment,
-}
-
 /// The Kabsch start for `target` with coefficients `coeffs`, followed by
 /// the linear solve of t and the layout's frame coefficients.
 pub fn kabsch_start(
@@ -92,58 +81,6 @@ pub fn kabsch_start(
     target: &[f64],
     opts: &LmOptions,
 ) -> FrameParams {
-    kabsch_start_with(pts, layout, sets, coeffs, target, opts, Twist::FromParent).0
-}
-
-/// A frame fitted without a previous frame: Levenberg–Marquardt from the
-/// Kabsch start, and again from the start that takes every round part's
-/// twist from its own alignment (a finger twisted far about its axis
-/// otherwise starts half a turn away and can stop in a local minimum);
-/// the lower cost wins. The second run is skipped when no part was
-/// treated as round.
-pub fn cold_fit(
-    pts: &Points<'_>,
-    layout: &Layout,
-    sets: &[Vec<usize>],
-    coeffs: &[f64],
-    target: &[f64],
-    opts: &LmOptions,
-) -> FrameFit {
-    let (a, round) = kabsch_start_with(pts, layout, sets, coeffs, target, opts, Twist::FromParent);
-    let fa = solver::fit_frame(pts, layout, a, target, opts, Active::All);
-    if !round {
-        return fa;
-    }
-    let (b, _) = kabsch_start_with(
-        pts,
-        layout,
-        sets,
-        coeffs,
-        target,
-        opts,
-        Twist::FromAlignment,
-    );
-    let fb = solver::fit_frame(pts, layout, b, target, opts, Active::All);
-    if fb.cost < fa.cost {
-        fb
-    } else {
-        fa
-    }
-}
-
-/// [`kabsch_start`] with a choice of [`Twist`]; also says whether any part
-/// was treated as round (so that the other choice would differ).
-#[allow(clippy::too_many_arguments)] // kabsch_start's arguments and the twist rule
-pub fn kabsch_start_with(
-    pts: &Points<'_>,
-    layout: &Layout,
-    sets: &[Vec<usize>],
-    coeffs: &[f64],
-    target: &[f64],
-    opts: &LmOptions,
-    twist: Twist,
-) -> (FrameParams, bool) {
-    let mut round = false;
     let k = pts.k();
     let mut p = FrameParams::rest(k, coeffs.to_vec());
     // Two rounds: the second aligns the shaped rest points of the first
@@ -183,10 +120,7 @@ pub fn kabsch_start_with(
             // axis but hardly its twist: take the smallest turn from the
             // parent's frame that puts the axis where the alignment says.
             if let (Some(pg), Some(a), Some(r)) = (parent, axes[j], global[j]) {
-                round = true;
-                if twist == Twist::FromParent {
-                    gj = swing(&(pg * a), &(r * a)) * pg;
-                }
+                gj = swing(&(pg * a), &(r * a)) * pg;
             }
             let local = match parent {
                 Some(pg) => pg.transpose() * gj,
@@ -214,7 +148,7 @@ pub fn kabsch_start_with(
             break;
         }
     }
-    (p, round)
+    p
 }
 
 /// The long axis of a point set when the set is nearly round about it

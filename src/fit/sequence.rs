@@ -109,7 +109,10 @@ fn fit_runs(
         .map(|&(a, b)| {
             let mut fits: Vec<FrameFit> = Vec::with_capacity(b - a);
             for target in &targets[a..b] {
-                let cold = || init::cold_fit(pts, layout, sets, coeffs, target, &opts.lm);
+                let cold = || {
+                    let start = init::kabsch_start(pts, layout, sets, coeffs, target, &opts.lm);
+                    solver::fit_frame(pts, layout, start, target, &opts.lm, Active::All)
+                };
                 let fit = match fits.last() {
                     None => cold(),
                     Some(prev) => {
@@ -226,7 +229,8 @@ pub fn fit_sequence(pts: &Points<'_>, targets: &[Vec<f64>], opts: &SeqOptions) -
                 frame_coeffs: cols,
                 shared_coeffs: Vec::new(),
             };
-            let f0 = init::cold_fit(pts, &first, &sets, &coeffs, &targets[0], &opts.lm);
+            let start = init::kabsch_start(pts, &first, &sets, &coeffs, &targets[0], &opts.lm);
+            let f0 = solver::fit_frame(pts, &first, start, &targets[0], &opts.lm, Active::All);
             for &c in &opts.beta_cols {
                 coeffs[c] = f0.params.coeffs[c];
             }
