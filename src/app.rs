@@ -103,6 +103,7 @@ pub fn info(path: Option<&Path>, dmpl: Option<&Path>) -> Result<ModelInfo> {
 
 /// The rotations an input asks for, read from their file.
 #[derive(Debug, Clone)]
+#[allow(clippy::large_enum_variant)] // fitspeed: one per command; Sampled carries per-frame β
 pub enum Frames {
     /// The rest pose (one frame).
     Rest,
@@ -864,6 +865,14 @@ pub fn export_with(model: &BodyModel, s: &ExportSettings) -> Result<ExportReport
             Frames::Clip(sampled) => {
                 warnings.extend(sampled.warnings.iter().cloned());
                 warnings.extend(gender_warning(model, sampled));
+                // fitspeed: per-frame β (fit --shape per-frame) on a skinned avatar.
+                if animate && sampled.betas_per_frame.is_some() {
+                    warnings.push(format!(
+                        "{}: β varies per frame, but a skinned avatar has one rest shape: the \
+                         first frame's β is baked into it (bake writes every frame's own shape)",
+                        sampled.source.display()
+                    ));
+                }
                 if first_clip.is_none() {
                     // Only the root rotations are needed to detect the up axis.
                     first_clip = Some(sampled.clone());
