@@ -556,6 +556,20 @@ pub struct ExportSettings {
     /// File type of each output of a batch (--motion DIR).
     #[arg(long, value_enum, default_value = "glb")]
     pub format: BatchFormat,
+    // --- compress (issue 11 parts 2 and 3) ---
+    /// glTF only: none (f32), quantize (KHR_mesh_quantization) or meshopt
+    /// (EXT_meshopt_compression on top; needs a decoder, e.g. three.js's
+    /// MeshoptDecoder). The bounds and the measured error are reported.
+    #[arg(long, value_enum)]
+    pub compress: Option<crate::export::gltf::Compress>,
+    /// Options for an engine (web, unity, unreal, blender): sets influences,
+    /// root motion, compression (glTF) and up/units (USD), each only where
+    /// not given on the command line (README: presets).
+    #[arg(long, value_enum)]
+    pub preset: Option<crate::export::preset::Preset>,
+    /// Options given on the command line (their ids), which a preset leaves alone.
+    #[arg(skip)]
+    pub explicit: Vec<String>,
 }
 
 impl ExportSettings {
@@ -576,9 +590,41 @@ impl ExportSettings {
             root_motion: RootMotion::None,
             world_up: None,
             format: BatchFormat::Glb,
+            compress: None,
+            preset: None,
+            explicit: Vec::new(),
         }
     }
 
+    /// The settings with `--preset` applied to the options not in `explicit`.
+    pub fn with_preset(&self) -> ExportSettings {
+        let mut s = self.clone();
+        let Some(p) = self.preset else { return s };
+        let v = p.values();
+        let given = |id: &str| self.explicit.iter().any(|e| e == id);
+        let gltf = matches!(self.output.format, Format::Glb | Format::Gltf)
+            || (self.output.format == Format::Folder
+                && matches!(self.format, BatchFormat::Glb | BatchFormat::Gltf));
+        if !given("max_influences") {
+            s.max_influences = v.max_influences;
+        }
+        if !given("root_motion") {
+            s.root_motion = v.root_motion;
+        }
+        if gltf {
+            if !given("compress") {
+                s.compress = Some(v.compress);
+            }
+        } else {
+            if !given("up") {
+                s.up = v.up;
+            }
+            if !given("units") {
+                s.units = v.units;
+            }
+        }
+        s
+    }
     /// The batch folder, when `--motion` names one.
     pub fn batch_dir(&self) -> Option<&Path> {
         match &self.input.motion[..] {
@@ -714,11 +760,26 @@ pub fn export(s: &ExportSettings) -> Result<ExportReport> {
 /// `bodyport export` with a model already loaded.
 pub fn export_with(model: &BodyModel, s: &ExportSettings) -> Result<ExportReport> {
     let t0 = std::time::Instant::now();
+    let s = &s.with_preset();
     let i = &s.input;
     s.output.expect(
         "export",
         &[Format::Glb, Format::Gltf, Format::Usda, Format::Usdz],
     )?;
+    if let (Some(c), false) = (
+        s.compress,
+        matches!(s.output.format, Format::Glb | Format::Gltf),
+    ) {
+        return Err(Error::output(
+            &s.output.path,
+            format!(
+                "--compress {} applies to glTF (.glb, .gltf): KHR_mesh_quantization and \
+                 EXT_meshopt_compression are glTF extensions; USD has no such encoding \
+                 (drop --compress, or write .glb)",
+                c.name()
+            ),
+        ));
+    }
     if matches!(s.output.format, Format::Glb | Format::Gltf) {
         // glTF is Y-up metres by definition; importers convert axes themselves.
         for (bad, setting, what) in [
@@ -863,9 +924,16 @@ pub fn export_with(model: &BodyModel, s: &ExportSettings) -> Result<ExportReport
                 morph_targets: r.blend_shapes,
                 sparse_targets: r.sparse_blend_shapes,
                 influences: avatar.skin.influences,
+                compression: None,
             }
         }
-        _ => crate::export::gltf::write(&avatar, &s.output)?,
+        _ => crate::export::gltf::write_with(
+            &avatar,
+            &s.output,
+            crate::export::gltf::GltfOptions {
+                compress: s.compress.unwrap_or_default(),
+            },
+        )?,
     };
     Ok(ExportReport {
         file: report,

@@ -298,6 +298,19 @@ fn run(cli: Cli) -> Result<()> {
             if let Some(e) = r.fixed_skeleton_error {
                 eprintln!("note: --skeleton fixed: skinned vertices are up to {:.3} mm from the exact result", e * 1e3);
             }
+            // compress: quantisation bounds and the measured error
+            if let Some(c) = &r.file.compression {
+                for (attr, bound) in &c.bounds {
+                    eprintln!("--compress {}: {attr}: {bound}", c.mode.name());
+                }
+                eprintln!(
+                    "--compress {}: skinned, morphed vertices within {:.4} mm of the exact avatar over {} state(s) (bound {:.4} mm at the largest Σ|w|)",
+                    c.mode.name(),
+                    c.measured_max_error * 1e3,
+                    c.states,
+                    c.vertex_bound * 1e3
+                );
+            }
             eprintln!(
                 "wrote {} ({} bytes, {} morph targets of which {} sparse, {} influences) in {:.1} ms",
                 settings.output,
@@ -368,8 +381,24 @@ fn run(cli: Cli) -> Result<()> {
     Ok(())
 }
 
+// compress: which export options were given on the command line (a --preset leaves them alone)
+fn parse_cli() -> Cli {
+    use clap::{parser::ValueSource, CommandFactory, FromArgMatches};
+    let matches = Cli::command().get_matches();
+    let mut cli = Cli::from_arg_matches(&matches).unwrap_or_else(|e| e.exit());
+    if let (Command::Export(s), Some(m)) = (&mut cli.command, matches.subcommand_matches("export"))
+    {
+        s.explicit = m
+            .ids()
+            .filter(|id| m.value_source(id.as_str()) == Some(ValueSource::CommandLine))
+            .map(|id| id.to_string())
+            .collect();
+    }
+    cli
+}
+
 fn main() -> ExitCode {
-    match run(Cli::parse()) {
+    match run(parse_cli()) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("error: {e:#}");

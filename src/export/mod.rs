@@ -5,6 +5,7 @@ pub mod frames;
 pub mod gltf;
 pub mod mesh;
 pub mod output;
+pub mod preset; // compress: engine presets
 pub mod usd;
 pub mod vat;
 

@@ -19,6 +19,7 @@ import { importFile } from './node_modules.mjs';
 // the same file GLTFLoader's `import 'three'` resolves to, so there is one copy of THREE
 const THREE = await importFile('three', 'build/three.module.js');
 const { GLTFLoader } = await importFile('three', 'examples/jsm/loaders/GLTFLoader.js');
+const { MeshoptDecoder } = await importFile('three', 'examples/jsm/libs/meshopt_decoder.module.js'); // compress: EXT_meshopt_compression
 const driver = await import(new URL('../../docs/three-corrective-driver.js', import.meta.url).href);
 
 // GLTFLoader's FileLoader references ProgressEvent, which Node lacks
@@ -50,7 +51,7 @@ function readForParse(file) {
 }
 
 function parse(file) {
-  return new Promise((ok, err) => new GLTFLoader().parse(readForParse(file), '', ok, (e) => err(new Error(`${file}: ${e}`))));
+  return new Promise((ok, err) => new GLTFLoader().setMeshoptDecoder(MeshoptDecoder).parse(readForParse(file), '', ok, (e) => err(new Error(`${file}: ${e}`))));
 }
 
 /** Writes a float64 array of `shape` as .npy. */

@@ -9,6 +9,7 @@
 //! and the map that drives them are named in `mesh.extras`.
 
 mod buffer;
+pub mod compact;
 
 use std::borrow::Cow;
 
@@ -22,7 +23,8 @@ use serde_json::json;
 
 use crate::error::{Error, Result};
 use crate::rig::{Avatar, FrameState, MorphKind, Units};
-use buffer::{accessor, bounds3, flat3, Bin, Elem};
+use buffer::{accessor, bounds3, flat3, le_bytes, Bin, Codec, Elem};
+pub use compact::{Compress, CompressionReport, GltfOptions};
 
 /// Container of the written file.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -44,10 +46,26 @@ pub struct GltfReport {
     pub sparse_targets: usize,
     /// Influences per vertex written.
     pub influences: usize,
+    /// With `--compress quantize|meshopt`: the bounds and the measured error.
+    pub compression: Option<CompressionReport>,
 }
 
 /// Build the document and its binary buffer.
 pub fn build(avatar: &Avatar) -> Result<(Root, Vec<u8>, GltfReport)> {
+    build_with(avatar, GltfOptions::default())
+}
+
+/// Build the document and its binary buffer with writer options.
+pub fn build_with(avatar: &Avatar, opts: GltfOptions) -> Result<(Root, Vec<u8>, GltfReport)> {
+    let cmode = opts.compress;
+    let attr = |filter: &'static str| {
+        if cmode.meshopt() {
+            Codec::Attributes(filter)
+        } else {
+            Codec::Plain
+        }
+    };
+    let grid = compact::Grid::of(&avatar.mesh.positions);
     let mut root = Root {
         asset: gltf_json::Asset {
             generator: Some(format!("bodyport {}", env!("CARGO_PKG_VERSION"))),
@@ -62,27 +80,105 @@ pub fn build(avatar: &Avatar) -> Result<(Root, Vec<u8>, GltfReport)> {
 
     // Vertex attributes.
     let mut attributes = std::collections::BTreeMap::new();
-    let pos_view = bin.view_of(
-        &mut root,
-        &flat3(&mesh.positions),
-        Some(Target::ArrayBuffer),
-    );
-    let pos = accessor(
-        &mut root,
-        Some(pos_view),
-        nv,
-        Elem::F32,
-        Type::Vec3,
-        Some(bounds3(&mesh.positions)),
-    );
-    attributes.insert(Checked::Valid(Semantic::Positions), root.push(pos));
-    let nrm_view = bin.view_of(&mut root, &flat3(&mesh.normals), Some(Target::ArrayBuffer));
-    let nrm = accessor(&mut root, Some(nrm_view), nv, Elem::F32, Type::Vec3, None);
-    attributes.insert(Checked::Valid(Semantic::Normals), root.push(nrm));
+    let mut decoded_positions = Vec::new();
+    let mut uv_quantized = false;
+    if cmode.quantized() {
+        // u16 grid positions, padded to 8-byte elements (vertex attributes align to 4)
+        let q: Vec<[u16; 3]> = mesh.positions.iter().map(|&p| grid.quantize(p)).collect();
+        decoded_positions = q.iter().map(|&c| grid.dequantize(c)).collect();
+        let flat: Vec<u16> = q.iter().flat_map(|c| [c[0], c[1], c[2], 0]).collect();
+        let view = bin.view_bytes(
+            &mut root,
+            &le_bytes(&flat),
+            8,
+            nv,
+            Some(Target::ArrayBuffer),
+            attr("NONE"),
+        );
+        let (mut lo, mut hi) = ([u16::MAX; 3], [0u16; 3]);
+        for c in &q {
+            for i in 0..3 {
+                lo[i] = lo[i].min(c[i]);
+                hi[i] = hi[i].max(c[i]);
+            }
+        }
+        let bounds = (lo.map(f32::from).to_vec(), hi.map(f32::from).to_vec());
+        let pos = accessor(
+            &mut root,
+            Some(view),
+            nv,
+            Elem::U16,
+            Type::Vec3,
+            Some(bounds),
+        );
+        attributes.insert(Checked::Valid(Semantic::Positions), root.push(pos));
+        let n8: Vec<i8> = mesh
+            .normals
+            .iter()
+            .flat_map(|&n| compact::quantize_normal(n))
+            .collect();
+        let view = bin.view_bytes(
+            &mut root,
+            &le_bytes(&n8),
+            4,
+            nv,
+            Some(Target::ArrayBuffer),
+            attr("NONE"),
+        );
+        let mut nrm = accessor(&mut root, Some(view), nv, Elem::I8, Type::Vec3, None);
+        nrm.normalized = true;
+        attributes.insert(Checked::Valid(Semantic::Normals), root.push(nrm));
+    } else {
+        let pos_view = bin.view_of(
+            &mut root,
+            &flat3(&mesh.positions),
+            Some(Target::ArrayBuffer),
+        );
+        let pos = accessor(
+            &mut root,
+            Some(pos_view),
+            nv,
+            Elem::F32,
+            Type::Vec3,
+            Some(bounds3(&mesh.positions)),
+        );
+        attributes.insert(Checked::Valid(Semantic::Positions), root.push(pos));
+        let nrm_view = bin.view_of(&mut root, &flat3(&mesh.normals), Some(Target::ArrayBuffer));
+        let nrm = accessor(&mut root, Some(nrm_view), nv, Elem::F32, Type::Vec3, None);
+        attributes.insert(Checked::Valid(Semantic::Normals), root.push(nrm));
+    }
     if let Some(uv) = &mesh.uvs {
-        let flat: Vec<f32> = uv.iter().flatten().copied().collect();
-        let view = bin.view_of(&mut root, &flat, Some(Target::ArrayBuffer));
-        let acc = accessor(&mut root, Some(view), nv, Elem::F32, Type::Vec2, None);
+        let unit = uv.iter().flatten().all(|x| (0.0..=1.0).contains(x));
+        let acc = if cmode.quantized() && unit {
+            uv_quantized = true;
+            let q: Vec<u16> = uv
+                .iter()
+                .flatten()
+                .map(|&x| compact::quantize_unorm16(x))
+                .collect();
+            let view = bin.view_bytes(
+                &mut root,
+                &le_bytes(&q),
+                4,
+                nv,
+                Some(Target::ArrayBuffer),
+                attr("NONE"),
+            );
+            let mut a = accessor(&mut root, Some(view), nv, Elem::U16, Type::Vec2, None);
+            a.normalized = true;
+            a
+        } else {
+            let flat: Vec<f32> = uv.iter().flatten().copied().collect();
+            let view = bin.view_bytes(
+                &mut root,
+                &le_bytes(&flat),
+                8,
+                nv,
+                Some(Target::ArrayBuffer),
+                attr("NONE"),
+            );
+            accessor(&mut root, Some(view), nv, Elem::F32, Type::Vec2, None)
+        };
         attributes.insert(Checked::Valid(Semantic::TexCoords(0)), root.push(acc));
     }
 
@@ -108,12 +204,26 @@ pub fn build(avatar: &Avatar) -> Result<(Root, Vec<u8>, GltfReport)> {
         let (jview, elem) = if k <= 256 {
             let j8: Vec<u8> = joints16.iter().map(|&j| j as u8).collect();
             (
-                bin.view_of(&mut root, &j8, Some(Target::ArrayBuffer)),
+                bin.view_bytes(
+                    &mut root,
+                    &j8,
+                    4,
+                    nv,
+                    Some(Target::ArrayBuffer),
+                    attr("NONE"),
+                ),
                 Elem::U8,
             )
         } else {
             (
-                bin.view_of(&mut root, &joints16, Some(Target::ArrayBuffer)),
+                bin.view_bytes(
+                    &mut root,
+                    &le_bytes(&joints16),
+                    8,
+                    nv,
+                    Some(Target::ArrayBuffer),
+                    attr("NONE"),
+                ),
                 Elem::U16,
             )
         };
@@ -122,7 +232,14 @@ pub fn build(avatar: &Avatar) -> Result<(Root, Vec<u8>, GltfReport)> {
             Checked::Valid(Semantic::Joints(set as u32)),
             root.push(jacc),
         );
-        let wview = bin.view_of(&mut root, &weights, Some(Target::ArrayBuffer));
+        let wview = bin.view_bytes(
+            &mut root,
+            &le_bytes(&weights),
+            16,
+            nv,
+            Some(Target::ArrayBuffer),
+            attr("NONE"),
+        );
         let wacc = accessor(&mut root, Some(wview), nv, Elem::F32, Type::Vec4, None);
         attributes.insert(
             Checked::Valid(Semantic::Weights(set as u32)),
@@ -131,9 +248,27 @@ pub fn build(avatar: &Avatar) -> Result<(Root, Vec<u8>, GltfReport)> {
     }
 
     // Indices: u16 when every index fits below the primitive-restart value.
+    // meshopt: triangles reordered for the post-transform cache (vertices never are)
+    let tri_order: Cow<[u32]> = if cmode.meshopt() {
+        Cow::Owned(meshopt::optimize_vertex_cache(&mesh.indices, nv))
+    } else {
+        Cow::Borrowed(&mesh.indices)
+    };
+    let icodec = if cmode.meshopt() {
+        Codec::Triangles
+    } else {
+        Codec::Plain
+    };
     let indices = if nv < 65535 {
-        let i16: Vec<u16> = mesh.indices.iter().map(|&i| i as u16).collect();
-        let view = bin.view_of(&mut root, &i16, Some(Target::ElementArrayBuffer));
+        let i16: Vec<u16> = tri_order.iter().map(|&i| i as u16).collect();
+        let view = bin.view_bytes(
+            &mut root,
+            &le_bytes(&i16),
+            2,
+            i16.len(),
+            Some(Target::ElementArrayBuffer),
+            icodec,
+        );
         accessor(
             &mut root,
             Some(view),
@@ -143,11 +278,18 @@ pub fn build(avatar: &Avatar) -> Result<(Root, Vec<u8>, GltfReport)> {
             None,
         )
     } else {
-        let view = bin.view_of(&mut root, &mesh.indices, Some(Target::ElementArrayBuffer));
+        let view = bin.view_bytes(
+            &mut root,
+            &le_bytes(&tri_order[..]),
+            4,
+            tri_order.len(),
+            Some(Target::ElementArrayBuffer),
+            icodec,
+        );
         accessor(
             &mut root,
             Some(view),
-            mesh.indices.len(),
+            tri_order.len(),
             Elem::U32,
             Type::Scalar,
             None,
@@ -158,7 +300,81 @@ pub fn build(avatar: &Avatar) -> Result<(Root, Vec<u8>, GltfReport)> {
     // Morph targets: sparse where that is smaller.
     let mut targets = Vec::with_capacity(avatar.morphs.len());
     let mut sparse_targets = 0;
+    let mut decoded_deltas: Vec<Vec<[f32; 3]>> = Vec::new();
+    let max_delta = avatar
+        .morphs
+        .iter()
+        .flat_map(|m| m.offsets.iter().flatten())
+        .fold(0.0f64, |a, &x| a.max((x as f64).abs()));
+    let exp_k = compact::exp_delta_k(max_delta / grid.step);
+    let delta_step = match cmode {
+        Compress::Meshopt => grid.step * 2f64.powi(-exp_k),
+        _ => grid.step,
+    };
     for m in &avatar.morphs {
+        if cmode.meshopt() {
+            // dense f32 grid units through the exponential filter (fixed exponent −k)
+            let mut stored = Vec::with_capacity(nv * 3);
+            let mut dec = Vec::with_capacity(nv);
+            let (mut lo, mut hi) = ([f32::INFINITY; 3], [f32::NEG_INFINITY; 3]);
+            for d in &m.offsets {
+                let mut back = [0f32; 3];
+                for c in 0..3 {
+                    let (st, v) = compact::exp_encode(d[c] as f64 / grid.step, exp_k);
+                    stored.push(st);
+                    lo[c] = lo[c].min(v);
+                    hi[c] = hi[c].max(v);
+                    back[c] = (v as f64 * grid.step) as f32;
+                }
+                dec.push(back);
+            }
+            decoded_deltas.push(dec);
+            let view = bin.view_bytes(
+                &mut root,
+                &le_bytes(&stored),
+                12,
+                nv,
+                Some(Target::ArrayBuffer),
+                Codec::Attributes("EXPONENTIAL"),
+            );
+            let acc = accessor(
+                &mut root,
+                Some(view),
+                nv,
+                Elem::F32,
+                Type::Vec3,
+                Some((lo.to_vec(), hi.to_vec())),
+            );
+            targets.push(MorphTarget {
+                positions: Some(root.push(acc)),
+                normals: None,
+                tangents: None,
+            });
+            continue;
+        }
+        let q16: Vec<[i16; 3]> = if cmode.quantized() {
+            m.offsets
+                .iter()
+                .map(|&d| compact::quantize_delta_i16(d, &grid))
+                .collect::<Option<Vec<_>>>()
+                .ok_or_else(|| {
+                    Error::Usage(format!(
+                        "--compress quantize: morph target {} moves a vertex by more than 32767 \
+                         position steps ({:.3} m): use --compress none or meshopt",
+                        m.name,
+                        32767.0 * grid.step
+                    ))
+                })?
+        } else {
+            Vec::new()
+        };
+        if cmode.quantized() {
+            decoded_deltas.push(
+                q16.iter()
+                    .map(|q| q.map(|x| (x as f64 * grid.step) as f32))
+                    .collect(),
+            );
+        }
         let nz: Vec<u32> = m
             .offsets
             .iter()
@@ -167,20 +383,41 @@ pub fn build(avatar: &Avatar) -> Result<(Root, Vec<u8>, GltfReport)> {
             .map(|(i, _)| i as u32)
             .collect();
         let idx_size = if nv <= 65536 { 2 } else { 4 };
-        let (lo, hi) = bounds3(&m.offsets);
-        let acc = if nz.len() * (12 + idx_size) < nv * 12 {
+        let (lo, hi) = if cmode.quantized() {
+            let (mut lo, mut hi) = ([i16::MAX; 3], [i16::MIN; 3]);
+            for q in &q16 {
+                for c in 0..3 {
+                    lo[c] = lo[c].min(q[c]);
+                    hi[c] = hi[c].max(q[c]);
+                }
+            }
+            (lo.map(f32::from).to_vec(), hi.map(f32::from).to_vec())
+        } else {
+            bounds3(&m.offsets)
+        };
+        let (value_size, elem) = if cmode.quantized() {
+            (6, Elem::I16)
+        } else {
+            (12, Elem::F32)
+        };
+        let acc = if nz.len() * (value_size + idx_size) < nv * value_size {
             sparse_targets += 1;
             // An all-zero target still needs one sparse entry (count ≥ 1).
             let nz = if nz.is_empty() { vec![0] } else { nz };
-            let values: Vec<f32> = nz.iter().flat_map(|&i| m.offsets[i as usize]).collect();
+            let vview = if cmode.quantized() {
+                let values: Vec<i16> = nz.iter().flat_map(|&i| q16[i as usize]).collect();
+                bin.view_of(&mut root, &values, None)
+            } else {
+                let values: Vec<f32> = nz.iter().flat_map(|&i| m.offsets[i as usize]).collect();
+                bin.view_of(&mut root, &values, None)
+            };
             let (iview, ielem) = if idx_size == 2 {
                 let i16: Vec<u16> = nz.iter().map(|&i| i as u16).collect();
                 (bin.view_of(&mut root, &i16, None), Elem::U16)
             } else {
                 (bin.view_of(&mut root, &nz, None), Elem::U32)
             };
-            let vview = bin.view_of(&mut root, &values, None);
-            let mut a = accessor(&mut root, None, nv, Elem::F32, Type::Vec3, Some((lo, hi)));
+            let mut a = accessor(&mut root, None, nv, elem, Type::Vec3, Some((lo, hi)));
             a.sparse = Some(sparse::Sparse {
                 count: USize64(nz.len() as u64),
                 indices: sparse::Indices {
@@ -203,6 +440,24 @@ pub fn build(avatar: &Avatar) -> Result<(Root, Vec<u8>, GltfReport)> {
                 extras: Default::default(),
             });
             a
+        } else if cmode.quantized() {
+            let flat: Vec<i16> = q16.iter().flat_map(|q| [q[0], q[1], q[2], 0]).collect();
+            let view = bin.view_bytes(
+                &mut root,
+                &le_bytes(&flat),
+                8,
+                nv,
+                Some(Target::ArrayBuffer),
+                Codec::Plain,
+            );
+            accessor(
+                &mut root,
+                Some(view),
+                nv,
+                Elem::I16,
+                Type::Vec3,
+                Some((lo, hi)),
+            )
         } else {
             let view = bin.view_of(&mut root, &flat3(&m.offsets), Some(Target::ArrayBuffer));
             accessor(
@@ -297,13 +552,29 @@ pub fn build(avatar: &Avatar) -> Result<(Root, Vec<u8>, GltfReport)> {
         })
         .collect();
     let mut ibm = ibm;
+    // Quantised positions: the dequantisation T(o)·S(s) goes into every
+    // inverse bind (the node transform of a skinned mesh is ignored).
+    let dequant = |m: &mut [f32]| {
+        if cmode.quantized() {
+            let (s, o) = (grid.step as f32, grid.offset);
+            for c in 0..3 {
+                m[12 + c] += o[c] as f32;
+                m[5 * c] *= s;
+            }
+        }
+    };
+    for m in ibm.chunks_exact_mut(16) {
+        dequant(m);
+    }
     let mut skin_joints: Vec<Index<Node>> =
         (0..k).map(|j| Index::new(first_joint + j as u32)).collect();
     if let Some(m) = motion_node {
         // The root-motion joint skins nothing; its bind is the identity.
-        ibm.extend([
+        let mut id = [
             1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0,
-        ]);
+        ];
+        dequant(&mut id);
+        ibm.extend(id);
         skin_joints.push(m);
     }
     let ibm_view = bin.view_of(&mut root, &ibm, None);
@@ -358,8 +629,9 @@ pub fn build(avatar: &Avatar) -> Result<(Root, Vec<u8>, GltfReport)> {
         weights,
         ..empty_node()
     });
+    let mut decoded_rotations = Vec::new();
     for clip in &avatar.clips {
-        let anim = animation(
+        let (anim, rots) = animation(
             &mut root,
             &mut bin,
             avatar,
@@ -367,7 +639,9 @@ pub fn build(avatar: &Avatar) -> Result<(Root, Vec<u8>, GltfReport)> {
             first_joint,
             mesh_node,
             motion_node,
+            cmode,
         );
+        decoded_rotations.push(rots);
         root.push(anim);
     }
     let scene = root.push(gltf_json::Scene {
@@ -387,11 +661,103 @@ pub fn build(avatar: &Avatar) -> Result<(Root, Vec<u8>, GltfReport)> {
         extensions: None,
         extras: Default::default(),
     });
+    if cmode.meshopt() {
+        // The placeholder the compressed views decode into: no data, no
+        // fallback for loaders without the extension (so it is required).
+        let mut others = serde_json::Map::new();
+        others.insert("EXT_meshopt_compression".into(), json!({"fallback": true}));
+        root.push(gltf_json::Buffer {
+            byte_length: USize64(bin.decoded_len.max(4) as u64),
+            name: None,
+            uri: None,
+            extensions: Some(gltf_json::extensions::buffer::Buffer { others }),
+            extras: Default::default(),
+        });
+    }
+    let compression = if cmode.quantized() {
+        for ext in std::iter::once("KHR_mesh_quantization")
+            .chain(cmode.meshopt().then_some("EXT_meshopt_compression"))
+        {
+            root.extensions_used.push(ext.into());
+            root.extensions_required.push(ext.into());
+        }
+        let dec = compact::Decoded {
+            positions: decoded_positions,
+            deltas: decoded_deltas,
+            rotations: if cmode.meshopt() {
+                decoded_rotations
+            } else {
+                Vec::new()
+            },
+        };
+        let (measured, states, wsum) = compact::measure(avatar, &dec);
+        let r3 = 3f64.sqrt();
+        let mut bounds = vec![
+            (
+                "POSITION".to_string(),
+                format!(
+                    "u16 grid, step {:.3} µm: ≤ {:.3} µm per vertex",
+                    grid.step * 1e6,
+                    r3 * grid.step / 2.0 * 1e6
+                ),
+            ),
+            (
+                "NORMAL".into(),
+                "i8 normalised: ≤ 1/254 per component (≤ 0.4°)".into(),
+            ),
+        ];
+        if mesh.uvs.is_some() {
+            bounds.push((
+                "TEXCOORD_0".into(),
+                if uv_quantized {
+                    "u16 normalised: ≤ 1/131070 per component".into()
+                } else {
+                    "f32 (outside [0, 1]): exact".into()
+                },
+            ));
+        }
+        if !avatar.morphs.is_empty() {
+            bounds.push((
+                "morph deltas".into(),
+                format!(
+                    "{}, step {:.4} µm: ≤ {:.4} µm per target and unit weight (≤ √3·step/2·Σ|w|)",
+                    if cmode.meshopt() {
+                        "f32 grid units, exponential filter"
+                    } else {
+                        "i16 in the position grid"
+                    },
+                    delta_step * 1e6,
+                    r3 * delta_step / 2.0 * 1e6
+                ),
+            ));
+        }
+        if cmode.meshopt() && !avatar.clips.is_empty() {
+            bounds.push((
+                "rotations".into(),
+                format!(
+                    "quaternion filter, {} bits, read as i16 normalised: in the measured error",
+                    compact::QUAT_BITS
+                ),
+            ));
+        }
+        Some(CompressionReport {
+            mode: cmode,
+            position_step: grid.step,
+            delta_step,
+            bounds,
+            vertex_bound: r3 * grid.step / 2.0 + r3 * delta_step / 2.0 * wsum,
+            measured_max_error: measured,
+            states,
+        })
+    } else {
+        None
+    };
     let report = GltfReport {
         bytes: 0,
         morph_targets: avatar.morphs.len(),
         sparse_targets,
         influences: n,
+        compression,
     };
     Ok((root, bin.data, report))
 }
@@ -399,7 +765,10 @@ pub fn build(avatar: &Avatar) -> Result<(Root, Vec<u8>, GltfReport)> {
 /// One animation: a LINEAR key per output frame (docs/FORMATS.md §4: Blender
 /// lerps quaternions, so keys at every frame keep it exact there), for
 /// every joint's rotation, the translations that change, and the morph
-/// weights.
+/// weights. With meshopt, rotations go through the quaternion filter and
+/// the other tracks through the lossless attribute codec; returns the
+/// rotations a client reads back (per frame, per joint; empty otherwise).
+#[allow(clippy::too_many_arguments)]
 fn animation(
     root: &mut Root,
     bin: &mut Bin,
@@ -408,12 +777,18 @@ fn animation(
     first_joint: u32,
     mesh_node: Index<Node>,
     motion_node: Option<Index<Node>>,
-) -> gltf_json::Animation {
+    cmode: Compress,
+) -> (gltf_json::Animation, Vec<Vec<[f64; 4]>>) {
     use gltf_json::animation::{Channel, Interpolation, Property, Sampler, Target as ATarget};
     let nf = clip.frames.len();
     let times: Vec<f32> = clip.times.iter().map(|&t| t as f32).collect();
     let (t0, t1) = (times[0], times[nf - 1]);
-    let tview = bin.view_of(root, &times, None);
+    let codec = if cmode.meshopt() {
+        Codec::Attributes("NONE")
+    } else {
+        Codec::Plain
+    };
+    let tview = bin.view_bytes(root, &le_bytes(&times), 4, nf, None, codec);
     let tacc = accessor(
         root,
         Some(tview),
@@ -432,9 +807,31 @@ fn animation(
                    count: usize,
                    node: Index<Node>,
                    path: Property| {
-        let view = bin.view_of(root, &values, None);
-        let acc = accessor(root, Some(view), count, Elem::F32, ty, None);
-        let output = root.push(acc);
+        let output = if cmode.meshopt() && path == Property::Rotation {
+            // quaternion filter: 4 x i16 per key, decoded to i16 normalised
+            let stored: Vec<i16> = values
+                .chunks_exact(4)
+                .flat_map(|q| {
+                    compact::quat_encode([q[0] as f64, q[1] as f64, q[2] as f64, q[3] as f64]).0
+                })
+                .collect();
+            let view = bin.view_bytes(
+                root,
+                &le_bytes(&stored),
+                8,
+                count,
+                None,
+                Codec::Attributes("QUATERNION"),
+            );
+            let mut acc = accessor(root, Some(view), count, Elem::I16, ty, None);
+            acc.normalized = true;
+            root.push(acc)
+        } else {
+            let stride = 4 * values.len() / count.max(1);
+            let view = bin.view_bytes(root, &le_bytes(&values), stride, count, None, codec);
+            let acc = accessor(root, Some(view), count, Elem::F32, ty, None);
+            root.push(acc)
+        };
         channels.push(Channel {
             sampler: Index::new(samplers.len() as u32),
             target: ATarget {
@@ -455,6 +852,11 @@ fn animation(
         });
     };
     let k = avatar.skeleton.names.len();
+    let mut decoded = if cmode.meshopt() {
+        vec![vec![[0.0f64; 4]; k]; nf]
+    } else {
+        Vec::new()
+    };
     for j in 0..k {
         let node = Index::new(first_joint + j as u32);
         // Keep consecutive keys in one hemisphere so interpolation takes the short arc.
@@ -468,6 +870,12 @@ fn animation(
             }
             prev = c;
             rot.extend(c.iter().map(|&x| x as f32));
+        }
+        if cmode.meshopt() {
+            for (f, q) in rot.chunks_exact(4).enumerate() {
+                decoded[f][j] =
+                    compact::quat_encode([q[0] as f64, q[1] as f64, q[2] as f64, q[3] as f64]).1;
+            }
         }
         add(root, bin, rot, Type::Vec4, nf, node, Property::Rotation);
         let tr: Vec<f32> = clip
@@ -513,13 +921,16 @@ fn animation(
             Property::MorphTargetWeights,
         );
     }
-    gltf_json::Animation {
-        extensions: None,
-        extras: Default::default(),
-        channels,
-        name: Some(clip.name.clone()),
-        samplers,
-    }
+    (
+        gltf_json::Animation {
+            extensions: None,
+            extras: Default::default(),
+            channels,
+            name: Some(clip.name.clone()),
+            samplers,
+        },
+        decoded,
+    )
 }
 
 fn empty_node() -> Node {
@@ -616,7 +1027,16 @@ fn mesh_extras(
 
 /// Serialise to `.glb` or `.gltf` bytes.
 pub fn to_bytes(avatar: &Avatar, container: Container) -> Result<(Vec<u8>, GltfReport)> {
-    let (mut root, bin, mut report) = build(avatar)?;
+    to_bytes_with(avatar, container, GltfOptions::default())
+}
+
+/// Serialise to `.glb` or `.gltf` bytes with writer options.
+pub fn to_bytes_with(
+    avatar: &Avatar,
+    container: Container,
+    opts: GltfOptions,
+) -> Result<(Vec<u8>, GltfReport)> {
+    let (mut root, bin, mut report) = build_with(avatar, opts)?;
     let ser =
         |e: gltf_json::Error| Error::Usage(format!("internal: glTF JSON did not serialise: {e}"));
     let bytes = match container {
@@ -650,6 +1070,15 @@ pub fn to_bytes(avatar: &Avatar, container: Container) -> Result<(Vec<u8>, GltfR
 
 /// Write `avatar` to `.glb` or `.gltf`, atomically.
 pub fn write(avatar: &Avatar, out: &crate::export::Output) -> Result<GltfReport> {
+    write_with(avatar, out, GltfOptions::default())
+}
+
+/// Write `avatar` to `.glb` or `.gltf` with writer options, atomically.
+pub fn write_with(
+    avatar: &Avatar,
+    out: &crate::export::Output,
+    opts: GltfOptions,
+) -> Result<GltfReport> {
     use crate::export::Format;
     let path = &out.path;
     let container = match out.format {
@@ -657,7 +1086,7 @@ pub fn write(avatar: &Avatar, out: &crate::export::Output) -> Result<GltfReport>
         Format::Gltf => Container::Gltf,
         _ => return Err(Error::output(path, "a glTF output is .glb or .gltf")),
     };
-    let (bytes, report) = to_bytes(avatar, container)?;
+    let (bytes, report) = to_bytes_with(avatar, container, opts)?;
     crate::io::write_bytes_atomic(path, &bytes)?;
     Ok(report)
 }

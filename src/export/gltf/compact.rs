@@ -1,0 +1,367 @@
+//! Compact glTF (`--compress`): KHR_mesh_quantization for the mesh and
+//! EXT_meshopt_compression on top (docs/FORMATS.md, "Compact glTF").
+//!
+//! What is stored how, and the error each choice allows (`s` is the
+//! position grid step, the largest extent of the rest mesh / 65535):
+//!
+//! | data | `quantize` | `meshopt` | bound |
+//! |---|---|---|---|
+//! | POSITION | u16, not normalised, grid `o + s·q` | same | √3·s/2 per vertex |
+//! | NORMAL | i8 normalised | same | 1/254 per component |
+//! | TEXCOORD_0 | u16 normalised (when in [0, 1]) | same | 1/131070 per component |
+//! | morph deltas | i16 in the position grid | f32 in grid units, exponential filter, step s·2^−k | √3·step/2 · Σ\|w\| |
+//! | rotations | f32 | i16 normalised, quaternion filter (16 bit) | measured |
+//! | times, translations, weights, joints, skin weights | as `none` | lossless meshopt | 0 |
+//!
+//! The skinned mesh's node transform is ignored by glTF, so the
+//! dequantisation (scale `s`, offset `o`) goes into every inverse bind
+//! matrix: `IBM'_j = IBM_j · T(o) · S(s)`; morph deltas live in the same
+//! grid and are added before skinning. Vertices are never reordered (glTF
+//! vertex i is the avatar's vertex i); only triangles are reordered for
+//! the post-transform cache (meshopt). No fallback buffer is kept: the
+//! compressed views decode into a placeholder buffer without data, so
+//! EXT_meshopt_compression is in `extensionsRequired`.
+
+use nalgebra::{Matrix4, Quaternion, UnitQuaternion, Vector3, Vector4};
+use serde_json::json;
+
+use crate::rig::{Avatar, FrameState};
+
+/// How much smaller the glTF gets.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum)]
+pub enum Compress {
+    /// f32 throughout (the default).
+    #[default]
+    None,
+    /// KHR_mesh_quantization: 16-bit positions and deltas, 8-bit normals.
+    Quantize,
+    /// EXT_meshopt_compression on top of the quantisation, for the mesh,
+    /// morph targets and animations.
+    Meshopt,
+}
+
+impl Compress {
+    /// True when mesh attributes are quantised.
+    pub fn quantized(self) -> bool {
+        self != Compress::None
+    }
+    /// True when buffer views go through meshoptimizer's codecs.
+    pub fn meshopt(self) -> bool {
+        self == Compress::Meshopt
+    }
+    /// The option's spelling.
+    pub fn name(self) -> &'static str {
+        match self {
+            Compress::None => "none",
+            Compress::Quantize => "quantize",
+            Compress::Meshopt => "meshopt",
+        }
+    }
+}
+
+/// Options of the glTF writer.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct GltfOptions {
+    /// `--compress`.
+    pub compress: Compress,
+}
+
+/// Bits of the quaternion filter (the most it allows).
+pub const QUAT_BITS: u32 = 16;
+/// Finest morph-delta step used with the exponential filter: s·2^−k.
+const EXP_MAX_K: i32 = 8;
+
+/// Quantisation bounds and the error measured on the written data.
+#[derive(Debug, Clone)]
+pub struct CompressionReport {
+    /// `--compress` used.
+    pub mode: Compress,
+    /// Position grid step s (m).
+    pub position_step: f64,
+    /// Morph-delta step (m).
+    pub delta_step: f64,
+    /// Per attribute: name and its error bound, in words.
+    pub bounds: Vec<(String, String)>,
+    /// Largest bound over the written states of the morph sum (m):
+    /// √3·s/2 + √3·delta_step/2·Σ|w|.
+    pub vertex_bound: f64,
+    /// Largest distance (m) of a skinned, morphed vertex of the file from
+    /// the exact f32 avatar, over the posed state or every animation key.
+    pub measured_max_error: f64,
+    /// How many states were measured.
+    pub states: usize,
+}
+
+impl CompressionReport {
+    /// The `extras` record of the file.
+    pub fn json(&self) -> serde_json::Value {
+        json!({
+            "mode": self.mode.name(),
+            "positionStep": self.position_step,
+            "deltaStep": self.delta_step,
+            "bounds": self.bounds.iter().map(|(k, v)| json!({"attribute": k, "bound": v})).collect::<Vec<_>>(),
+            "vertexBound": self.vertex_bound,
+            "measuredMaxError": self.measured_max_error,
+            "states": self.states,
+        })
+    }
+}
+
+/// The position grid of a mesh: `p = offset + step · q`, q in 0..=65535.
+#[derive(Debug, Clone, Copy)]
+pub struct Grid {
+    /// Offset o (the rest mesh's minimum corner).
+    pub offset: [f64; 3],
+    /// Step s (uniform on all axes, so the inverse binds stay similarities).
+    pub step: f64,
+}
+
+impl Grid {
+    /// The grid of `positions`.
+    pub fn of(positions: &[[f32; 3]]) -> Grid {
+        let mut lo = [f64::INFINITY; 3];
+        let mut hi = [f64::NEG_INFINITY; 3];
+        for p in positions {
+            for c in 0..3 {
+                lo[c] = lo[c].min(p[c] as f64);
+                hi[c] = hi[c].max(p[c] as f64);
+            }
+        }
+        if positions.is_empty() {
+            lo = [0.0; 3];
+            hi = [0.0; 3];
+        }
+        let extent = (0..3).map(|c| hi[c] - lo[c]).fold(0.0, f64::max);
+        // f32-representable so the matrix in the file is the grid used here
+        let step = ((extent / 65535.0).max(1e-9) as f32) as f64;
+        Grid {
+            offset: lo.map(|x| (x as f32) as f64),
+            step,
+        }
+    }
+
+    /// Quantised position.
+    pub fn quantize(&self, p: [f32; 3]) -> [u16; 3] {
+        let mut q = [0u16; 3];
+        for c in 0..3 {
+            q[c] = ((p[c] as f64 - self.offset[c]) / self.step)
+                .round()
+                .clamp(0.0, 65535.0) as u16;
+        }
+        q
+    }
+
+    /// The model-space position a client computes from `q`.
+    pub fn dequantize(&self, q: [u16; 3]) -> [f64; 3] {
+        [0, 1, 2].map(|c| self.offset[c] + self.step * q[c] as f64)
+    }
+
+    /// T(o)·S(s), column-major.
+    pub fn matrix(&self) -> Matrix4<f64> {
+        let s = self.step;
+        let o = self.offset;
+        Matrix4::new(
+            s, 0.0, 0.0, o[0], 0.0, s, 0.0, o[1], 0.0, 0.0, s, o[2], 0.0, 0.0, 0.0, 1.0,
+        )
+    }
+}
+
+/// i8 normalised normal (w = 0 pads the element to 4 bytes).
+pub fn quantize_normal(n: [f32; 3]) -> [i8; 4] {
+    let c = |x: f32| (x.clamp(-1.0, 1.0) * 127.0).round() as i8;
+    [c(n[0]), c(n[1]), c(n[2]), 0]
+}
+
+/// u16 normalised texture coordinate.
+pub fn quantize_unorm16(x: f32) -> u16 {
+    (x.clamp(0.0, 1.0) * 65535.0).round() as u16
+}
+
+/// Morph deltas in the position grid for `quantize`: i16 grid units.
+/// Returns None when a delta does not fit in 16 bits.
+pub fn quantize_delta_i16(d: [f32; 3], grid: &Grid) -> Option<[i16; 3]> {
+    let mut q = [0i16; 3];
+    for c in 0..3 {
+        let v = (d[c] as f64 / grid.step).round();
+        if v.abs() > 32767.0 {
+            return None;
+        }
+        q[c] = v as i16;
+    }
+    Some(q)
+}
+
+/// The exponent k of the exponential filter's fixed step s·2^−k: the
+/// finest step (k ≤ 8) whose mantissas fit in 24 bits for every delta.
+pub fn exp_delta_k(max_abs_grid_units: f64) -> i32 {
+    let mut k = EXP_MAX_K;
+    while k > -100 && max_abs_grid_units * 2f64.powi(k) >= 8_388_607.0 {
+        k -= 1;
+    }
+    k
+}
+
+/// Exponential-filter encoding of `v` (grid units) with exponent −k:
+/// returns the stored u32 and the value a decoder gets back.
+pub fn exp_encode(v: f64, k: i32) -> (u32, f32) {
+    let m = (v * 2f64.powi(k)).round() as i32;
+    let e = (-k) as i8;
+    let stored = ((e as u8 as u32) << 24) | (m as u32 & 0x00FF_FFFF);
+    (stored, (m as f64 * 2f64.powi(-k)) as f32)
+}
+
+/// Quaternion-filter encoding of a unit quaternion (x, y, z, w) with
+/// `QUAT_BITS` bits; returns the four stored i16 and the decoded value
+/// (i16 normalised, as a client reads it, divided by 32767).
+pub fn quat_encode(q: [f64; 4]) -> ([i16; 4], [f64; 4]) {
+    let mut qi = 0;
+    for i in 1..4 {
+        if q[i].abs() > q[qi].abs() {
+            qi = i;
+        }
+    }
+    let sign = if q[qi] < 0.0 { -1.0 } else { 1.0 };
+    let one = ((1i32 << (QUAT_BITS - 1)) - 1) as f64;
+    let scale = one * std::f64::consts::SQRT_2;
+    let comp = |i: usize| -> i16 { (q[(qi + i) % 4] * sign * scale).round() as i16 };
+    let stored = [
+        comp(1),
+        comp(2),
+        comp(3),
+        ((one as i32 & !3) | qi as i32) as i16,
+    ];
+    (stored, quat_decode(stored))
+}
+
+/// The quaternion filter's decoder (EXT_meshopt_compression, Appendix B),
+/// in f32 as the reference decoders compute it, then the i16-normalised
+/// read of the output.
+pub fn quat_decode(s: [i16; 4]) -> [f64; 4] {
+    let range = 1.0f32 / 2f32.sqrt();
+    let one = (s[3] | 3) as f32;
+    let x = s[0] as f32 / one * range;
+    let y = s[1] as f32 / one * range;
+    let z = s[2] as f32 / one * range;
+    let w = (1.0 - x * x - y * y - z * z).max(0.0).sqrt();
+    let maxc = (s[3] & 3) as usize;
+    let mut out = [0i16; 4];
+    out[(maxc + 1) % 4] = (x * 32767.0).round() as i16;
+    out[(maxc + 2) % 4] = (y * 32767.0).round() as i16;
+    out[(maxc + 3) % 4] = (z * 32767.0).round() as i16;
+    out[maxc] = (w * 32767.0).round() as i16;
+    out.map(|c| (c as f64 / 32767.0).max(-1.0))
+}
+
+/// What a client reconstructs, for the error measurement.
+pub struct Decoded {
+    /// Model-space rest positions from the grid.
+    pub positions: Vec<[f64; 3]>,
+    /// Per morph target, the deltas as stored (m).
+    pub deltas: Vec<Vec<[f32; 3]>>,
+    /// Per clip, per frame, per joint: the rotation a client reads (x, y, z, w).
+    pub rotations: Vec<Vec<Vec<[f64; 4]>>>,
+}
+
+/// Skinned positions of `base + Σ w·deltas` in model space (the glTF
+/// rules: global joint transform × inverse bind, morphs before skinning).
+/// `rot` overrides the state's rotations (quaternions taken as unit, as a
+/// client's rotation matrix does).
+fn skin(
+    avatar: &Avatar,
+    base: &[[f64; 3]],
+    deltas: &[&[[f32; 3]]],
+    state: &FrameState,
+    rot: Option<&[[f64; 4]]>,
+) -> Vec<[f64; 3]> {
+    let k = avatar.skeleton.names.len();
+    let mut global = vec![Matrix4::<f64>::identity(); k];
+    for j in 0..k {
+        let p = &state.joints[j];
+        let q = match rot {
+            Some(r) => {
+                let c = r[j];
+                UnitQuaternion::new_unchecked(Quaternion::new(c[3], c[0], c[1], c[2]))
+            }
+            None => p.rotation,
+        };
+        let mut local = q.to_homogeneous();
+        local[(0, 3)] = p.translation.x;
+        local[(1, 3)] = p.translation.y;
+        local[(2, 3)] = p.translation.z;
+        global[j] = match avatar.skeleton.parents[j] {
+            Some(par) => global[par] * local,
+            None => local,
+        };
+    }
+    let mats: Vec<Matrix4<f64>> = (0..k)
+        .map(|j| {
+            let b = avatar.skeleton.bind_joints[j];
+            global[j] * Matrix4::new_translation(&Vector3::new(-b.x, -b.y, -b.z))
+        })
+        .collect();
+    let n = avatar.skin.influences;
+    let mut out = Vec::with_capacity(base.len());
+    for (v, b) in base.iter().enumerate() {
+        let mut p = *b;
+        for (t, d) in deltas.iter().enumerate() {
+            let w = state.morph_weights[t];
+            if w != 0.0 {
+                for c in 0..3 {
+                    p[c] += w * d[v][c] as f64;
+                }
+            }
+        }
+        let hp = Vector4::new(p[0], p[1], p[2], 1.0);
+        let mut acc = Vector4::zeros();
+        for slot in 0..n {
+            let w = avatar.skin.weights[v * n + slot] as f64;
+            if w != 0.0 {
+                acc += mats[avatar.skin.joints[v * n + slot] as usize] * hp * w;
+            }
+        }
+        out.push([acc.x, acc.y, acc.z]);
+    }
+    out
+}
+
+/// Largest vertex distance between the exact avatar and what a client
+/// reconstructs from `dec`, over the posed state (or the rest state) and
+/// every animation key; with the largest Σ|w| seen.
+pub fn measure(avatar: &Avatar, dec: &Decoded) -> (f64, usize, f64) {
+    use rayon::prelude::*;
+    let exact_base: Vec<[f64; 3]> = avatar
+        .mesh
+        .positions
+        .iter()
+        .map(|p| p.map(|x| x as f64))
+        .collect();
+    let exact_d: Vec<&[[f32; 3]]> = avatar.morphs.iter().map(|m| &m.offsets[..]).collect();
+    let quant_d: Vec<&[[f32; 3]]> = dec.deltas.iter().map(|d| &d[..]).collect();
+    let mut states: Vec<(&FrameState, Option<&[[f64; 4]]>)> = Vec::new();
+    if avatar.clips.is_empty() {
+        states.push((avatar.pose.as_ref().unwrap_or(&avatar.rest), None));
+    }
+    for (c, clip) in avatar.clips.iter().enumerate() {
+        for (f, st) in clip.frames.iter().enumerate() {
+            states.push((st, dec.rotations.get(c).map(|r| &r[f][..])));
+        }
+    }
+    let errs: Vec<(f64, f64)> = states
+        .par_iter()
+        .map(|(st, rot)| {
+            let a = skin(avatar, &exact_base, &exact_d, st, None);
+            let b = skin(avatar, &dec.positions, &quant_d, st, *rot);
+            let e = a
+                .iter()
+                .zip(&b)
+                .map(|(p, q)| {
+                    ((p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2) + (p[2] - q[2]).powi(2)).sqrt()
+                })
+                .fold(0.0, f64::max);
+            (e, st.morph_weights.iter().map(|w| w.abs()).sum::<f64>())
+        })
+        .collect();
+    let max = errs.iter().map(|e| e.0).fold(0.0, f64::max);
+    let wsum = errs.iter().map(|e| e.1).fold(0.0, f64::max);
+    (max, states.len(), wsum)
+}

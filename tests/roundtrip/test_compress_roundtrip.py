@@ -1,0 +1,226 @@
+"""`--compress` and `--preset` outputs through real clients: Khronos validator, three.js (GLTFLoader
+with three's own MeshoptDecoder), Blender (bpy).
+
+Fixtures: tests/python/fixtures.py's synthetic SMPL-X (smooth, joint-local correctives on a
+body-like mesh) and an AMASS-style SMPL-X clip. Every case is compared with `bodyport pose` for
+the same inputs (posed, and at animation keys), within the bound the export states for
+`quantize`, within `compressed_vertex_m` for `meshopt`. Presets that cap influences below the
+model's count have no pose reference: their compressed output is compared with the same
+client's reading of the preset's uncompressed twin (`--compress none`). A missing tool FAILS.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+import subprocess
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE))
+import gltf_io  # noqa: E402
+from test_gltf_roundtrip import _bodyport_bin, _check_bpy, _fixtures_module, _node, _run  # noqa: E402
+from tolerance import tolerance  # noqa: E402
+
+N_FRAMES = 12
+KEYS = (0, 3, 7, 11)
+
+
+@dataclass
+class Case:
+    id: str
+    args: list
+    ref: str  # "posed" | "anim" | "twin:<case id>"
+    blender: bool = False
+
+
+CASES = [
+    Case("posed-quantize", ["--motion", "{clip}", "--frame", "5", "--compress", "quantize"], "posed", blender=True),
+    Case("posed-meshopt", ["--motion", "{clip}", "--frame", "5", "--compress", "meshopt"], "posed"),
+    Case("anim-quantize", ["--motion", "{clip}", "--compress", "quantize"], "anim", blender=True),
+    Case("anim-meshopt", ["--motion", "{clip}", "--compress", "meshopt"], "anim"),
+    Case("anim-meshopt-gltf", ["--motion", "{clip}", "--compress", "meshopt"], "anim"),
+]
+for _p in ("web", "unity", "unreal", "blender"):
+    CASES.append(Case(f"preset-{_p}-none", ["--motion", "{clip}", "--preset", _p, "--compress", "none"], "self", blender=True))
+    CASES.append(Case(f"preset-{_p}", ["--motion", "{clip}", "--preset", _p], f"twin:preset-{_p}-none", blender=_p != "web"))
+BY_ID = {c.id: c for c in CASES}
+
+
+class Session:
+    def __init__(self, work: Path):
+        self.work = work
+        self.bin = _bodyport_bin()
+        self.node = _node()
+        _check_bpy()
+        fx = _fixtures_module()
+        rng = np.random.default_rng(3)
+        self.model = work / "smplx.npz"
+        fx.write_smplx_npz(self.model, fx.make_model("smplx", 10, n_expr=10, seed=9), rng, np.float64)
+        self.clip = work / "clip.npz"
+        fx.write_amass_smplx_clip(self.clip, N_FRAMES)
+        out = work / "out"
+        out.mkdir()
+        self.stderr = {}
+        for c in CASES:
+            args = [a.format(clip=self.clip) for a in c.args]
+            p = _run([self.bin, "export", self.model, *args, "-o", self.path(c)], f"export {c.id}")
+            self.stderr[c.id] = p.stderr
+        self.ref = {}
+        for kind, extra in (("posed", ["--frames", "5:6"]), ("anim", [])):
+            r = work / f"ref_{kind}.npy"
+            _run([self.bin, "pose", self.model, "--motion", self.clip, *extra, "-o", r], f"pose {kind}")
+            self.ref[kind] = np.load(r).astype(np.float64)
+        # key times from an uncompressed file (the compressed ones store them meshopt-coded)
+        plain = gltf_io.load(self.path(BY_ID["preset-blender-none"]))
+        self.times = plain.accessor(plain.json["animations"][0]["samplers"][0]["input"])[:, 0]
+        cdir = work / "clients"
+        cdir.mkdir()
+        files = [self.path(c) for c in CASES]
+        val = subprocess.run(
+            [self.node, HERE / "validate.mjs", "--json", cdir / "validation.json", *files],
+            capture_output=True, text=True, timeout=1200, stdin=subprocess.DEVNULL,
+        )  # fmt: skip
+        self.validator_log = val.stdout + val.stderr
+        self.validation = json.loads((cdir / "validation.json").read_text())
+        three = []
+        for c in CASES:
+            tc = {"glb": str(self.path(c)), "out_npy": str(cdir / f"{c.id}.three.npy")}
+            if c.ref != "posed":
+                tc["times"] = [float(self.times[k]) for k in KEYS]
+            three.append(tc)
+        (cdir / "three.json").write_text(json.dumps(three))
+        p = subprocess.run([self.node, HERE / "three_eval.mjs", cdir / "three.json", cdir / "three_report.json"],
+                           capture_output=True, text=True, timeout=1200, stdin=subprocess.DEVNULL)  # fmt: skip
+        self.three_log = p.stdout + p.stderr
+        self.three = {r["glb"]: r for r in json.loads((cdir / "three_report.json").read_text())}
+        blender = []
+        for c in [c for c in CASES if c.blender]:
+            bc = {"glb": str(self.path(c)), "out_npy": str(cdir / f"{c.id}.blender.npy")}
+            if c.ref != "posed":
+                bc["keyframes"] = list(KEYS)
+                bc["fps"] = int(round(1.0 / (self.times[1] - self.times[0])))
+            blender.append(bc)
+        (cdir / "blender.json").write_text(json.dumps(blender))
+        p = subprocess.run([sys.executable, HERE / "blender_eval.py", cdir / "blender.json", cdir / "blender_report.json"],
+                           capture_output=True, text=True, timeout=1800, stdin=subprocess.DEVNULL)  # fmt: skip
+        self.blender_log = p.stdout + p.stderr
+        self.blender = {r["glb"]: r for r in json.loads((cdir / "blender_report.json").read_text())}
+        self.cdir = cdir
+
+    def path(self, c: Case) -> Path:
+        return self.work / "out" / (c.id + (".gltf" if c.id.endswith("-gltf") else ".glb"))
+
+    def bound(self, c: Case) -> float:
+        """The export's stated bound (m); meshopt files must also meet compressed_vertex_m."""
+        m = re.search(r"\(bound ([0-9.]+) mm", self.stderr[c.id])
+        if m is None:
+            return tolerance("vertex_m")  # --compress none
+        b = float(m.group(1)) * 1e-3 + tolerance("vertex_m")
+        return min(b, tolerance("compressed_vertex_m")) if "meshopt" in self.stderr[c.id] else b
+
+    def points(self, client: str, c: Case) -> np.ndarray:
+        report = (self.three if client == "three" else self.blender).get(str(self.path(c)))
+        assert report is not None and "error" not in report, f"{client} failed on {c.id}:\n{(report or {}).get('error')}"
+        doc = _json(self.path(c))
+        n_model = doc["meshes"][0]["extras"]["bodyport"]["modelVertices"]
+        pts = np.load(self.cdir / f"{c.id}.{client}.npy")
+        shim = gltf_io.Gltf(self.path(c), doc, [])
+        if pts.ndim == 2:
+            return gltf_io.undo_root(shim, pts)[:n_model]
+        return np.stack([gltf_io.undo_root(shim, p)[:n_model] for p in pts])
+
+    def expected(self, client: str, c: Case) -> np.ndarray:
+        if c.ref == "posed":
+            return self.ref["posed"][0]
+        if c.ref == "anim":
+            return self.ref["anim"][list(KEYS)]
+        return self.points(client, BY_ID[c.ref.split(":", 1)[1]])
+
+
+def _json(path: Path) -> dict:
+    """The JSON of a .glb or .gltf (gltf_io.load also wants the data, which meshopt files lack)."""
+    data = path.read_bytes()
+    if data[:4] != b"glTF":
+        return json.loads(data)
+    n = int.from_bytes(data[12:16], "little")
+    return json.loads(data[20 : 20 + n])
+
+
+@pytest.fixture(scope="module")
+def cs(tmp_path_factory):
+    return Session(tmp_path_factory.mktemp("compress"))
+
+
+def _max_dist(a, b):
+    ok = ~np.isnan(a).any(axis=-1)
+    return float(np.linalg.norm((a - b)[ok], axis=-1).max())
+
+
+@pytest.mark.parametrize("case_id", [c.id for c in CASES])
+def test_validator_reports_no_error_and_no_warning(cs, case_id):
+    r = cs.validation.get(str(cs.path(BY_ID[case_id])))
+    assert r is not None, cs.validator_log[-3000:]
+    bad = [f"{m['code']} at {m.get('pointer')}: {m['message']}" for m in r["issues"]["messages"] if m["severity"] <= 1]
+    assert r["issues"]["numErrors"] == 0 and r["issues"]["numWarnings"] == 0, "\n".join(bad[:20])
+
+
+@pytest.mark.parametrize("case_id", [c.id for c in CASES if c.ref != "self"])
+def test_three_with_meshopt_decoder_matches_within_the_bound(cs, case_id):
+    c = BY_ID[case_id]
+    err = _max_dist(cs.points("three", c), cs.expected("three", c))
+    assert err <= cs.bound(c), f"{case_id}: three.js {err:.3e} m > {cs.bound(c):.3e} m"
+
+
+@pytest.mark.parametrize("case_id", [c.id for c in CASES if c.blender and c.ref != "self" and "meshopt" not in c.id])
+def test_blender_imports_the_quantized_files_within_the_bound(cs, case_id):
+    c = BY_ID[case_id]
+    err = _max_dist(cs.points("blender", c), cs.expected("blender", c))
+    assert err <= cs.bound(c), f"{case_id}: Blender {err:.3e} m > {cs.bound(c):.3e} m"
+
+
+BPY_COMPARE = r"""
+import sys, json
+import bpy
+import numpy as np
+out = {}
+for name in sys.argv[1:]:
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    try:
+        bpy.ops.import_scene.gltf(filepath=name)
+    except Exception as e:  # the importer's refusal is the answer
+        out[name] = {"error": str(e)}
+        continue
+    obs = [o for o in bpy.context.scene.objects if o.type == "MESH"]
+    dg = bpy.context.evaluated_depsgraph_get()
+    pts = []
+    for ob in obs:
+        me = ob.evaluated_get(dg).to_mesh()
+        m = np.array(ob.matrix_world)
+        co = np.array([v.co[:] for v in me.vertices])
+        pts.append((co @ m[:3, :3].T + m[:3, 3]).tolist() if len(co) else [])
+    out[name] = {"meshes": len(obs), "points": pts}
+print("BPYJSON" + json.dumps(out))
+"""
+
+
+def test_blender_reads_ext_meshopt_compression(cs):
+    """Blender 5.0.1's importer on the meshopt file, next to the quantised one of the same pose."""
+    q, m = str(cs.path(BY_ID["posed-quantize"])), str(cs.path(BY_ID["posed-meshopt"]))
+    p = subprocess.run([sys.executable, "-c", BPY_COMPARE, q, m], capture_output=True, text=True, timeout=600,
+                       stdin=subprocess.DEVNULL)  # fmt: skip
+    line = next((ln for ln in p.stdout.splitlines() if ln.startswith("BPYJSON")), None)
+    assert line is not None, p.stdout[-2000:] + p.stderr[-2000:]
+    r = json.loads(line[len("BPYJSON") :])
+    assert "error" not in r[q], r[q]
+    assert "error" not in r[m], f"Blender does not import EXT_meshopt_compression: {r[m]['error'][:500]}"
+    big = lambda x: max(x["points"], key=len)  # noqa: E731  (the body, not the bone shapes)
+    a, b = np.array(big(r[q])), np.array(big(r[m]))
+    assert a.shape == b.shape and len(a) > 0, (a.shape, b.shape)
+    err = float(np.linalg.norm(a - b, axis=1).max())
+    assert err <= cs.bound(BY_ID["posed-quantize"]) + cs.bound(BY_ID["posed-meshopt"]), err
