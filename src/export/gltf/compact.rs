@@ -10,8 +10,11 @@
 //! | NORMAL | i8 normalised | same | 1/254 per component |
 //! | TEXCOORD_0 | u16 normalised (when in [0, 1]) | same | 1/131070 per component |
 //! | morph deltas | i16 in the position grid | f32 in grid units, exponential filter, step s·2^−k | √3·step/2 · Σ\|w\| |
-//! | rotations | f32 | i16 normalised, quaternion filter (16 bit) | measured |
-//! | times, translations, weights, joints, skin weights | as `none` | lossless meshopt | 0 |
+//! | times, rotations, translations, weights, joints, skin weights | as `none` | lossless meshopt | 0 |
+//!
+//! With meshopt, k is the coarsest step whose measured error over a sample
+//! of the written states stays within [`DELTA_TARGET_M`]; the quaternion
+//! filter is implemented but off ([`QUAT_FILTER`]).
 //!
 //! The skinned mesh's node transform is ignored by glTF, so the
 //! dequantisation (scale `s`, offset `o`) goes into every inverse bind
@@ -68,6 +71,17 @@ pub struct GltfOptions {
 
 /// Bits of the quaternion filter (the most it allows).
 pub const QUAT_BITS: u32 = 16;
+/// Rotations through the quaternion filter. Off: at 16 bits, read back as
+/// i16 normalised (not unit length, not renormalised by three.js), the
+/// rotation error accumulated along SMPL-X's chains reached 0.13 mm on a
+/// 240-frame clip, over the 0.1 mm budget; rotations stay lossless f32.
+pub const QUAT_FILTER: bool = false;
+/// Target of the measured error when choosing the morph-delta step (m):
+/// half of the 0.1 mm budget.
+pub const DELTA_TARGET_M: f64 = 5e-5;
+/// Delta exponent when no written state bends a joint (a rest export that
+/// a runtime will drive): step s/16, ≤ 0.044 mm at Σ|w| = 30.
+const REST_K: i32 = 4;
 /// Finest morph-delta step used with the exponential filter: s·2^−k.
 const EXP_MAX_K: i32 = 8;
 
@@ -201,6 +215,57 @@ pub fn exp_delta_k(max_abs_grid_units: f64) -> i32 {
     k
 }
 
+/// Deltas (m) as a client decodes them at exponent −k.
+pub fn exp_decoded(offsets: &[[f32; 3]], grid: &Grid, k: i32) -> Vec<[f32; 3]> {
+    offsets
+        .iter()
+        .map(|d| d.map(|x| (exp_encode(x as f64 / grid.step, k).1 as f64 * grid.step) as f32))
+        .collect()
+}
+
+/// The coarsest delta step s·2^−k (k from 0 up to the finest that fits)
+/// whose measured error over a sample of the written states (at most 16,
+/// evenly spaced) stays within [`DELTA_TARGET_M`]; deterministic.
+pub fn choose_exp_k(avatar: &Avatar, grid: &Grid, max_delta: f64) -> i32 {
+    let kmax = exp_delta_k(max_delta / grid.step);
+    let mut states: Vec<&FrameState> = Vec::new();
+    if avatar.clips.is_empty() {
+        states.push(avatar.pose.as_ref().unwrap_or(&avatar.rest));
+    }
+    for clip in &avatar.clips {
+        let n = clip.frames.len();
+        let step = n.div_ceil(16).max(1);
+        states.extend(clip.frames.iter().step_by(step));
+    }
+    if states
+        .iter()
+        .all(|s| s.morph_weights.iter().all(|&w| w == 0.0))
+    {
+        return REST_K.min(kmax);
+    }
+    let positions: Vec<[f64; 3]> = avatar
+        .mesh
+        .positions
+        .iter()
+        .map(|&p| grid.dequantize(grid.quantize(p)))
+        .collect();
+    for k in 0..kmax {
+        let dec = Decoded {
+            positions: positions.clone(),
+            deltas: avatar
+                .morphs
+                .iter()
+                .map(|m| exp_decoded(&m.offsets, grid, k))
+                .collect(),
+            rotations: Vec::new(),
+        };
+        if measure_states(avatar, &dec, &states).0 <= DELTA_TARGET_M {
+            return k;
+        }
+    }
+    kmax
+}
+
 /// Exponential-filter encoding of `v` (grid units) with exponent −k:
 /// returns the stored u32 and the value a decoder gets back.
 pub fn exp_encode(v: f64, k: i32) -> (u32, f32) {
@@ -328,6 +393,19 @@ fn skin(
 /// reconstructs from `dec`, over the posed state (or the rest state) and
 /// every animation key; with the largest Σ|w| seen.
 pub fn measure(avatar: &Avatar, dec: &Decoded) -> (f64, usize, f64) {
+    let mut states: Vec<&FrameState> = Vec::new();
+    if avatar.clips.is_empty() {
+        states.push(avatar.pose.as_ref().unwrap_or(&avatar.rest));
+    }
+    for clip in &avatar.clips {
+        states.extend(clip.frames.iter());
+    }
+    measure_states(avatar, dec, &states)
+}
+
+/// [`measure`] over the given states (rotations as written: `dec.rotations`
+/// is used only when it holds every frame of every clip).
+fn measure_states(avatar: &Avatar, dec: &Decoded, states: &[&FrameState]) -> (f64, usize, f64) {
     use rayon::prelude::*;
     let exact_base: Vec<[f64; 3]> = avatar
         .mesh
@@ -337,15 +415,25 @@ pub fn measure(avatar: &Avatar, dec: &Decoded) -> (f64, usize, f64) {
         .collect();
     let exact_d: Vec<&[[f32; 3]]> = avatar.morphs.iter().map(|m| &m.offsets[..]).collect();
     let quant_d: Vec<&[[f32; 3]]> = dec.deltas.iter().map(|d| &d[..]).collect();
-    let mut states: Vec<(&FrameState, Option<&[[f64; 4]]>)> = Vec::new();
-    if avatar.clips.is_empty() {
-        states.push((avatar.pose.as_ref().unwrap_or(&avatar.rest), None));
-    }
+    // the rotations a client reads, by frame identity
+    let mut rot_of: Vec<(*const FrameState, &[[f64; 4]])> = Vec::new();
     for (c, clip) in avatar.clips.iter().enumerate() {
-        for (f, st) in clip.frames.iter().enumerate() {
-            states.push((st, dec.rotations.get(c).map(|r| &r[f][..])));
+        if let Some(r) = dec.rotations.get(c).filter(|r| r.len() == clip.frames.len()) {
+            for (f, st) in clip.frames.iter().enumerate() {
+                rot_of.push((st as *const FrameState, &r[f][..]));
+            }
         }
     }
+    let states: Vec<(&FrameState, Option<&[[f64; 4]]>)> = states
+        .iter()
+        .map(|&st| {
+            let r = rot_of
+                .iter()
+                .find(|(p, _)| std::ptr::eq(*p, st))
+                .map(|(_, r)| *r);
+            (st, r)
+        })
+        .collect();
     let errs: Vec<(f64, f64)> = states
         .par_iter()
         .map(|(st, rot)| {

@@ -306,52 +306,132 @@ pub fn build_with(avatar: &Avatar, opts: GltfOptions) -> Result<(Root, Vec<u8>, 
         .iter()
         .flat_map(|m| m.offsets.iter().flatten())
         .fold(0.0f64, |a, &x| a.max((x as f64).abs()));
-    let exp_k = compact::exp_delta_k(max_delta / grid.step);
+    let exp_k = if cmode.meshopt() {
+        compact::choose_exp_k(avatar, &grid, max_delta)
+    } else {
+        0
+    };
     let delta_step = match cmode {
         Compress::Meshopt => grid.step * 2f64.powi(-exp_k),
         _ => grid.step,
     };
-    for m in &avatar.morphs {
-        if cmode.meshopt() {
-            // dense f32 grid units through the exponential filter (fixed exponent −k)
-            let mut stored = Vec::with_capacity(nv * 3);
-            let mut dec = Vec::with_capacity(nv);
-            let (mut lo, mut hi) = ([f32::INFINITY; 3], [f32::NEG_INFINITY; 3]);
-            for d in &m.offsets {
-                let mut back = [0f32; 3];
+    if cmode.meshopt() {
+        // f32 grid units through the exponential filter (fixed exponent −k),
+        // sparse (u32 indices) where most vertices do not move; all targets
+        // share three coded views (sparse indices, sparse values, dense values)
+        struct Pending {
+            sparse: bool,
+            first: usize,
+            rows: usize,
+            lo: [f32; 3],
+            hi: [f32; 3],
+        }
+        let (mut idx, mut vals, mut dense) = (Vec::new(), Vec::new(), Vec::new());
+        let mut pending = Vec::with_capacity(avatar.morphs.len());
+        for m in &avatar.morphs {
+            decoded_deltas.push(compact::exp_decoded(&m.offsets, &grid, exp_k));
+            let nz: Vec<u32> = (0..nv as u32)
+                .filter(|&i| m.offsets[i as usize] != [0.0; 3])
+                .collect();
+            let sparse = nz.len() * 16 < nv * 12;
+            let rows: Vec<u32> = match (sparse, nz.is_empty()) {
+                (true, true) => vec![0],
+                (true, false) => nz,
+                (false, _) => (0..nv as u32).collect(),
+            };
+            let (mut lo, mut hi) = if sparse {
+                ([0f32; 3], [0f32; 3])
+            } else {
+                ([f32::INFINITY; 3], [f32::NEG_INFINITY; 3])
+            };
+            let out = if sparse { &mut vals } else { &mut dense };
+            let first = out.len() / 3;
+            for &r in &rows {
                 for c in 0..3 {
-                    let (st, v) = compact::exp_encode(d[c] as f64 / grid.step, exp_k);
-                    stored.push(st);
+                    let (st, v) =
+                        compact::exp_encode(m.offsets[r as usize][c] as f64 / grid.step, exp_k);
+                    out.push(st);
                     lo[c] = lo[c].min(v);
                     hi[c] = hi[c].max(v);
-                    back[c] = (v as f64 * grid.step) as f32;
                 }
-                dec.push(back);
             }
-            decoded_deltas.push(dec);
-            let view = bin.view_bytes(
-                &mut root,
-                &le_bytes(&stored),
-                12,
-                nv,
-                Some(Target::ArrayBuffer),
-                Codec::Attributes("EXPONENTIAL"),
-            );
-            let acc = accessor(
-                &mut root,
-                Some(view),
-                nv,
-                Elem::F32,
-                Type::Vec3,
-                Some((lo.to_vec(), hi.to_vec())),
-            );
+            if sparse {
+                idx.extend_from_slice(&rows);
+                sparse_targets += 1;
+            }
+            pending.push(Pending {
+                sparse,
+                first,
+                rows: rows.len(),
+                lo,
+                hi,
+            });
+        }
+        let view = |bin: &mut Bin,
+                    root: &mut Root,
+                    data: &[u32],
+                    stride: usize,
+                    target: Option<Target>,
+                    filter: &'static str| {
+            (!data.is_empty()).then(|| {
+                bin.view_bytes(
+                    root,
+                    &le_bytes(data),
+                    stride,
+                    data.len() * 4 / stride,
+                    target,
+                    Codec::Attributes(filter),
+                )
+            })
+        };
+        let iview = view(&mut bin, &mut root, &idx, 4, None, "NONE");
+        let vview = view(&mut bin, &mut root, &vals, 12, None, "EXPONENTIAL");
+        let dview = view(
+            &mut bin,
+            &mut root,
+            &dense,
+            12,
+            Some(Target::ArrayBuffer),
+            "EXPONENTIAL",
+        );
+        for p in pending {
+            let bounds = Some((p.lo.to_vec(), p.hi.to_vec()));
+            let acc = if p.sparse {
+                let mut a = accessor(&mut root, None, nv, Elem::F32, Type::Vec3, bounds);
+                a.sparse = Some(sparse::Sparse {
+                    count: USize64(p.rows as u64),
+                    indices: sparse::Indices {
+                        buffer_view: iview.expect("sparse indices"),
+                        byte_offset: USize64(4 * p.first as u64),
+                        component_type: Checked::Valid(IndexComponentType(
+                            gltf_json::accessor::ComponentType::U32,
+                        )),
+                        extensions: None,
+                        extras: Default::default(),
+                    },
+                    values: sparse::Values {
+                        buffer_view: vview.expect("sparse values"),
+                        byte_offset: USize64(12 * p.first as u64),
+                        extensions: None,
+                        extras: Default::default(),
+                    },
+                    extensions: None,
+                    extras: Default::default(),
+                });
+                a
+            } else {
+                let mut a = accessor(&mut root, dview, nv, Elem::F32, Type::Vec3, bounds);
+                a.byte_offset = Some(USize64(12 * p.first as u64));
+                a
+            };
             targets.push(MorphTarget {
                 positions: Some(root.push(acc)),
                 normals: None,
                 tangents: None,
             });
-            continue;
         }
+    }
+    for m in avatar.morphs.iter().filter(|_| !cmode.meshopt()) {
         let q16: Vec<[i16; 3]> = if cmode.quantized() {
             m.offsets
                 .iter()
@@ -734,10 +814,14 @@ pub fn build_with(avatar: &Avatar, opts: GltfOptions) -> Result<(Root, Vec<u8>, 
         if cmode.meshopt() && !avatar.clips.is_empty() {
             bounds.push((
                 "rotations".into(),
-                format!(
-                    "quaternion filter, {} bits, read as i16 normalised: in the measured error",
-                    compact::QUAT_BITS
-                ),
+                if compact::QUAT_FILTER {
+                    format!(
+                        "quaternion filter, {} bits, read as i16 normalised: in the measured error",
+                        compact::QUAT_BITS
+                    )
+                } else {
+                    "f32, lossless attribute codec: exact".into()
+                },
             ));
         }
         Some(CompressionReport {
@@ -807,7 +891,7 @@ fn animation(
                    count: usize,
                    node: Index<Node>,
                    path: Property| {
-        let output = if cmode.meshopt() && path == Property::Rotation {
+        let output = if cmode.meshopt() && path == Property::Rotation && compact::QUAT_FILTER {
             // quaternion filter: 4 x i16 per key, decoded to i16 normalised
             let stored: Vec<i16> = values
                 .chunks_exact(4)
@@ -852,7 +936,7 @@ fn animation(
         });
     };
     let k = avatar.skeleton.names.len();
-    let mut decoded = if cmode.meshopt() {
+    let mut decoded = if cmode.meshopt() && compact::QUAT_FILTER {
         vec![vec![[0.0f64; 4]; k]; nf]
     } else {
         Vec::new()
@@ -871,7 +955,7 @@ fn animation(
             prev = c;
             rot.extend(c.iter().map(|&x| x as f32));
         }
-        if cmode.meshopt() {
+        if cmode.meshopt() && compact::QUAT_FILTER {
             for (f, q) in rot.chunks_exact(4).enumerate() {
                 decoded[f][j] =
                     compact::quat_encode([q[0] as f64, q[1] as f64, q[2] as f64, q[3] as f64]).1;
