@@ -192,8 +192,9 @@ fn read(f: &File, a: gltf::Accessor) -> Vec<f64> {
         }
     }
     if let Some(s) = a.sparse() {
-        let ib = view_bytes(f, s.indices().view().index());
-        let vb = view_bytes(f, s.values().view().index());
+        // the targets of a meshopt file share one view each for indices and values
+        let ib = view_bytes(f, s.indices().view().index())[s.indices().offset()..].to_vec();
+        let vb = view_bytes(f, s.values().view().index())[s.values().offset()..].to_vec();
         let isz = s.indices().index_type().size();
         for k in 0..s.count() {
             let i = match isz {
@@ -454,12 +455,23 @@ fn extensions_used_and_required_name_exactly_what_the_file_uses() {
             .filter(|v| !v["extensions"]["EXT_meshopt_compression"].is_null())
             .count();
         if mode == "meshopt" {
-            // every vertex attribute, the indices and the targets are compressed
-            assert!(
-                compressed * 10 >= views.len() * 9,
-                "{compressed} of {}",
-                views.len()
+            // every view is compressed but the inverse binds'
+            let ibm = f
+                .doc
+                .skins()
+                .next()
+                .unwrap()
+                .inverse_bind_matrices()
+                .unwrap();
+            let plain: Vec<usize> = (0..views.len())
+                .filter(|&i| views[i]["extensions"]["EXT_meshopt_compression"].is_null())
+                .collect();
+            assert_eq!(
+                plain,
+                vec![ibm.view().unwrap().index()],
+                "uncompressed views"
             );
+            assert!(compressed >= 8, "{compressed} coded views");
             let fallback = &f.json["buffers"][1];
             assert_eq!(
                 fallback["extensions"]["EXT_meshopt_compression"]["fallback"],

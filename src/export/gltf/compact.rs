@@ -418,7 +418,11 @@ fn measure_states(avatar: &Avatar, dec: &Decoded, states: &[&FrameState]) -> (f6
     // the rotations a client reads, by frame identity
     let mut rot_of: Vec<(*const FrameState, &[[f64; 4]])> = Vec::new();
     for (c, clip) in avatar.clips.iter().enumerate() {
-        if let Some(r) = dec.rotations.get(c).filter(|r| r.len() == clip.frames.len()) {
+        if let Some(r) = dec
+            .rotations
+            .get(c)
+            .filter(|r| r.len() == clip.frames.len())
+        {
             for (f, st) in clip.frames.iter().enumerate() {
                 rot_of.push((st as *const FrameState, &r[f][..]));
             }
