@@ -39,16 +39,23 @@ class Case:
     blender: bool = False
 
 
+# three.js skins JOINTS_0/WEIGHTS_0 only (4 influences) and the fixture has up to 6, so three.js
+# is compared with its own reading of each case's uncompressed twin; Blender (every influence)
+# and the gltf-crate test (tests/compress.rs) are compared with `bodyport pose`.
 CASES = [
-    Case("posed-quantize", ["--motion", "{clip}", "--frame", "5", "--compress", "quantize"], "posed", blender=True),
-    Case("posed-meshopt", ["--motion", "{clip}", "--frame", "5", "--compress", "meshopt"], "posed"),
-    Case("anim-quantize", ["--motion", "{clip}", "--compress", "quantize"], "anim", blender=True),
-    Case("anim-meshopt", ["--motion", "{clip}", "--compress", "meshopt"], "anim"),
-    Case("anim-meshopt-gltf", ["--motion", "{clip}", "--compress", "meshopt"], "anim"),
+    Case("posed-none", ["--motion", "{clip}", "--frame", "5", "--compress", "none"], "self"),
+    Case("posed-quantize", ["--motion", "{clip}", "--frame", "5", "--compress", "quantize"], "twin:posed-none", blender=True),
+    Case("posed-meshopt", ["--motion", "{clip}", "--frame", "5", "--compress", "meshopt"], "twin:posed-none"),
+    Case("anim-none", ["--motion", "{clip}", "--compress", "none"], "self"),
+    Case("anim-quantize", ["--motion", "{clip}", "--compress", "quantize"], "twin:anim-none"),
+    Case("anim-meshopt", ["--motion", "{clip}", "--compress", "meshopt"], "twin:anim-none"),
+    Case("anim-meshopt-gltf", ["--motion", "{clip}", "--compress", "meshopt"], "twin:anim-none"),
 ]
 for _p in ("web", "unity", "unreal", "blender"):
-    CASES.append(Case(f"preset-{_p}-none", ["--motion", "{clip}", "--preset", _p, "--compress", "none"], "self", blender=True))
-    CASES.append(Case(f"preset-{_p}", ["--motion", "{clip}", "--preset", _p], f"twin:preset-{_p}-none", blender=_p != "web"))
+    CASES.append(Case(f"preset-{_p}-none", ["--motion", "{clip}", "--preset", _p, "--compress", "none"], "self"))
+    CASES.append(Case(f"preset-{_p}", ["--motion", "{clip}", "--preset", _p], f"twin:preset-{_p}-none"))
+    # posed for Blender (its keyed import is checked by the main round trip)
+    CASES.append(Case(f"preset-{_p}-posed", ["--motion", "{clip}", "--frame", "5", "--preset", _p], "posed", blender=_p != "web"))
 BY_ID = {c.id: c for c in CASES}
 
 
@@ -91,7 +98,7 @@ class Session:
         three = []
         for c in CASES:
             tc = {"glb": str(self.path(c)), "out_npy": str(cdir / f"{c.id}.three.npy")}
-            if c.ref != "posed":
+            if "--frame" not in c.args:
                 tc["times"] = [float(self.times[k]) for k in KEYS]
             three.append(tc)
         (cdir / "three.json").write_text(json.dumps(three))
@@ -99,18 +106,7 @@ class Session:
                            capture_output=True, text=True, timeout=1200, stdin=subprocess.DEVNULL)  # fmt: skip
         self.three_log = p.stdout + p.stderr
         self.three = {r["glb"]: r for r in json.loads((cdir / "three_report.json").read_text())}
-        blender = []
-        for c in [c for c in CASES if c.blender]:
-            bc = {"glb": str(self.path(c)), "out_npy": str(cdir / f"{c.id}.blender.npy")}
-            if c.ref != "posed":
-                bc["keyframes"] = list(KEYS)
-                bc["fps"] = int(round(1.0 / (self.times[1] - self.times[0])))
-            blender.append(bc)
-        (cdir / "blender.json").write_text(json.dumps(blender))
-        p = subprocess.run([sys.executable, HERE / "blender_eval.py", cdir / "blender.json", cdir / "blender_report.json"],
-                           capture_output=True, text=True, timeout=1800, stdin=subprocess.DEVNULL)  # fmt: skip
-        self.blender_log = p.stdout + p.stderr
-        self.blender = {r["glb"]: r for r in json.loads((cdir / "blender_report.json").read_text())}
+        self.blender = _bpy_points([self.path(c) for c in CASES if c.blender])
         self.cdir = cdir
 
     def path(self, c: Case) -> Path:
@@ -125,12 +121,18 @@ class Session:
         return min(b, tolerance("compressed_vertex_m")) if "meshopt" in self.stderr[c.id] else b
 
     def points(self, client: str, c: Case) -> np.ndarray:
-        report = (self.three if client == "three" else self.blender).get(str(self.path(c)))
-        assert report is not None and "error" not in report, f"{client} failed on {c.id}:\n{(report or {}).get('error')}"
         doc = _json(self.path(c))
         n_model = doc["meshes"][0]["extras"]["bodyport"]["modelVertices"]
-        pts = np.load(self.cdir / f"{c.id}.{client}.npy")
         shim = gltf_io.Gltf(self.path(c), doc, [])
+        if client == "blender":
+            r = self.blender[str(self.path(c))]
+            assert "error" not in r, f"Blender failed on {c.id}: {r['error'][:800]}"
+            pts = gltf_io.gltf_from_blender(np.array(max(r["points"], key=len)))
+            assert len(pts) >= n_model, f"{c.id}: Blender has {len(pts)} vertices for {n_model} model vertices"
+            return gltf_io.undo_root(shim, pts)[:n_model]
+        report = self.three.get(str(self.path(c)))
+        assert report is not None and "error" not in report, f"three.js failed on {c.id}:\n{(report or {}).get('error')}"
+        pts = np.load(self.cdir / f"{c.id}.three.npy")
         if pts.ndim == 2:
             return gltf_io.undo_root(shim, pts)[:n_model]
         return np.stack([gltf_io.undo_root(shim, p)[:n_model] for p in pts])
@@ -170,21 +172,31 @@ def test_validator_reports_no_error_and_no_warning(cs, case_id):
     assert r["issues"]["numErrors"] == 0 and r["issues"]["numWarnings"] == 0, "\n".join(bad[:20])
 
 
-@pytest.mark.parametrize("case_id", [c.id for c in CASES if c.ref != "self"])
+@pytest.mark.parametrize("case_id", [c.id for c in CASES if c.ref.startswith("twin:")])
 def test_three_with_meshopt_decoder_matches_within_the_bound(cs, case_id):
     c = BY_ID[case_id]
     err = _max_dist(cs.points("three", c), cs.expected("three", c))
     assert err <= cs.bound(c), f"{case_id}: three.js {err:.3e} m > {cs.bound(c):.3e} m"
 
 
-@pytest.mark.parametrize("case_id", [c.id for c in CASES if c.blender and c.ref != "self" and "meshopt" not in c.id])
+@pytest.mark.parametrize("case_id", [c.id for c in CASES if c.blender])
 def test_blender_imports_the_quantized_files_within_the_bound(cs, case_id):
     c = BY_ID[case_id]
-    err = _max_dist(cs.points("blender", c), cs.expected("blender", c))
+    got = cs.points("blender", c)
+    if "unity" in case_id:  # 4 influences of the model's 6: no pose reference, only a clean import
+        assert np.isfinite(got).all()
+        return
+    err = _max_dist(got, cs.ref["posed"][0])
     assert err <= cs.bound(c), f"{case_id}: Blender {err:.3e} m > {cs.bound(c):.3e} m"
 
 
-BPY_COMPARE = r"""
+def test_blender_5_does_not_read_ext_meshopt_compression(cs):
+    """The answer, checked: Blender 5.0.1's importer refuses a file that requires the extension."""
+    r = _bpy_points([cs.path(BY_ID["posed-meshopt"])])[str(cs.path(BY_ID["posed-meshopt"]))]
+    assert "error" in r and "EXT_meshopt_compression" in r["error"], r.get("error", "imported")[:500]
+
+
+BPY_POINTS = r"""
 import sys, json
 import bpy
 import numpy as np
@@ -193,34 +205,25 @@ for name in sys.argv[1:]:
     bpy.ops.wm.read_factory_settings(use_empty=True)
     try:
         bpy.ops.import_scene.gltf(filepath=name)
-    except Exception as e:  # the importer's refusal is the answer
+    except Exception as e:  # the importer's refusal is an answer too
         out[name] = {"error": str(e)}
         continue
-    obs = [o for o in bpy.context.scene.objects if o.type == "MESH"]
     dg = bpy.context.evaluated_depsgraph_get()
     pts = []
-    for ob in obs:
+    for ob in [o for o in bpy.context.scene.objects if o.type == "MESH"]:
         me = ob.evaluated_get(dg).to_mesh()
         m = np.array(ob.matrix_world)
-        co = np.array([v.co[:] for v in me.vertices])
-        pts.append((co @ m[:3, :3].T + m[:3, 3]).tolist() if len(co) else [])
-    out[name] = {"meshes": len(obs), "points": pts}
+        co = np.array([v.co[:] for v in me.vertices]).reshape(-1, 3)
+        pts.append((co @ m[:3, :3].T + m[:3, 3]).tolist())
+    out[name] = {"points": pts}
 print("BPYJSON" + json.dumps(out))
 """
 
 
-def test_blender_reads_ext_meshopt_compression(cs):
-    """Blender 5.0.1's importer on the meshopt file, next to the quantised one of the same pose."""
-    q, m = str(cs.path(BY_ID["posed-quantize"])), str(cs.path(BY_ID["posed-meshopt"]))
-    p = subprocess.run([sys.executable, "-c", BPY_COMPARE, q, m], capture_output=True, text=True, timeout=600,
-                       stdin=subprocess.DEVNULL)  # fmt: skip
+def _bpy_points(paths) -> dict:
+    """Evaluated (skinned, shape-keyed) world vertices of every mesh Blender imports, per file."""
+    p = subprocess.run([sys.executable, "-c", BPY_POINTS, *map(str, paths)], capture_output=True, text=True,
+                       timeout=1200, stdin=subprocess.DEVNULL)  # fmt: skip
     line = next((ln for ln in p.stdout.splitlines() if ln.startswith("BPYJSON")), None)
     assert line is not None, p.stdout[-2000:] + p.stderr[-2000:]
-    r = json.loads(line[len("BPYJSON") :])
-    assert "error" not in r[q], r[q]
-    assert "error" not in r[m], f"Blender does not import EXT_meshopt_compression: {r[m]['error'][:500]}"
-    big = lambda x: max(x["points"], key=len)  # noqa: E731  (the body, not the bone shapes)
-    a, b = np.array(big(r[q])), np.array(big(r[m]))
-    assert a.shape == b.shape and len(a) > 0, (a.shape, b.shape)
-    err = float(np.linalg.norm(a - b, axis=1).max())
-    assert err <= cs.bound(BY_ID["posed-quantize"]) + cs.bound(BY_ID["posed-meshopt"]), err
+    return json.loads(line[len("BPYJSON") :])

@@ -852,7 +852,8 @@ pub fn build_with(avatar: &Avatar, opts: GltfOptions) -> Result<(Root, Vec<u8>, 
 /// weights. With meshopt, rotations go through the quaternion filter and
 /// the other tracks through the lossless attribute codec; returns the
 /// rotations a client reads back (per frame, per joint; empty otherwise).
-#[allow(clippy::too_many_arguments)]
+// j indexes the joints' nodes, poses and decoded rotations alike
+#[allow(clippy::too_many_arguments, clippy::needless_range_loop)]
 fn animation(
     root: &mut Root,
     bin: &mut Bin,
