@@ -117,7 +117,7 @@ class Session:
         m = re.search(r"\(bound ([0-9.]+) mm", self.stderr[c.id])
         if m is None:
             return tolerance("vertex_m")  # --compress none
-        b = float(m.group(1)) * 1e-3 + tolerance("vertex_m")
+        b = float(m.group(1)) / 1000.0 + tolerance("vertex_m")  # not a tolerance: mm to m
         return min(b, tolerance("compressed_vertex_m")) if "meshopt" in self.stderr[c.id] else b
 
     def points(self, client: str, c: Case) -> np.ndarray:
