@@ -367,7 +367,7 @@ fn reported(stderr: &str) -> (f64, f64) {
         let rest = &line[line.find(after).unwrap() + after.len()..];
         rest.split_whitespace().next().unwrap().parse().unwrap()
     };
-    (num("within ") * 1e-3, num("(bound ") * 1e-3)
+    (num("within ") * 1e-3, num("(bound ") * 1e-3) // not a tolerance: mm to m
 }
 
 #[test]
