@@ -678,7 +678,10 @@ fn presets_set_what_the_table_says_and_leave_explicit_options_alone() {
         let form = f.json["meshes"][0]["extras"]["bodyport"]["correctives"]["form"].clone();
         if preset == "web" {
             assert!(targets <= 200, "web: {targets} targets");
-            assert_eq!(form, "basis", "web: SMPL's 207 correctives do not fit 200 targets");
+            assert_eq!(
+                form, "basis",
+                "web: SMPL's 207 correctives do not fit 200 targets"
+            );
         } else {
             assert_eq!(form, "joints", "{preset}: the per-joint correctives fit");
         }

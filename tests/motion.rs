@@ -474,16 +474,29 @@ fn empty_clip_needs_at_least_one_frame() {
 }
 
 #[test]
-fn betas_rows_must_agree() {
+fn equal_betas_rows_are_one_shape_and_differing_rows_a_shape_per_frame() {
     let mut m = amass_smplh(2, 30.0);
     m.entries.insert(
         "betas".into(),
         floats(&[2, 3], vec![1.0, 2.0, 3.0, 1.0, 2.0, 3.0]),
     );
-    assert_eq!(Clip::from_arrays(&m).unwrap().betas, vec![1.0, 2.0, 3.0]);
+    let c = Clip::from_arrays(&m).unwrap();
+    assert_eq!(c.betas, vec![1.0, 2.0, 3.0]);
+    assert!(c.betas_per_frame.is_none());
     m.entries.insert(
         "betas".into(),
         floats(&[2, 3], vec![1.0, 2.0, 3.0, 1.0, 2.0, 4.0]),
+    );
+    let c = Clip::from_arrays(&m).unwrap();
+    assert_eq!(c.betas, vec![1.0, 2.0, 3.0], "the first frame's shape");
+    assert_eq!(
+        c.betas_per_frame,
+        Some((3, vec![1.0, 2.0, 3.0, 1.0, 2.0, 4.0]))
+    );
+    // a row count that is neither 1 nor the frame count is an error naming betas
+    m.entries.insert(
+        "betas".into(),
+        floats(&[3, 2], vec![1.0, 2.0, 3.0, 1.0, 2.0, 4.0]),
     );
     let e = Clip::from_arrays(&m).unwrap_err();
     assert!(

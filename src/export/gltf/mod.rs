@@ -9,8 +9,8 @@
 //! and the map that drives them are named in `mesh.extras`.
 
 mod buffer;
-mod map;
 pub mod compact;
+mod map;
 
 use std::borrow::Cow;
 
@@ -22,7 +22,7 @@ use gltf_json::validation::{Checked, USize64};
 use gltf_json::{Index, Node, Root};
 
 use crate::error::{Error, Result};
-use crate::rig::{Avatar, FrameState, MorphKind, Units};
+use crate::rig::{Avatar, FrameState, Units};
 use buffer::{accessor, bounds3, flat3, le_bytes, Bin, Codec, Elem};
 pub use compact::{Compress, CompressionReport, GltfOptions};
 
@@ -745,7 +745,10 @@ pub fn build_with(avatar: &Avatar, opts: GltfOptions) -> Result<(Root, Vec<u8>, 
         // The placeholder the compressed views decode into: no data, no
         // fallback for loaders without the extension (so it is required).
         let mut others = serde_json::Map::new();
-        others.insert("EXT_meshopt_compression".into(), json!({"fallback": true}));
+        others.insert(
+            "EXT_meshopt_compression".into(),
+            serde_json::json!({"fallback": true}),
+        );
         root.push(gltf_json::Buffer {
             byte_length: USize64(bin.decoded_len.max(4) as u64),
             name: None,
