@@ -95,6 +95,54 @@ pub fn blend(base: &[f64], basis: &[f64], coeffs: &[f64], out: &mut [f64]) {
     }
 }
 
+/// `a · b` as a new row-major (m × n) matrix, for an (m × k) view of `a`
+/// and a (k × n) view of `b` given by row and column strides (so a
+/// transpose costs nothing). The views must lie within the slices.
+#[allow(clippy::too_many_arguments)]
+pub fn gemm_strided(
+    m: usize,
+    k: usize,
+    n: usize,
+    a: &[f64],
+    (rsa, csa): (usize, usize),
+    b: &[f64],
+    (rsb, csb): (usize, usize),
+) -> Vec<f64> {
+    let mut c = vec![0.0; m * n];
+    if m == 0 || n == 0 || k == 0 {
+        return c;
+    }
+    assert!(
+        (m - 1) * rsa + (k - 1) * csa < a.len(),
+        "gemm_strided: view of a"
+    );
+    assert!(
+        (k - 1) * rsb + (n - 1) * csb < b.len(),
+        "gemm_strided: view of b"
+    );
+    // SAFETY: the last elements of both views lie within their slices
+    // (asserted above, strides non-negative) and c is dense m × n.
+    unsafe {
+        matrixmultiply::dgemm(
+            m,
+            k,
+            n,
+            1.0,
+            a.as_ptr(),
+            rsa as isize,
+            csa as isize,
+            b.as_ptr(),
+            rsb as isize,
+            csb as isize,
+            0.0,
+            c.as_mut_ptr(),
+            n as isize,
+            1,
+        );
+    }
+    c
+}
+
 /// Batched `C = A·B + beta·C` with A (m, k), B (k, n), C (m, n), all
 /// row-major. One GEMM call, so many frames' blend shapes cost one product.
 pub fn gemm(m: usize, k: usize, n: usize, a: &[f64], b: &[f64], beta: f64, c: &mut [f64]) {

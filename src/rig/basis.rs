@@ -207,7 +207,7 @@ pub struct Factorisation {
     pub weighted: bool,
 }
 
-/// `c = a · b` for row-major (m × k) and (k × n) with the given strides of b.
+/// `c = a · b` for strided views (m × k) of `a` and (k × n) of `b`.
 #[allow(clippy::too_many_arguments)]
 fn gemm(
     m: usize,
@@ -220,31 +220,8 @@ fn gemm(
     rsb: isize,
     csb: isize,
 ) -> Vec<f64> {
-    let mut c = vec![0.0; m * n];
-    if m == 0 || n == 0 || k == 0 {
-        return c;
-    }
-    // SAFETY: the strides describe a (m × k) view of `a`, a (k × n) view of
-    // `b` and the row-major (m × n) `c`, all within their slices.
-    unsafe {
-        matrixmultiply::dgemm(
-            m,
-            k,
-            n,
-            1.0,
-            a.as_ptr(),
-            rsa,
-            csa,
-            b.as_ptr(),
-            rsb,
-            csb,
-            0.0,
-            c.as_mut_ptr(),
-            n as isize,
-            1,
-        );
-    }
-    c
+    let u = |x: isize| x as usize;
+    crate::eval::kernels::gemm_strided(m, k, n, a, (u(rsa), u(csa)), b, (u(rsb), u(csb)))
 }
 
 impl Factorisation {

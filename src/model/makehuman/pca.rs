@@ -11,31 +11,7 @@ use nalgebra::{DMatrix, SymmetricEigen};
 
 /// `a (m × k) · bᵀ` where `b` is (n × k), both row-major; result (m × n).
 pub(crate) fn mul_abt(a: &[f64], b: &[f64], m: usize, k: usize, n: usize) -> Vec<f64> {
-    let mut c = vec![0.0; m * n];
-    if m == 0 || n == 0 || k == 0 {
-        return c;
-    }
-    // SAFETY: the strides describe the slices exactly: a is m×k row-major,
-    // b read as k×n with row stride 1 and column stride k, c is m×n.
-    unsafe {
-        matrixmultiply::dgemm(
-            m,
-            k,
-            n,
-            1.0,
-            a.as_ptr(),
-            k as isize,
-            1,
-            b.as_ptr(),
-            1,
-            k as isize,
-            0.0,
-            c.as_mut_ptr(),
-            n as isize,
-            1,
-        );
-    }
-    c
+    crate::eval::kernels::gemm_strided(m, k, n, a, (k, 1), b, (1, k))
 }
 
 /// `a (m × k) · b (k × n)`, both row-major; result (m × n).
