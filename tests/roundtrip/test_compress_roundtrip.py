@@ -186,9 +186,22 @@ _BLENDER_OFF = pytest.mark.xfail(
 )
 
 
-@pytest.mark.parametrize(
-    "case_id", [pytest.param(c.id, marks=[] if "unity" in c.id else [_BLENDER_OFF]) for c in CASES if c.blender]
+_UNREAL_OPEN = pytest.mark.xfail(
+    strict=True,
+    reason="open: the unreal preset's file (8 influences, --root-motion unreal, plain f32) does not match "
+    "bodyport pose after Blender's import; not yet investigated (the main round trip checks plain files)",
 )
+
+
+def _blender_marks(case_id):
+    if "quantize" in case_id:
+        return [_BLENDER_OFF]
+    if "unreal" in case_id:
+        return [_UNREAL_OPEN]
+    return []  # unity, and the blender preset (plain f32 since the 23 mm finding)
+
+
+@pytest.mark.parametrize("case_id", [pytest.param(c.id, marks=_blender_marks(c.id)) for c in CASES if c.blender])
 def test_blender_imports_the_quantized_files_within_the_bound(cs, case_id):
     c = BY_ID[case_id]
     got = cs.points("blender", c)
