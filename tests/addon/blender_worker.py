@@ -97,6 +97,7 @@ def op_import(bpy, api, ctx, t):
         "id": t["id"], "arm": arm.name, "has_map": "bodyport_map" in arm, "n_keys": len(blocks),
         "slider_ranges": sorted({(round(k.slider_min, 6), round(k.slider_max, 6)) for k in blocks}),
         "fps": sc.render.fps, "fps_base": sc.render.fps_base, "frame_range": [sc.frame_start, sc.frame_end],
+        "basis_scale": json.loads(arm.get("bodyport_basis_scale", "{}")),
     }  # fmt: skip
 
 

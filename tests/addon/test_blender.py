@@ -39,6 +39,7 @@ CLIP_CASES = {  # id -> (model key, dmpl, clip key, fps or None, frames); groupe
 # preset -> (armature world scale after re-import, the file's UnitScaleFactor: cm per unit)
 FBX_PRESETS = {"unreal": (1.0, 1.0), "unity": (1.0, 100.0), "blender": (1.0, 1.0)}
 MANO_BASIS = 135  # not a tolerance: the synthetic MANO's 15 × 9 pose features, its full rank
+BIG_FACTOR = 4.0  # not a tolerance: test 9 scales one basis row by this (a power of two: exact)
 WALK_BASIS, WALK_FRAMES = 32, 6  # not a tolerance: the sample's basis size and clip frames
 
 
@@ -126,6 +127,15 @@ class Suite:
                            "--corrective-basis", str(WALK_BASIS), "-o", self.out("walk_basis.glb")], "export walk basis"))  # fmt: skip
         with ThreadPoolExecutor(2) as ex:
             list(ex.map(lambda j: _run(*j), self.jobs))
+        # 9: a basis weight beyond Blender's ±10 slider limit (a copy of the MANO basis file with
+        # one row of A ×4 and its target's deltas ÷4: the same mesh for every pose), posed where
+        # that weight is largest; the reference is the model itself
+        self.jobs = []
+        self.big = _scale_basis_row(self.out("mano_basis.glb"), self.out("mano_basis_x4.glb"), BIG_FACTOR)
+        np.save(self.out("mano_extreme.npy"), self.big["pose"].reshape(1, -1))
+        self.pose_ref("mano_extreme", p["mano_pkl"], ["--pose", self.out("mano_extreme.npy")])
+        for j in self.jobs:
+            _run(*j)
 
     def _tasks_zip(self):
         tasks = []
@@ -199,6 +209,10 @@ class Suite:
               {"op": "eval", "id": "wk", "frames": frames, "out": self.out("walk-keyed.npy")},
               {"op": "live", "id": "wk", "on": True}, {"op": "drivers", "id": "wk"},
               {"op": "eval", "id": "wk", "frames": frames, "out": self.out("walk-live.npy")}]  # fmt: skip
+        t += [{"op": "reset"}, {"op": "import", "id": "big", "path": self.out("mano_basis_x4.glb")},
+              {"op": "set_pose", "id": "big", "pose": self.out("mano_extreme.npy")},
+              {"op": "eval", "id": "big", "out": self.out("big-live.npy")},
+              {"op": "live", "id": "big", "on": False}, {"op": "eval", "id": "big", "out": self.out("big-off.npy")}]  # fmt: skip
         return t
 
     def _tasks_reopen(self):
@@ -464,3 +478,73 @@ def test_saved_basis_blend_stays_live_without_the_addon(s):
     _check_network([t for t in s.report("reopen")["tasks"] if t["op"] == "drivers"][1], n, n_props)
     ref, _ = s.ref("mano0")
     _close(s.load("reopen-mb0.npy")[0], ref[0], "reopened MANO basis .blend posed by hand, no add-on")
+
+
+# 9 (issue 11): a basis weight beyond Blender's slider limit -----------------------------------
+
+
+def _scale_basis_row(src, dst, factor):
+    """Copy the basis .glb `src` to `dst` with the row of A whose weight range is widest ×factor
+    and that row's morph target deltas ÷factor (float32 ÷ a power of two: exact), so every pose
+    gives the same mesh. Returns the row, its target, the weight's largest value in the copy, the
+    largest delta length (metres per unit weight) and the axis-angle pose (K, 3) reaching it."""
+    import struct
+
+    from bodyport_blender.io import rig
+    from scipy.spatial.transform import Rotation
+
+    data = Path(src).read_bytes()
+    n_json = struct.unpack_from("<I", data, 12)[0]
+    doc = json.loads(data[20 : 20 + n_json])
+    bin_chunk = bytearray(data[20 + n_json :])  # chunk header (length, type) + payload
+    mesh = next(m for m in doc["meshes"] if "bodyport" in m.get("extras", {}))
+    basis = mesh["extras"]["bodyport"]["correctives"]["basis"]
+    targets, joints = basis["targets"], basis["featureJoints"]
+    a = np.asarray(basis["matrix"], dtype=np.float64).reshape(len(targets), -1)
+    lo, hi = rig.basis_weight_range(a)
+    row = int(np.argmax(np.maximum(-lo, hi)))
+    sign = 1.0 if hi[row] >= -lo[row] else -1.0
+    scaled = a.copy()
+    scaled[row] *= factor
+    basis["matrix"] = scaled.tolist() if isinstance(basis["matrix"][0], list) else scaled.reshape(-1).tolist()
+    longest = 0.0
+    for prim in mesh["primitives"]:
+        for attr, acc_index in prim["targets"][targets[row]].items():
+            acc = doc["accessors"][acc_index]
+            view = doc["bufferViews"][acc["bufferView"]]
+            assert acc["componentType"] == 5126 and acc["type"] == "VEC3" and "sparse" not in acc, acc
+            assert view.get("byteStride", 12) == 12, view
+            at = 8 + view.get("byteOffset", 0) + acc.get("byteOffset", 0)
+            d = np.frombuffer(bin_chunk, dtype="<f4", count=3 * acc["count"], offset=at).reshape(-1, 3)
+            if attr == "POSITION":
+                longest = max(longest, float(np.linalg.norm(d.astype(np.float64), axis=1).max()))
+            bin_chunk[at : at + d.nbytes] = (d / np.float32(factor)).astype("<f4").tobytes()
+            for key in ("min", "max"):
+                if key in acc:
+                    acc[key] = [v / factor for v in acc[key]]
+    text = json.dumps(doc, separators=(",", ":")).encode()
+    text += b" " * (-len(text) % 4)
+    out = struct.pack("<III", 0x46546C67, 2, 12 + 8 + len(text) + len(bin_chunk))
+    out += struct.pack("<II", len(text), 0x4E4F534A) + text + bytes(bin_chunk)
+    Path(dst).write_bytes(out)
+    rots = rig.basis_extreme_rotations(a, row, sign)
+    pose = np.zeros((max(joints) + 1, 3))
+    pose[joints] = Rotation.from_matrix(rots).as_rotvec()
+    peak = float(factor * (hi[row] if sign > 0 else -lo[row]))
+    return {"row": row, "target": targets[row], "peak": peak, "longest": longest, "pose": pose}
+
+
+def test_basis_weight_beyond_the_slider_limit_is_scaled_not_clamped(s):
+    """A basis weight that reaches 4 × 6 > 10 on some pose: the add-on stores that shape key 4×
+    larger and drives it with w / 4, so the live mesh at that pose is still the model's."""
+    big, limit = s.big, 10.0
+    clamped_miss = (big["peak"] - limit) * big["longest"]
+    assert big["peak"] > limit and clamped_miss > MISS * tolerance("vertex_m"), big
+    imp = [t for t in s.report("main")["tasks"] if t["op"] == "import" and t["id"] == "big"][0]
+    assert imp["basis_scale"] == {str(big["target"]): BIG_FACTOR}, imp["basis_scale"]
+    assert all(lo >= -limit and hi <= limit for lo, hi in imp["slider_ranges"]), imp["slider_ranges"]
+    ref, _ = s.ref("mano_extreme")
+    err = _close(s.load("big-live.npy")[0], ref[0], f"MANO basis weight {big['peak']:.1f} (row {big['row']}) posed live")
+    off, _ = max_abs_error(s.load("big-off.npy")[0], ref[0])
+    assert off > MISS * tolerance("vertex_m"), f"basis weights off should miss at the extreme pose, error {off:.2e}"
+    print(f"basis weight {big['peak']:.2f} stored ×{BIG_FACTOR:g}: live {err:.2e} m; clamped at ±10 it would miss by {clamped_miss:.2e} m")

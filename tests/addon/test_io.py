@@ -192,3 +192,31 @@ def test_basis_driver_network_gives_the_files_weights_in_simple_expressions(basi
         got = drivers.evaluate_network(net, q)
         assert np.abs(got - w[m.basis.targets]).max() < tolerance("morph_weight")
     assert np.abs(weights).max() > tolerance("significant_m")
+
+
+def test_basis_weight_range_is_exact_over_every_pose():
+    """A basis weight w = A f (f the joints' R − I) never leaves basis_weight_range on random
+    rotations, and reaches both ends at basis_extreme_rotations (so the range is not loose)."""
+    rng = np.random.default_rng(11)
+    n_rows, n_joints, n = 6, 5, 4000
+    a = rng.normal(size=(n_rows, 9 * n_joints))
+    lo, hi = rig.basis_weight_range(a)
+    r = Rotation.random(n * n_joints, random_state=12).as_matrix().reshape(n, n_joints, 3, 3)
+    w = (r - np.eye(3)).reshape(n, -1) @ a.T
+    scale = np.abs(a).sum(1).max() * 3  # |w| ≤ 3 Σ|A| (|R − I| entries ≤ 2): the roundoff scale
+    assert (w <= hi + tolerance("f64_roundoff") * scale).all() and (w >= lo - tolerance("f64_roundoff") * scale).all()
+    assert (hi > w.max(0)).any() and (lo < w.min(0)).any(), "random rotations should not reach the bounds"
+    for row in range(n_rows):
+        for sign, bound in ((1.0, hi[row]), (-1.0, lo[row])):
+            rr = rig.basis_extreme_rotations(a, row, sign)
+            assert np.abs(rr @ rr.transpose(0, 2, 1) - np.eye(3)).max() < tolerance("f64_roundoff") * 10
+            assert np.abs(np.linalg.det(rr) - 1.0).max() < tolerance("f64_roundoff") * 10
+            got = (rr - np.eye(3)).reshape(-1) @ a[row]
+            assert abs(got - bound) < tolerance("f64_roundoff") * scale, (row, sign, got, bound)
+
+
+def test_slider_scale_is_the_smallest_power_of_two_within_the_limit():
+    for bound, want in ((0.5, 1.0), (10.0, 1.0), (10.5, 2.0), (24.7, 4.0), (80.0, 8.0), (81.0, 16.0)):
+        s = rig.slider_scale(bound, 10.0)
+        assert s == want, (bound, s)
+        assert bound / s <= 10.0 and (s == 1.0 or bound / (s / 2) > 10.0)

@@ -11,9 +11,16 @@ Usage:
 
 from __future__ import annotations
 
+import fcntl
+import hashlib
 import json
+import os
+import pickle
+import shutil
 import sys
+import tempfile
 import time
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -860,18 +867,48 @@ class Fixtures:
 
     root: Path
     paths: dict
-    models: dict
+    models: Mapping
     clips: dict
     seconds: float
 
 
+CLIP_FILES = ("clip_smplh", "clip_smplh_bytes", "clip_smplx", "clip_smplx_parts")
+MODEL_FILES = tuple(k for k in FILES if k not in CLIP_FILES)
+
+
 def generate(out_dir, n_frames=240) -> Fixtures:
-    """Write every fixture under out_dir; returns paths, models and clip contents."""
+    """Write every fixture under out_dir; returns paths, models and clip contents.
+
+    The model files do not depend on n_frames and take most of the time (about 30 s), so they
+    are written once into a cache (`model_cache`) and copied from there; the clips are written
+    here. BODYPORT_FIXTURE_CACHE=off writes everything afresh."""
     t0 = time.perf_counter()
     out = Path(out_dir)
     paths = {k: out / v for k, v in FILES.items()}
     for p in paths.values():
         p.parent.mkdir(parents=True, exist_ok=True)
+    cache = model_cache()
+    if cache is None:
+        models = _write_models(paths)
+    else:
+        for k in MODEL_FILES:  # copies, not links: a test may rewrite a file it was given
+            shutil.copyfile(cache / FILES[k], paths[k])
+        models = _CachedModels(cache / "models.pickle")
+    g = np.array("female")
+    clips = {
+        "clip_smplh": write_amass_smplh_clip(paths["clip_smplh"], n_frames, g),
+        "clip_smplh_bytes": write_amass_smplh_clip(paths["clip_smplh_bytes"], n_frames, np.array(b"female"), True, seed=8),
+        "clip_smplx": write_amass_smplx_clip(paths["clip_smplx"], n_frames),
+        "clip_smplx_parts": write_amass_smplx_clip(paths["clip_smplx_parts"], n_frames, per_part=True),
+    }
+    seconds = time.perf_counter() - t0
+    manifest = {k: str(v.relative_to(out)) for k, v in paths.items()}
+    (out / "manifest.json").write_text(json.dumps({"files": manifest, "seconds": round(seconds, 2)}, indent=1) + "\n")
+    return Fixtures(out, paths, models, clips, seconds)
+
+
+def _write_models(paths) -> dict:
+    """Write the model files of FILES into `paths`; returns the in-memory models."""
     rng = np.random.default_rng(2024)
     models = {}
 
@@ -910,18 +947,74 @@ def generate(out_dir, n_frames=240) -> Fixtures:
     m = make_model("mano", 10, seed=10)
     write_mano_pkl(paths["mano_pkl"], m, rng)
     models["mano_pkl"] = m
+    return models
 
-    g = np.array("female")
-    clips = {
-        "clip_smplh": write_amass_smplh_clip(paths["clip_smplh"], n_frames, g),
-        "clip_smplh_bytes": write_amass_smplh_clip(paths["clip_smplh_bytes"], n_frames, np.array(b"female"), True, seed=8),
-        "clip_smplx": write_amass_smplx_clip(paths["clip_smplx"], n_frames),
-        "clip_smplx_parts": write_amass_smplx_clip(paths["clip_smplx_parts"], n_frames, per_part=True),
-    }
-    seconds = time.perf_counter() - t0
-    manifest = {k: str(v.relative_to(out)) for k, v in paths.items()}
-    (out / "manifest.json").write_text(json.dumps({"files": manifest, "seconds": round(seconds, 2)}, indent=1) + "\n")
-    return Fixtures(out, paths, models, clips, seconds)
+
+def model_cache():
+    """The directory holding the model files (and the pickled in-memory models), written once
+    per version of this generator and of numpy: ${BODYPORT_CACHE:-~/.cache/bodyport}/
+    fixtures-<hash>. Built under a lock in a temporary directory, renamed when complete, so
+    concurrent sessions and an interrupted build never see half of it. None when
+    BODYPORT_FIXTURE_CACHE=off. The pickle is this generator's own output, read back only by
+    these tests (model files under test are never unpickled by Python's pickle here)."""
+    if os.environ.get("BODYPORT_FIXTURE_CACHE", "").lower() in ("off", "0", "no"):
+        return None
+    here = Path(__file__).resolve().parent
+    h = hashlib.sha256(np.__version__.encode())
+    for name in ("fixtures.py", "pickle2.py"):
+        h.update((here / name).read_bytes())
+    root = Path(os.environ.get("BODYPORT_CACHE") or Path.home() / ".cache" / "bodyport")
+    cache = root / f"fixtures-{h.hexdigest()[:12]}"
+    if (cache / "models.pickle").is_file():
+        return cache
+    root.mkdir(parents=True, exist_ok=True)
+    with open(root / "fixtures.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        if not (cache / "models.pickle").is_file():
+            tmp = Path(tempfile.mkdtemp(prefix=cache.name + ".", dir=root))
+            paths = {k: tmp / FILES[k] for k in MODEL_FILES}
+            for p in paths.values():
+                p.parent.mkdir(parents=True, exist_ok=True)
+            models = _write_models(paths)
+            with open(tmp / "models.pickle", "wb") as f:
+                pickle.dump(models, f, protocol=pickle.HIGHEST_PROTOCOL)
+            shutil.rmtree(cache, ignore_errors=True)
+            os.rename(tmp, cache)
+    return cache
+
+
+class _ThisModule(pickle.Unpickler):
+    """Resolves the generator's classes to this module whatever name wrote them (`fixtures`, or
+    `__main__` when run as a script); only numpy and this module's classes are allowed."""
+
+    def find_class(self, module, name):
+        if module in ("fixtures", "__main__", __name__):
+            return getattr(sys.modules[__name__], name)
+        if module.split(".")[0] in ("numpy", "builtins", "copyreg", "collections"):
+            return super().find_class(module, name)
+        raise pickle.UnpicklingError(f"fixture cache models.pickle: unexpected class {module}.{name}")
+
+
+class _CachedModels(Mapping):
+    """fx.models from the cache's pickle, loaded on first use (most suites need only files)."""
+
+    def __init__(self, path):
+        self._path, self._models = path, None
+
+    def _load(self):
+        if self._models is None:
+            with open(self._path, "rb") as f:
+                self._models = _ThisModule(f).load()
+        return self._models
+
+    def __getitem__(self, key):
+        return self._load()[key]
+
+    def __iter__(self):
+        return iter(self._load())
+
+    def __len__(self):
+        return len(self._load())
 
 
 def main(argv):

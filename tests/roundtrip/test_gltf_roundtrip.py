@@ -32,7 +32,8 @@ import gltf_io  # noqa: E402
 import synthetic_gltf  # noqa: E402
 from tolerance import max_abs_error, tolerance  # noqa: E402
 
-N_POSES = 10
+N_POSES = 6  # per family; each bends HARD_JOINTS joints past 90°, so 30 random poses bend 150
+HARD_JOINTS = 5
 MAKEHUMAN = REPO / "samples" / "makehuman.npz"
 FAMILIES = ["smpl", "smplh_dmpl", "smplx_expr", "mano"] + (["makehuman"] if MAKEHUMAN.is_file() else [])
 MIN_CASES = 4 * (N_POSES + 5) + 2  # a vanished family or case list must not pass quietly
@@ -89,7 +90,7 @@ def _cases() -> list:
     out.append(Case("smplx_expr-shape-morphs", "smplx_expr", ["--pose", "{poses}", "--frame", "5", "--shape-morphs", "3"], ("poses", 5)))
     out.append(Case("smpl-shape-morphs-all-max4", "smpl", ["--shape-morphs", "all", "--max-influences", "4"], ("rest",), truncated=True))
     out.append(
-        Case("smplx_expr-hand-mean", "smplx_expr", ["--pose", "{poses}", "--frame", "6"], ("poses", 6), ref_args=("--hand-mean", "model"))
+        Case("smplx_expr-hand-mean", "smplx_expr", ["--pose", "{poses}", "--frame", "1"], ("poses", 1), ref_args=("--hand-mean", "model"))
     )
     return out
 
@@ -184,12 +185,12 @@ def _families(fx, work: Path, rng) -> dict:
 
 
 def _random_poses(rng, n_joints) -> np.ndarray:
-    """(N_POSES, K, 3) axis-angle: moderate everywhere, a few joints past 90° (weights below -1)."""
+    """(N_POSES, K, 3) axis-angle: moderate everywhere, HARD_JOINTS joints past 90° (weights below -1)."""
     p = 0.35 * rng.normal(size=(N_POSES, n_joints, 3))
     for i in range(N_POSES):
         axis = rng.normal(size=3)
         p[i, 0] = axis / np.linalg.norm(axis) * rng.uniform(0.5, 2.8)
-        for k in rng.choice(np.arange(1, n_joints), size=min(3, n_joints - 1), replace=False):
+        for k in rng.choice(np.arange(1, n_joints), size=min(HARD_JOINTS, n_joints - 1), replace=False):
             axis = rng.normal(size=3)
             p[i, k] = axis / np.linalg.norm(axis) * rng.uniform(1.7, 2.9)
     return p

@@ -11,12 +11,14 @@ import numpy as np
 from mathutils import Matrix
 
 from ..io import bodymap, cli, gltf, rates, rig
+from . import anim
 
 MAP_KEY = "bodyport_map"  # the corrective map (JSON) on the armature object
 REST_KEY = "bodyport_rest"  # coefficients the rest skeleton is at (JSON {kind: [...]})
 MESH_KEY = "bodyport_mesh"  # pointer to the skinned mesh object
 LIVE_KEY = "bodyport_live"
 MODEL_KEY, DMPL_KEY = "bodyport_model", "bodyport_dmpl"
+BASIS_SCALE_KEY = "bodyport_basis_scale"  # {target: s}: basis shape keys stored s× larger (JSON)
 WORLD_UP_KEY = "bodyport_world_up"  # the content's up axis the armature object turned upright
 CORRECTIVE_RANGE = (-2.0, 1.0)  # every entry of R − I lies here
 COEFF_LIMIT = 10.0  # Blender's slider limit; coefficient keys get all of it
@@ -162,15 +164,16 @@ def _import_glb(glb: Path, live, model, dmpl_file):
     mods[0].object = arm
     for pb in arm.pose.bones:
         pb.rotation_mode = "QUATERNION"
+    arm[MESH_KEY] = ob
+    scales = _scale_basis_into_sliders(arm, ob, m)
     arm[MAP_KEY] = m.to_json()
     arm[REST_KEY] = json.dumps({k: list(v) for k, v in m.baked.items()})
-    arm[MESH_KEY] = ob
     arm[LIVE_KEY] = False
     if model is not None:
         arm[MODEL_KEY] = str(Path(model).resolve())
         if dmpl_file:
             arm[DMPL_KEY] = str(Path(dmpl_file).resolve())
-    _repair_sliders(arm, m, doc, anims)
+    _repair_sliders(arm, m, doc, anims, scales)
     if rate is not None:
         fps, base = rates.scene_rate(rate)
         if base != 1.0:
@@ -211,9 +214,47 @@ def _check_rest_frames(arm, m, glb):
             raise AvatarError(f"{glb}: bone {name} head {head} is not at its joint {m.bind_joints[j]}")
 
 
-def _repair_sliders(arm, m, doc, anims):
-    """Slider ranges that hold every value: R − I entries lie in [−2, 1]; coefficients get
-    Blender's whole ±10 (a value beyond it is an error, never a clamp)."""
+def _scale_basis_into_sliders(arm, ob, m) -> dict:
+    """A corrective-basis weight w = A f can reach beyond Blender's ±10 slider limit on some
+    pose (io.rig.basis_weight_range gives its exact range), where Blender would clamp it. Such a
+    target's shape key is stored s times larger (a power of two, io.rig.slider_scale) and its
+    row of A (in the armature's map), the file's keyed values and so every driver use w / s:
+    the mesh is the same, no value is clamped. Returns {target: s} for the scaled targets."""
+    if m.basis is None:
+        return {}
+    lo, hi = rig.basis_weight_range(m.basis.matrix)
+    scales = {}
+    blocks = key_blocks(arm, m)
+    for i, t in enumerate(m.basis.targets):
+        s = rig.slider_scale(max(-lo[i], hi[i]), COEFF_LIMIT)
+        if s == 1.0:
+            continue
+        kb = blocks[t]
+        ref = np.empty(3 * len(kb.data))
+        co = np.empty(3 * len(kb.data))
+        kb.relative_key.data.foreach_get("co", ref)
+        kb.data.foreach_get("co", co)
+        kb.data.foreach_set("co", ref + s * (co - ref))
+        m.basis.matrix[i] /= s
+        ad = ob.data.shape_keys.animation_data
+        path = f'key_blocks["{kb.name}"].value'
+        for fc in anim.fcurves(ad) if ad is not None else []:
+            if fc.data_path == path:
+                for kp in fc.keyframe_points:
+                    for v in (kp.co, kp.handle_left, kp.handle_right):
+                        v[1] /= s
+                fc.update()
+        scales[t] = s
+    if scales:
+        arm[BASIS_SCALE_KEY] = json.dumps({str(t): s for t, s in scales.items()})
+    ob.data.update()
+    return scales
+
+
+def _repair_sliders(arm, m, doc, anims, scales):
+    """Slider ranges that hold every value: R − I entries lie in [−2, 1]; a basis weight in its
+    exact range over every pose (after _scale_basis_into_sliders); coefficients get Blender's
+    whole ±10 (a value beyond it is an error, never a clamp)."""
     blocks = key_blocks(arm, m)
     values = [doc.default_weights()]
     mesh_node = doc.skinned_mesh_node()
@@ -223,9 +264,15 @@ def _repair_sliders(arm, m, doc, anims):
             values.append(w.reshape(-1, len(blocks)))
     values = np.concatenate([v.reshape(-1, len(blocks)) for v in values]) if blocks else np.zeros((0, 0))
     corrective = {t for t, *_ in m.correctives}
+    basis = {}
+    if m.basis is not None:
+        lo, hi = rig.basis_weight_range(m.basis.matrix)  # the rows already divided by their scale
+        basis = {t: (lo[i], hi[i]) for i, t in enumerate(m.basis.targets)}
     for i, kb in enumerate(blocks):
         if i in corrective:
             lo, hi = rig.slider_range(values[:, i], *CORRECTIVE_RANGE)
+        elif i in basis:
+            lo, hi = rig.slider_range(values[:, i] / scales.get(i, 1.0), *basis[i], COEFF_LIMIT + 1e-9)
         else:
             lo, hi = rig.slider_range(values[:, i], -COEFF_LIMIT, COEFF_LIMIT, COEFF_LIMIT)
         kb.slider_min, kb.slider_max = lo, hi

@@ -62,3 +62,41 @@ def slider_range(values, lo=0.0, hi=1.0, limit=10.0) -> tuple:
     if lo < -limit or hi > limit:
         raise ValueError(f"a shape-key value of {lo if lo < -limit else hi:g} is outside Blender's slider limit ±{limit:g}")
     return lo, hi
+
+
+def _best_rotation(m):
+    """(..., 3, 3) blocks M -> (R, value): the rotation maximising ⟨M, R⟩ = tr(Mᵀ R) over SO(3)
+    and that maximum (M = U S Vᵀ: R = U diag(1, 1, d) Vᵀ, value s1 + s2 + d·s3, d = det(U Vᵀ))."""
+    u, s, vt = np.linalg.svd(m)
+    d = np.where(np.linalg.det(u @ vt) < 0, -1.0, 1.0)
+    r = u @ (np.eye(3) * np.stack([np.ones_like(d), np.ones_like(d), d], -1)[..., None, :]) @ vt
+    return r, s[..., 0] + s[..., 1] + d * s[..., 2]
+
+
+def basis_weight_range(matrix) -> tuple:
+    """(lo, hi) per row of a corrective basis A (rows, 9·J): the exact range of w = A f over
+    every pose, f the joints' R − I (row-major per joint). The joints rotate independently, so
+    each bound is a sum over joints of max ⟨±M_j, R⟩ − tr(M_j) (M_j the row's 3×3 block)."""
+    a = np.asarray(matrix, dtype=np.float64)
+    blocks = a.reshape(a.shape[0], -1, 3, 3)
+    tr = np.trace(blocks, axis1=2, axis2=3)
+    _, top = _best_rotation(blocks)
+    _, bottom = _best_rotation(-blocks)
+    return (-bottom - tr).sum(1), (top - tr).sum(1)
+
+
+def basis_extreme_rotations(matrix, row: int, sign: float = 1.0) -> np.ndarray:
+    """(J, 3, 3) joint rotations at which basis weight `row` reaches its upper (sign +1) or
+    lower (sign −1) bound of basis_weight_range."""
+    a = np.asarray(matrix, dtype=np.float64)
+    r, _ = _best_rotation(sign * a[row].reshape(-1, 3, 3))
+    return r
+
+
+def slider_scale(bound: float, limit: float = 10.0) -> float:
+    """The power of two s ≥ 1 with bound / s ≤ limit: a basis target whose weight can exceed
+    Blender's slider limit is stored s times larger and driven by w / s (exact in binary)."""
+    s = 1.0
+    while bound / s > limit:
+        s *= 2.0
+    return s
