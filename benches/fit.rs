@@ -9,6 +9,10 @@
 //! per frame (user + system of the process during the fits, from
 //! /proc/self/stat, divided by the frames fitted: the figure that depends
 //! least on how busy a shared machine is) and the load average.
+//! `BODYPORT_BENCH_RUNS` sets the number of runs (3),
+//! `BODYPORT_BENCH_EXTRAPOLATION` the warm start's degree
+//! (`SeqOptions::extrapolation`) and `BODYPORT_BENCH_STEP_TOL` the step
+//! tolerance, to compare settings.
 
 use std::time::Instant;
 
@@ -54,7 +58,7 @@ fn main() {
             solver::evaluate(&pts, &p, None).posed
         })
         .collect();
-    let opts = SeqOptions {
+    let mut opts = SeqOptions {
         shape: if shared {
             ShapeMode::Shared
         } else {
@@ -64,6 +68,18 @@ fn main() {
         coeffs: if shared { vec![0.0; s] } else { coeffs.clone() },
         ..Default::default()
     };
+    if let Some(x) = std::env::var("BODYPORT_BENCH_EXTRAPOLATION")
+        .ok()
+        .and_then(|v| v.parse().ok())
+    {
+        opts.extrapolation = x;
+    }
+    if let Some(x) = std::env::var("BODYPORT_BENCH_STEP_TOL")
+        .ok()
+        .and_then(|v| v.parse().ok())
+    {
+        opts.lm.step_tol = x;
+    }
     let mut times = Vec::new();
     let mut cpu = Some(0.0);
     let mut worst = 0.0f64;

@@ -235,7 +235,7 @@ fn normal_equations_equal_the_dense_product() {
         assert!(differs > tol, "{name}: the correctives take part in H");
         // The gradient alone (what the solver evaluates at every step
         // while it reuses JᵀWJ) against the dense JᵀWr, and its cost.
-        let (c, gs) = solver::gradient(&pts, &layout, &p, &ev, &target, loss);
+        let (c, gs) = solver::gradient(&pts, &layout, &p, &target, loss);
         let err_gs = (&gs - &g).abs().max() / g.abs().max();
         assert!(err_gs <= tol, "{name}: gradient alone {err_gs:e}");
         let c_ref = solver::cost(&ev.posed, &target, loss);

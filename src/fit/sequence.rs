@@ -54,6 +54,10 @@ pub struct SeqOptions {
     /// A previous frame further than this (RMS, metres) from the target
     /// is also checked against the cold start.
     pub jump_rms: f64,
+    /// Degree of the polynomial that continues the previous frames into a
+    /// warm start: 0 the last frame, 1 constant velocity, 2 constant
+    /// acceleration.
+    pub extrapolation: usize,
 }
 
 impl Default for SeqOptions {
@@ -70,6 +74,7 @@ impl Default for SeqOptions {
             restart_rms: 0.01,
             warm_iter: 20,
             jump_rms: 0.05,
+            extrapolation: 1,
         }
     }
 }
@@ -115,35 +120,8 @@ fn fit_runs(
                 };
                 let fit = match fits.last() {
                     None => cold(),
-                    Some(prev) => {
-                        let mut start = prev.params.clone();
-                        // Two frames back: continue the motion at constant
-                        // velocity (θ, t and the per-frame coefficients), so
-                        // that a fast but smooth motion starts within the
-                        // change of its velocity, not of its position.
-                        if fits.len() >= 2 {
-                            let pp = &fits[fits.len() - 2].params;
-                            for (r, (a, b)) in start
-                                .theta
-                                .iter_mut()
-                                .zip(prev.params.theta.iter().zip(&pp.theta))
-                            {
-                                // Only where the axis-angle vectors are on the
-                                // same branch (no wrap at π between them).
-                                let d2: f64 = (0..3).map(|m| (a[m] - b[m]).powi(2)).sum();
-                                if d2 < 0.25 {
-                                    for m in 0..3 {
-                                        r[m] = 2.0 * a[m] - b[m];
-                                    }
-                                }
-                            }
-                            for m in 0..3 {
-                                start.trans[m] = 2.0 * prev.params.trans[m] - pp.trans[m];
-                            }
-                            for &c in &layout.frame_coeffs {
-                                start.coeffs[c] = 2.0 * prev.params.coeffs[c] - pp.coeffs[c];
-                            }
-                        }
+                    Some(_) => {
+                        let mut start = extrapolate(&fits, layout, opts.extrapolation);
                         // Held coefficients come from the caller, not the
                         // previous frame.
                         for (c, x) in start.coeffs.iter_mut().enumerate() {
@@ -191,6 +169,47 @@ fn fit_runs(
         })
         .collect();
     out.into_iter().flatten().collect()
+}
+
+/// The start of the frame after `fits` (not empty): the last frame's
+/// parameters continued by the polynomial of degree `order` (at most 2)
+/// through the last `order + 1` frames, so that a fast but smooth motion
+/// starts within the change of its velocity (degree 1) or acceleration
+/// (degree 2), not of its position. θ is continued only where the
+/// axis-angle vectors of those frames are on one branch (no wrap at π
+/// between them); t and the per-frame coefficients always.
+fn extrapolate(fits: &[FrameFit], layout: &Layout, order: usize) -> FrameParams {
+    let n = fits.len();
+    let order = order.min(2).min(n - 1);
+    let mut start = fits[n - 1].params.clone();
+    // Weights of the frames n−1, n−2, n−3.
+    let w: &[f64] = match order {
+        0 => return start,
+        1 => &[2.0, -1.0],
+        _ => &[3.0, -3.0, 1.0],
+    };
+    let past = |i: usize| &fits[n - 1 - i].params;
+    let combine = |x: &dyn Fn(&FrameParams) -> f64| -> f64 {
+        w.iter().enumerate().map(|(i, wi)| wi * x(past(i))).sum()
+    };
+    for j in 0..start.theta.len() {
+        let same_branch = (1..=order).all(|i| {
+            let (a, b) = (&past(i - 1).theta[j], &past(i).theta[j]);
+            (0..3).map(|m| (a[m] - b[m]).powi(2)).sum::<f64>() < 0.25
+        });
+        if same_branch {
+            for m in 0..3 {
+                start.theta[j][m] = combine(&|p| p.theta[j][m]);
+            }
+        }
+    }
+    for m in 0..3 {
+        start.trans[m] = combine(&|p| p.trans[m]);
+    }
+    for &c in &layout.frame_coeffs {
+        start.coeffs[c] = combine(&|p| p.coeffs[c]);
+    }
+    start
 }
 
 /// Fit `targets` (each (N, 3) flattened, in point order).

@@ -58,6 +58,9 @@ pub struct Points<'a> {
     pub corr_joint: Vec<u32>,
     /// Values of each corrective block.
     pub corr_vals: Vec<[f64; 27]>,
+    /// The [`NormalPlan`] of each [`Active`] mode, built on first use (the
+    /// fields above must not change after that).
+    pub plans: [std::sync::OnceLock<NormalPlan>; 3],
 }
 
 impl<'a> Points<'a> {
@@ -133,6 +136,7 @@ impl<'a> Points<'a> {
             corr_ptr,
             corr_joint,
             corr_vals,
+            plans: Default::default(),
         }
     }
 
@@ -159,8 +163,19 @@ impl<'a> Points<'a> {
             corr_ptr: vec![0; k + 1],
             corr_joint: Vec::new(),
             corr_vals: Vec::new(),
+            plans: Default::default(),
         }
         .checked_s(s)
+    }
+
+    /// The plan of [`normal_equations`] for `active`, built once.
+    pub fn plan(&self, active: Active) -> &NormalPlan {
+        let slot = match active {
+            Active::All => 0,
+            Active::AllSkinningHessian => 1,
+            Active::Linear => 2,
+        };
+        self.plans[slot].get_or_init(|| NormalPlan::new(self, active))
     }
 
     fn checked_s(self, s: usize) -> Self {
@@ -266,7 +281,7 @@ pub fn log_rotation(r: &Matrix3<f64>) -> [f64; 3] {
 }
 
 /// A frame evaluated: everything the Jacobian needs.
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, Default)]
 pub struct Evaluated {
     /// Local rotations R_k.
     pub rots: Vec<Matrix3<f64>>,
@@ -314,14 +329,7 @@ pub fn evaluate(
     p: &FrameParams,
     shape: Option<&(Vec<f64>, Vec<Vector3<f64>>)>,
 ) -> Evaluated {
-    let mut out = Evaluated {
-        rots: Vec::new(),
-        global: Vec::new(),
-        skinning: Vec::new(),
-        joints: Vec::new(),
-        rest: Vec::new(),
-        posed: Vec::new(),
-    };
+    let mut out = Evaluated::default();
     match shape {
         Some(s) => evaluate_into(pts, p, s, &mut out),
         None => evaluate_into(pts, p, &shaped(pts, &p.coeffs), &mut out),
@@ -330,22 +338,44 @@ pub fn evaluate(
 }
 
 /// [`evaluate`] into the buffers of `out` (no allocation once they have
-/// their size): the solver evaluates every trial step this way.
+/// their size).
 pub fn evaluate_into(
     pts: &Points<'_>,
     p: &FrameParams,
     shape: &(Vec<f64>, Vec<Vector3<f64>>),
     out: &mut Evaluated,
 ) {
-    let (shaped_pts, joints) = (&shape.0, &shape.1);
+    let feats = pose_chain(pts, p, &shape.1, out);
+    let n = pts.n();
+    out.rest.clone_from(&shape.0);
+    out.posed.resize(3 * n, 0.0);
+    let t = Vector3::new(p.trans[0], p.trans[1], p.trans[2]);
+    for i in 0..n {
+        let x = corrected(pts, &feats, &out.rest, i);
+        out.rest[3 * i..3 * i + 3].copy_from_slice(x.as_slice());
+        let mut y = t;
+        for (k, wk) in pts.weights.row(i) {
+            y += out.skinning[k].apply(&x) * wk;
+        }
+        out.posed[3 * i..3 * i + 3].copy_from_slice(y.as_slice());
+    }
+}
+
+/// The rotations, the kinematic chain and the joints of `out` for `p`;
+/// returns the corrective features vec(R_j − I) per joint (none on the root).
+fn pose_chain(
+    pts: &Points<'_>,
+    p: &FrameParams,
+    joints: &[Vector3<f64>],
+    out: &mut Evaluated,
+) -> Vec<[f64; 9]> {
     out.rots.clear();
     out.rots.extend(p.theta.iter().map(|&r| rodrigues(r)));
     let (global, skinning) = crate::eval::kernels::kinematic_chain(&pts.parents, &out.rots, joints);
     out.global = global;
     out.skinning = skinning;
-    out.joints.clone_from(joints);
-    let n = pts.n();
-    out.rest.clone_from(shaped_pts);
+    out.joints.clear();
+    out.joints.extend_from_slice(joints);
     let mut feats = vec![[0.0; 9]; pts.k()];
     for (j, r) in out.rots.iter().enumerate().skip(1) {
         for row in 0..3 {
@@ -354,32 +384,23 @@ pub fn evaluate_into(
             }
         }
     }
-    let rest = &mut out.rest;
-    for i in 0..n {
-        let mut add = [0.0; 3];
-        for b in pts.corr_ptr[i]..pts.corr_ptr[i + 1] {
-            let f = &feats[pts.corr_joint[b] as usize];
-            let blk = &pts.corr_vals[b];
-            for (c, a) in add.iter_mut().enumerate() {
-                let row = &blk[9 * c..9 * c + 9];
-                *a += row.iter().zip(f).map(|(x, y)| x * y).sum::<f64>();
-            }
-        }
+    feats
+}
+
+/// Point `i` of the shaped rest points `shaped` plus its pose correctives
+/// for the features `feats`.
+#[inline]
+fn corrected(pts: &Points<'_>, feats: &[[f64; 9]], shaped: &[f64], i: usize) -> Vector3<f64> {
+    let mut x = point(shaped, i);
+    for b in pts.corr_ptr[i]..pts.corr_ptr[i + 1] {
+        let f = &feats[pts.corr_joint[b] as usize];
+        let blk = &pts.corr_vals[b];
         for c in 0..3 {
-            rest[3 * i + c] += add[c];
+            let row = &blk[9 * c..9 * c + 9];
+            x[c] += row.iter().zip(f).map(|(a, b)| a * b).sum::<f64>();
         }
     }
-    out.posed.resize(3 * n, 0.0);
-    let w = &pts.weights;
-    let skinning = &out.skinning;
-    for i in 0..n {
-        let x = Vector3::new(rest[3 * i], rest[3 * i + 1], rest[3 * i + 2]);
-        let mut y = Vector3::new(p.trans[0], p.trans[1], p.trans[2]);
-        for (k, wk) in w.row(i) {
-            y += skinning[k].apply(&x) * wk;
-        }
-        out.posed[3 * i..3 * i + 3].copy_from_slice(&[y.x, y.y, y.z]);
-    }
+    x
 }
 
 /// Cost Σ_i ρ(|v_i − target_i|²) of an evaluated frame.
@@ -485,64 +506,167 @@ struct Moments {
     g0: Vector3<f64>,
 }
 
-/// The joints one point depends on, with what its Jacobian needs of each.
-struct PointJoints {
-    /// Slot of each joint, `usize::MAX` when absent.
-    slot: Vec<usize>,
-    joints: Vec<usize>,
-    /// Σ over the influences in the joint's subtree of W_k A_k x, Σ W_k,
-    /// and their number.
-    ysum: Vec<Vector3<f64>>,
-    wsum: Vec<f64>,
-    count: Vec<usize>,
-    /// Corrective block of the point at the joint.
-    corr: Vec<usize>,
-    /// A moment joint (see [`normal_equations`]).
-    moment: Vec<bool>,
-}
-
-impl PointJoints {
-    fn new(k: usize) -> Self {
-        PointJoints {
-            slot: vec![usize::MAX; k],
-            joints: Vec::with_capacity(k),
-            ysum: Vec::with_capacity(k),
-            wsum: Vec::with_capacity(k),
-            count: Vec::with_capacity(k),
-            corr: Vec::with_capacity(k),
-            moment: Vec::with_capacity(k),
-        }
-    }
-    fn of(&mut self, j: usize) -> usize {
-        if self.slot[j] == usize::MAX {
-            self.slot[j] = self.joints.len();
-            self.joints.push(j);
-            self.ysum.push(Vector3::zeros());
-            self.wsum.push(0.0);
-            self.count.push(0);
-            self.corr.push(usize::MAX);
-            self.moment.push(false);
-        }
-        self.slot[j]
-    }
-    fn clear(&mut self) {
-        for &j in &self.joints {
-            self.slot[j] = usize::MAX;
-        }
-        self.joints.clear();
-        self.ysum.clear();
-        self.wsum.clear();
-        self.count.clear();
-        self.corr.clear();
-        self.moment.clear();
-    }
-}
-
 /// Add `v` to the symmetric matrix's entry (a, b), stored in the upper triangle.
 #[inline]
 fn add_sym(hf: &mut [f64], n: usize, a: usize, b: usize, v: f64) {
     let (lo, hi) = if a <= b { (a, b) } else { (b, a) };
     hf[lo * n + hi] += v;
+}
+
+/// The shape of every point's Jacobian rows in [`normal_equations`]: which
+/// joints need per-point products (its *explicit* joints), which influences
+/// each of them moves, its corrective block, and the group of its *moment
+/// joints*. It depends on the weights, the tree and which corrective blocks
+/// are present, not on the pose, so it is built once per point set and
+/// mode ([`Points::plan`]).
+///
+/// Points with the same explicit joints and group form a *class*; the
+/// plan lists the points class by class, so that a class's JᵀWJ block is
+/// accumulated densely (its columns are contiguous in a small matrix) and
+/// added to the frame's matrix once.
+#[derive(Debug, Clone, Default)]
+pub struct NormalPlan {
+    /// Points, class by class.
+    order: Vec<u32>,
+    /// The classes in `order`.
+    classes: Vec<PlanClass>,
+    /// Per point of `order`, its first entry in `corr` / `infl_ptr`.
+    entry: Vec<u32>,
+    /// Per (point, explicit joint): the joint's corrective block on the
+    /// point, `u32::MAX` when none is used.
+    corr: Vec<u32>,
+    /// Per (point, explicit joint): range into `infl_pos` (one more entry).
+    infl_ptr: Vec<u32>,
+    /// Positions, in the point's weight row, of the influences in the
+    /// joint's subtree.
+    infl_pos: Vec<u16>,
+}
+
+#[derive(Debug, Clone)]
+struct PlanClass {
+    /// Range into `order`.
+    points: std::ops::Range<usize>,
+    /// Explicit joints, ascending.
+    joints: Vec<usize>,
+    /// Last joint of the moment path.
+    group: Option<usize>,
+}
+
+impl NormalPlan {
+    /// The plan for `active` (what takes part in JᵀWJ).
+    pub fn new(pts: &Points<'_>, active: Active) -> NormalPlan {
+        let k = pts.k();
+        let theta_cols = active != Active::Linear;
+        let exact_corr = active == Active::All;
+        // Per point: its explicit joints (ascending) with (corrective block,
+        // influence positions), and its group.
+        type PointShape = (Vec<(usize, u32, Vec<u16>)>, Option<usize>);
+        let mut shapes: Vec<PointShape> = Vec::with_capacity(pts.n());
+        let mut count = vec![0usize; k];
+        let mut corr = vec![u32::MAX; k];
+        let mut infl: Vec<Vec<u16>> = vec![Vec::new(); k];
+        let mut present = vec![false; k];
+        let mut moment = vec![false; k];
+        for i in 0..pts.n() {
+            present.iter_mut().for_each(|x| *x = false);
+            if !theta_cols {
+                shapes.push((Vec::new(), None));
+                continue;
+            }
+            let mut n_infl = 0;
+            for (pos, (kk, _)) in pts.weights.row(i).enumerate() {
+                n_infl += 1;
+                let mut j = Some(kk);
+                while let Some(q) = j {
+                    if !present[q] {
+                        present[q] = true;
+                        count[q] = 0;
+                        corr[q] = u32::MAX;
+                        infl[q].clear();
+                        moment[q] = false;
+                    }
+                    count[q] += 1;
+                    infl[q].push(pos as u16);
+                    j = pts.parents[q];
+                }
+            }
+            if exact_corr {
+                for b in pts.corr_ptr[i]..pts.corr_ptr[i + 1] {
+                    let q = pts.corr_joint[b] as usize;
+                    if !present[q] {
+                        present[q] = true;
+                        count[q] = 0;
+                        infl[q].clear();
+                        moment[q] = false;
+                    }
+                    corr[q] = b as u32;
+                }
+            }
+            // The joints holding every influence form a path from the root
+            // to the deepest of them (children have larger indices); the
+            // moment joints are that path above its first corrective.
+            let deepest = (0..k)
+                .rev()
+                .find(|&j| present[j] && n_infl > 0 && count[j] == n_infl);
+            let mut group = None;
+            if let Some(d) = deepest {
+                let mut end = Some(d);
+                let mut j = Some(d);
+                while let Some(q) = j {
+                    if corr[q] != u32::MAX {
+                        end = pts.parents[q];
+                    }
+                    j = pts.parents[q];
+                }
+                group = end;
+                let mut j = end;
+                while let Some(q) = j {
+                    moment[q] = true;
+                    j = pts.parents[q];
+                }
+            }
+            let explicit = (0..k)
+                .filter(|&j| present[j] && !moment[j])
+                .map(|j| (j, corr[j], infl[j].clone()))
+                .collect();
+            shapes.push((explicit, group));
+        }
+        // Classes in order of first appearance (deterministic).
+        let mut index: std::collections::HashMap<(Vec<usize>, Option<usize>), usize> =
+            std::collections::HashMap::new();
+        let mut members: Vec<Vec<u32>> = Vec::new();
+        let mut keys = Vec::new();
+        for (i, (ex, group)) in shapes.iter().enumerate() {
+            let key = (ex.iter().map(|e| e.0).collect::<Vec<_>>(), *group);
+            let c = *index.entry(key.clone()).or_insert_with(|| {
+                members.push(Vec::new());
+                keys.push(key);
+                members.len() - 1
+            });
+            members[c].push(i as u32);
+        }
+        let mut plan = NormalPlan::default();
+        plan.infl_ptr.push(0);
+        for (m, (joints, group)) in members.into_iter().zip(keys) {
+            let start = plan.order.len();
+            for i in m {
+                plan.order.push(i);
+                plan.entry.push(plan.corr.len() as u32);
+                for (_, b, pos) in &shapes[i as usize].0 {
+                    plan.corr.push(*b);
+                    plan.infl_pos.extend_from_slice(pos);
+                    plan.infl_ptr.push(plan.infl_pos.len() as u32);
+                }
+            }
+            plan.classes.push(PlanClass {
+                points: start..plan.order.len(),
+                joints,
+                group,
+            });
+        }
+        plan.entry.push(plan.corr.len() as u32);
+        plan
+    }
 }
 
 /// Build the normal equations of one frame. Columns: 3K θ, 3 t, the
@@ -559,7 +683,8 @@ fn add_sym(hf: &mut [f64], n: usize, a: usize, b: usize, v: f64) {
 /// that share the path's end and expanded per joint once per frame. Only
 /// the other columns (joints below the lowest common ancestor of the
 /// point's influences, joints with correctives on it, t and the
-/// coefficients) are multiplied point by point. The result is the exact
+/// coefficients) are multiplied point by point, densely per class of
+/// points with the same columns ([`NormalPlan`]). The result is the exact
 /// JᵀWJ and JᵀWr, to rounding.
 pub fn normal_equations(
     pts: &Points<'_>,
@@ -578,8 +703,10 @@ pub fn normal_equations(
         .chain(&layout.shared_coeffs)
         .copied()
         .collect();
+    let nc = cols.len();
     let n = nf + layout.shared_coeffs.len();
     let fj = frame_jac(pts, p, ev, &cols);
+    let plan = pts.plan(active);
     let n3 = pts.base.len();
     // Upper triangle, row-major.
     let mut hf = vec![0.0f64; n * n];
@@ -589,158 +716,170 @@ pub fn normal_equations(
     // Corrective gradient per joint when the correctives are left out of
     // JᵀWJ: Σ_points P_ijᵀ M_iᵀ wl·r, a 9-vector per joint.
     let mut corr_g = vec![[0.0f64; 9]; if exact_corr { 0 } else { k }];
+    // ∂vec(R_j)/∂θ_j as 9 rows of 3.
+    let dvec: Vec<[[f64; 3]; 9]> = fj
+        .drot
+        .iter()
+        .map(|d| {
+            let mut o = [[0.0; 3]; 9];
+            for (e, row) in o.iter_mut().enumerate() {
+                for (m, x) in row.iter_mut().enumerate() {
+                    *x = d[m][(e / 3, e % 3)];
+                }
+            }
+            o
+        })
+        .collect();
     // Per group (indexed by the path's last joint): moments, and for every
     // column c the sums X1 = Σ wl·y × J_c and X0 = Σ wl·w·J_c.
     let ng = if theta_cols { k } else { 0 };
     let mut mom = vec![Moments::default(); ng];
     let mut x1 = vec![Vector3::<f64>::zeros(); ng * n];
     let mut x0 = vec![Vector3::<f64>::zeros(); ng * n];
-    let mut pj = PointJoints::new(k);
-    // Compact Jacobian of a point's explicit columns: index and 3 entries.
-    let mut jc: Vec<(usize, [f64; 3])> = Vec::with_capacity(3 * k + 3 + cols.len());
-    for i in 0..pts.n() {
-        let r = point(&ev.posed, i) - point(target, i);
-        let (_, wl) = loss.eval(r.norm_squared());
-        let x = point(&ev.rest, i);
-        let mut m_i = Matrix3::zeros();
-        let mut y_i = Vector3::zeros();
-        let mut w_i = 0.0;
-        let mut n_infl = 0usize;
-        pj.clear();
-        for (kk, w) in pts.weights.row(i) {
-            m_i += ev.skinning[kk].rot * w;
-            if !theta_cols {
-                continue;
-            }
-            let y = ev.skinning[kk].apply(&x) * w;
-            y_i += y;
-            w_i += w;
-            n_infl += 1;
-            let mut j = kk;
-            loop {
-                let s = pj.of(j);
-                pj.ysum[s] += y;
-                pj.wsum[s] += w;
-                pj.count[s] += 1;
-                match pts.parents[j] {
-                    Some(q) => j = q,
-                    None => break,
-                }
-            }
+    // Per class: its columns, the point's Jacobian rows (3 × m), the
+    // class's JᵀWJ block (m × m, upper), gradient and moment sums.
+    let mut ccols: Vec<usize> = Vec::with_capacity(n);
+    let mut jr = [Vec::new(), Vec::new(), Vec::new()];
+    let mut lh: Vec<f64> = Vec::new();
+    let mut lg: Vec<f64> = Vec::new();
+    let mut lx1: Vec<Vector3<f64>> = Vec::new();
+    let mut lx0: Vec<Vector3<f64>> = Vec::new();
+    let mut ys: Vec<(f64, Vector3<f64>)> = Vec::with_capacity(k);
+    for class in &plan.classes {
+        ccols.clear();
+        for &j in &class.joints {
+            ccols.extend([3 * j, 3 * j + 1, 3 * j + 2]);
         }
-        jc.clear();
-        let mut group = None;
-        if theta_cols && !exact_corr {
-            let q = m_i.transpose() * r * wl;
-            for b in pts.corr_ptr[i]..pts.corr_ptr[i + 1] {
-                let pv = &pts.corr_vals[b];
-                let acc = &mut corr_g[pts.corr_joint[b] as usize];
-                for (e, a) in acc.iter_mut().enumerate() {
-                    *a += pv[e] * q.x + pv[9 + e] * q.y + pv[18 + e] * q.z;
-                }
-            }
+        ccols.extend(3 * k..3 * k + 3 + nc);
+        let m = ccols.len();
+        let nj = class.joints.len();
+        for row in &mut jr {
+            row.clear();
+            row.resize(m, 0.0);
         }
-        if theta_cols {
-            if exact_corr {
+        // t: the identity.
+        for (c, row) in jr.iter_mut().enumerate() {
+            row[3 * nj + c] = 1.0;
+        }
+        lh.clear();
+        lh.resize(m * m, 0.0);
+        lg.clear();
+        lg.resize(m, 0.0);
+        lx1.clear();
+        lx1.resize(m, Vector3::zeros());
+        lx0.clear();
+        lx0.resize(m, Vector3::zeros());
+        for (o, &i) in plan.order[class.points.clone()].iter().enumerate() {
+            let i = i as usize;
+            let r = point(&ev.posed, i) - point(target, i);
+            let (_, wl) = loss.eval(r.norm_squared());
+            let x = point(&ev.rest, i);
+            let mut m_i = Matrix3::zeros();
+            let mut y_i = Vector3::zeros();
+            let mut w_i = 0.0;
+            ys.clear();
+            for (kk, w) in pts.weights.row(i) {
+                m_i += ev.skinning[kk].rot * w;
+                let y = ev.skinning[kk].apply(&x) * w;
+                y_i += y;
+                w_i += w;
+                ys.push((w, y));
+            }
+            if theta_cols && !exact_corr {
+                let q = m_i.transpose() * r * wl;
                 for b in pts.corr_ptr[i]..pts.corr_ptr[i + 1] {
-                    let s = pj.of(pts.corr_joint[b] as usize);
-                    pj.corr[s] = b;
-                }
-            }
-            // The joints holding every influence form a path from the root
-            // to the deepest of them (children have larger indices); the
-            // moment joints are that path above its first corrective.
-            let deepest = pj
-                .joints
-                .iter()
-                .zip(&pj.count)
-                .filter(|&(_, &c)| n_infl > 0 && c == n_infl)
-                .map(|(&j, _)| j)
-                .max();
-            if let Some(d) = deepest {
-                let mut end = Some(d);
-                let mut j = Some(d);
-                while let Some(q) = j {
-                    if pj.corr[pj.slot[q]] != usize::MAX {
-                        end = pts.parents[q];
-                    }
-                    j = pts.parents[q];
-                }
-                group = end;
-                let mut j = end;
-                while let Some(q) = j {
-                    let s = pj.slot[q];
-                    pj.moment[s] = true;
-                    j = pts.parents[q];
-                }
-            }
-            for (si, &j) in pj.joints.iter().enumerate() {
-                if pj.moment[si] {
-                    continue;
-                }
-                let d = pj.ysum[si] - ev.global[j].trans * pj.wsum[si];
-                let mut blk = -skew(&d) * fj.wrot[j];
-                let b = pj.corr[si];
-                if b != usize::MAX {
-                    // M_i · P_ij · ∂vec(R_j − I)/∂θ_j.
                     let pv = &pts.corr_vals[b];
+                    let acc = &mut corr_g[pts.corr_joint[b] as usize];
+                    for (e, a) in acc.iter_mut().enumerate() {
+                        *a += pv[e] * q.x + pv[9 + e] * q.y + pv[18 + e] * q.z;
+                    }
+                }
+            }
+            let e0 = plan.entry[class.points.start + o] as usize;
+            for (s, &j) in class.joints.iter().enumerate() {
+                let e = e0 + s;
+                let (mut ysum, mut wsum) = (Vector3::zeros(), 0.0);
+                for &pos in &plan.infl_pos[plan.infl_ptr[e] as usize..plan.infl_ptr[e + 1] as usize]
+                {
+                    let (w, y) = ys[pos as usize];
+                    ysum += y;
+                    wsum += w;
+                }
+                let d = ysum - ev.global[j].trans * wsum;
+                let mut blk = -skew(&d) * fj.wrot[j];
+                let b = plan.corr[e];
+                if b != u32::MAX {
+                    // M_i · P_ij · ∂vec(R_j − I)/∂θ_j.
+                    let pv = &pts.corr_vals[b as usize];
+                    let dv = &dvec[j];
                     let mut pd = Matrix3::zeros();
-                    for m in 0..3 {
-                        let dr = &fj.drot[j][m];
-                        for c in 0..3 {
+                    for c in 0..3 {
+                        let prow = &pv[9 * c..9 * c + 9];
+                        for mm in 0..3 {
                             let mut acc = 0.0;
-                            for e in 0..9 {
-                                acc += pv[9 * c + e] * dr[(e / 3, e % 3)];
+                            for (ee, x) in prow.iter().enumerate() {
+                                acc += x * dv[ee][mm];
                             }
-                            pd[(c, m)] = acc;
+                            pd[(c, mm)] = acc;
                         }
                     }
                     blk += m_i * pd;
                 }
-                for m in 0..3 {
-                    jc.push((3 * j + m, [blk[(0, m)], blk[(1, m)], blk[(2, m)]]));
+                for mm in 0..3 {
+                    for (c, row) in jr.iter_mut().enumerate() {
+                        row[3 * s + mm] = blk[(c, mm)];
+                    }
+                }
+            }
+            for (ci, &c) in cols.iter().enumerate() {
+                let sv = point(&pts.basis[c * n3..(c + 1) * n3], i);
+                let mut col = m_i * sv;
+                for (kk, w) in pts.weights.row(i) {
+                    col += fj.u[kk * nc + ci] * w;
+                }
+                for (cc, row) in jr.iter_mut().enumerate() {
+                    row[3 * nj + 3 + ci] = col[cc];
+                }
+            }
+            let (j0, j1, j2) = (&jr[0], &jr[1], &jr[2]);
+            for a in 0..m {
+                let wa = [wl * j0[a], wl * j1[a], wl * j2[a]];
+                lg[a] += wa[0] * r.x + wa[1] * r.y + wa[2] * r.z;
+                let row = &mut lh[a * m..(a + 1) * m];
+                for b in a..m {
+                    row[b] += wa[0] * j0[b] + wa[1] * j1[b] + wa[2] * j2[b];
+                }
+            }
+            if let Some(gk) = class.group {
+                let mo = &mut mom[gk];
+                mo.used = true;
+                mo.s0 += wl * w_i * w_i;
+                mo.s1 += y_i * (wl * w_i);
+                mo.s2 += (y_i * y_i.transpose()) * wl;
+                mo.g1 += y_i.cross(&r) * wl;
+                mo.g0 += r * (wl * w_i);
+                let (yw, ww) = (y_i * wl, wl * w_i);
+                for a in 0..m {
+                    let v = Vector3::new(j0[a], j1[a], j2[a]);
+                    lx1[a] += yw.cross(&v);
+                    lx0[a] += v * ww;
                 }
             }
         }
-        for m in 0..3 {
-            let mut e = [0.0; 3];
-            e[m] = 1.0;
-            jc.push((3 * k + m, e));
-        }
-        for (ci, &c) in cols.iter().enumerate() {
-            let sv = Vector3::new(
-                pts.basis[c * n3 + 3 * i],
-                pts.basis[c * n3 + 3 * i + 1],
-                pts.basis[c * n3 + 3 * i + 2],
-            );
-            let mut col = m_i * sv;
-            for (kk, w) in pts.weights.row(i) {
-                col += fj.u[kk * cols.len() + ci] * w;
-            }
-            jc.push((3 * k + 3 + ci, [col.x, col.y, col.z]));
-        }
-        // Each pair once, in either triangle: the two are summed at the end.
-        for (a, &(ca, va)) in jc.iter().enumerate() {
-            let wa = [wl * va[0], wl * va[1], wl * va[2]];
-            g[ca] += wa[0] * r.x + wa[1] * r.y + wa[2] * r.z;
+        // The class's columns ascend, so its upper triangle lands in the
+        // upper triangle.
+        for (a, &ca) in ccols.iter().enumerate() {
+            g[ca] += lg[a];
             let row = &mut hf[ca * n..(ca + 1) * n];
-            for &(cb, vb) in &jc[a..] {
-                row[cb] += wa[0] * vb[0] + wa[1] * vb[1] + wa[2] * vb[2];
+            for (b, &cb) in ccols.iter().enumerate().skip(a) {
+                row[cb] += lh[a * m + b];
             }
         }
-        if let Some(gk) = group {
-            let mo = &mut mom[gk];
-            mo.used = true;
-            mo.s0 += wl * w_i * w_i;
-            mo.s1 += y_i * (wl * w_i);
-            mo.s2 += (y_i * y_i.transpose()) * wl;
-            mo.g1 += y_i.cross(&r) * wl;
-            mo.g0 += r * (wl * w_i);
+        if let Some(gk) = class.group {
             let (xa, xb) = (&mut x1[gk * n..(gk + 1) * n], &mut x0[gk * n..(gk + 1) * n]);
-            for &(c, v) in &jc {
-                let v = Vector3::new(v[0], v[1], v[2]);
-                xa[c] += y_i.cross(&v) * wl;
-                xb[c] += v * (wl * w_i);
+            for (a, &ca) in ccols.iter().enumerate() {
+                xa[ca] += lx1[a];
+                xb[ca] += lx0[a];
             }
         }
     }
@@ -824,7 +963,24 @@ pub fn normal_equations(
 }
 
 /// The cost and the exact gradient JᵀWr of one frame, columns as in
-/// [`normal_equations`], without JᵀWJ: O(N) work, about one evaluation.
+/// [`normal_equations`], without JᵀWJ: O(N) work, about one evaluation
+/// (see [`evaluate_gradient_into`]).
+pub fn gradient(
+    pts: &Points<'_>,
+    layout: &Layout,
+    p: &FrameParams,
+    target: &[f64],
+    loss: Loss,
+) -> (f64, DVector<f64>) {
+    let mut ev = Evaluated::default();
+    let shape = shaped(pts, &p.coeffs);
+    evaluate_gradient_into(pts, layout, p, &shape, target, loss, &mut ev)
+}
+
+/// [`evaluate_into`], the cost and the exact gradient JᵀWr in one pass
+/// over the points (the solver's step: a point is read, corrected,
+/// skinned and its residual summed into the gradient while it is in
+/// cache).
 ///
 /// The chain part of θ_j's column is `−[d_ij]× Q_j` with
 /// `d_ij = Σ_{k ⊂ j} (y_ik − W_ik o_j)`, so its product with the residuals
@@ -833,14 +989,16 @@ pub fn normal_equations(
 /// tree once per frame; the correctives add `Σ_i P_ijᵀ M_iᵀ wl_i r_i`
 /// through ∂vec(R_j)/∂θ_j, a coefficient `Σ_i S_ic · M_iᵀ wl_i r_i +
 /// Σ_k U_kc · b_k`.
-pub fn gradient(
+pub fn evaluate_gradient_into(
     pts: &Points<'_>,
     layout: &Layout,
     p: &FrameParams,
-    ev: &Evaluated,
+    shape: &(Vec<f64>, Vec<Vector3<f64>>),
     target: &[f64],
     loss: Loss,
+    out: &mut Evaluated,
 ) -> (f64, DVector<f64>) {
+    let feats = pose_chain(pts, p, &shape.1, out);
     let k = pts.k();
     let cols: Vec<usize> = layout
         .frame_coeffs
@@ -850,25 +1008,39 @@ pub fn gradient(
         .collect();
     let nc = cols.len();
     let n = layout.n_frame(k) + layout.shared_coeffs.len();
-    let fj = frame_jac(pts, p, ev, &cols);
+    let fj = frame_jac(pts, p, out, &cols);
     let n3 = pts.base.len();
+    let np = pts.n();
+    out.rest.clone_from(&shape.0);
+    out.posed.resize(3 * np, 0.0);
+    let t = Vector3::new(p.trans[0], p.trans[1], p.trans[2]);
     let mut a = vec![Vector3::<f64>::zeros(); k];
     let mut b = vec![Vector3::<f64>::zeros(); k];
     let mut corr_g = vec![[0.0f64; 9]; k];
     let mut g = vec![0.0f64; n];
     let mut gt = Vector3::zeros();
     let mut total = 0.0;
-    for i in 0..pts.n() {
-        let r = point(&ev.posed, i) - point(target, i);
+    // The point's skinned influences W_ik·A_k·x, until its residual is known.
+    let mut ys: Vec<(usize, f64, Vector3<f64>)> = Vec::with_capacity(k);
+    for i in 0..np {
+        let x = corrected(pts, &feats, &out.rest, i);
+        out.rest[3 * i..3 * i + 3].copy_from_slice(x.as_slice());
+        let mut v = t;
+        let mut m_i = Matrix3::zeros();
+        ys.clear();
+        for (kk, w) in pts.weights.row(i) {
+            let y = out.skinning[kk].apply(&x) * w;
+            v += y;
+            m_i += out.skinning[kk].rot * w;
+            ys.push((kk, w, y));
+        }
+        out.posed[3 * i..3 * i + 3].copy_from_slice(v.as_slice());
+        let r = v - point(target, i);
         let (rho, wl) = loss.eval(r.norm_squared());
         total += rho;
         let rw = r * wl;
         gt += rw;
-        let x = point(&ev.rest, i);
-        let mut m_i = Matrix3::zeros();
-        for (kk, w) in pts.weights.row(i) {
-            m_i += ev.skinning[kk].rot * w;
-            let y = ev.skinning[kk].apply(&x) * w;
+        for &(kk, w, y) in &ys {
             a[kk] += y.cross(&rw);
             b[kk] += rw * w;
         }
@@ -900,7 +1072,7 @@ pub fn gradient(
         }
     }
     for j in 0..k {
-        let o = ev.global[j].trans;
+        let o = out.global[j].trans;
         let gj = fj.wrot[j].transpose() * (a[j] - o.cross(&b[j]));
         for m in 0..3 {
             let dr = &fj.drot[j][m];
@@ -1170,10 +1342,16 @@ pub fn fit_frame_reusing(
     let const_shape = layout.frame_coeffs.is_empty();
     let shape_of = |p: &FrameParams| shaped(pts, &p.coeffs);
     let fixed_shape = const_shape.then(|| shape_of(&start));
+    // Every evaluation brings its gradient along (one pass over the
+    // points); a rejected step wastes it, an accepted one needs it.
+    let eval = |q: &FrameParams, out: &mut Evaluated| match &fixed_shape {
+        Some(s) => evaluate_gradient_into(pts, &frame_only, q, s, target, opts.loss, out),
+        None => evaluate_gradient_into(pts, &frame_only, q, &shape_of(q), target, opts.loss, out),
+    };
     let mut p = start;
-    let mut ev = evaluate(pts, &p, fixed_shape.as_ref());
-    let mut trial = ev.clone();
-    let (mut c, mut g) = gradient(pts, &frame_only, &p, &ev, target, opts.loss);
+    let mut ev = Evaluated::default();
+    let mut trial = Evaluated::default();
+    let (mut c, mut g) = eval(&p, &mut ev);
     let start_cost = c;
     let mut lambda = 1e-4;
     let mut fresh = false;
@@ -1204,11 +1382,7 @@ pub fn fit_frame_reusing(
                 continue;
             };
             let q = apply_step(&frame_only, &p, dx.as_slice());
-            match &fixed_shape {
-                Some(s) => evaluate_into(pts, &q, s, &mut trial),
-                None => evaluate_into(pts, &q, &shape_of(&q), &mut trial),
-            }
-            let c_q = cost(&trial.posed, target, opts.loss);
+            let (c_q, g_q) = eval(&q, &mut trial);
             if c_q < c {
                 let drop = (c - c_q) / c;
                 let step = dx.amax();
@@ -1229,7 +1403,7 @@ pub fn fit_frame_reusing(
                 if drop < opts.rel_tol || next < opts.step_tol {
                     return done(p, c, iterations, true);
                 }
-                g = gradient(pts, &frame_only, &p, &ev, target, opts.loss).1;
+                g = g_q;
                 rebuild = !fresh && step > REUSE_RATIO * last_step;
                 last_step = step;
                 fresh = false;
