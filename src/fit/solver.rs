@@ -669,6 +669,25 @@ impl NormalPlan {
     }
 }
 
+/// `lh` (m × m, upper triangle, row-major) += wl·JᵀJ and `lg` += wl·Jᵀr
+/// for one point's three Jacobian rows `rows` (m each): the inner loop of
+/// [`normal_equations`]. Written over slices so that it vectorises; every
+/// entry's sum is formed in the same order whatever the lanes, so the
+/// result does not depend on the instruction set.
+#[inline(always)]
+fn rank3_update(lh: &mut [f64], lg: &mut [f64], rows: [&[f64]; 3], wl: f64, r: &Vector3<f64>) {
+    let m = lg.len();
+    let (j0, j1, j2) = (&rows[0][..m], &rows[1][..m], &rows[2][..m]);
+    for a in 0..m {
+        let (w0, w1, w2) = (wl * j0[a], wl * j1[a], wl * j2[a]);
+        lg[a] += w0 * r.x + w1 * r.y + w2 * r.z;
+        let row = &mut lh[a * m + a..(a + 1) * m];
+        for (((h, x0), x1), x2) in row.iter_mut().zip(&j0[a..]).zip(&j1[a..]).zip(&j2[a..]) {
+            *h += w0 * x0 + w1 * x1 + w2 * x2;
+        }
+    }
+}
+
 /// Build the normal equations of one frame. Columns: 3K θ, 3 t, the
 /// layout's frame coefficients, then its shared coefficients.
 ///
@@ -687,6 +706,45 @@ impl NormalPlan {
 /// points with the same columns ([`NormalPlan`]). The result is the exact
 /// JᵀWJ and JᵀWr, to rounding.
 pub fn normal_equations(
+    pts: &Points<'_>,
+    layout: &Layout,
+    p: &FrameParams,
+    ev: &Evaluated,
+    target: &[f64],
+    loss: Loss,
+    active: Active,
+) -> Normal {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx") {
+        // SAFETY: the CPU has AVX (checked just above).
+        return unsafe { normal_equations_avx(pts, layout, p, ev, target, loss, active) };
+    }
+    normal_equations_impl(pts, layout, p, ev, target, loss, active)
+}
+
+/// [`normal_equations`] compiled for AVX: its inner loops ([`rank3_update`],
+/// the corrective blocks) run four lanes wide instead of SSE2's two. AVX
+/// without FMA: the same multiplications and additions in the same order,
+/// so the matrix is bit for bit the one of the plain build.
+///
+/// # Safety
+/// The CPU must support AVX.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx")]
+unsafe fn normal_equations_avx(
+    pts: &Points<'_>,
+    layout: &Layout,
+    p: &FrameParams,
+    ev: &Evaluated,
+    target: &[f64],
+    loss: Loss,
+    active: Active,
+) -> Normal {
+    normal_equations_impl(pts, layout, p, ev, target, loss, active)
+}
+
+#[inline(always)]
+fn normal_equations_impl(
     pts: &Points<'_>,
     layout: &Layout,
     p: &FrameParams,
@@ -716,14 +774,14 @@ pub fn normal_equations(
     // Corrective gradient per joint when the correctives are left out of
     // JᵀWJ: Σ_points P_ijᵀ M_iᵀ wl·r, a 9-vector per joint.
     let mut corr_g = vec![[0.0f64; 9]; if exact_corr { 0 } else { k }];
-    // ∂vec(R_j)/∂θ_j as 9 rows of 3.
-    let dvec: Vec<[[f64; 3]; 9]> = fj
+    // ∂vec(R_j)/∂θ_j as 9 rows of 3 (padded to 4 lanes).
+    let dvec: Vec<[[f64; 4]; 9]> = fj
         .drot
         .iter()
         .map(|d| {
-            let mut o = [[0.0; 3]; 9];
+            let mut o = [[0.0; 4]; 9];
             for (e, row) in o.iter_mut().enumerate() {
-                for (m, x) in row.iter_mut().enumerate() {
+                for (m, x) in row.iter_mut().take(3).enumerate() {
                     *x = d[m][(e / 3, e % 3)];
                 }
             }
@@ -814,13 +872,16 @@ pub fn normal_equations(
                     let dv = &dvec[j];
                     let mut pd = Matrix3::zeros();
                     for c in 0..3 {
-                        let prow = &pv[9 * c..9 * c + 9];
-                        for mm in 0..3 {
-                            let mut acc = 0.0;
-                            for (ee, x) in prow.iter().enumerate() {
-                                acc += x * dv[ee][mm];
+                        // The three sums side by side (one vector of
+                        // lanes), each in the order of e.
+                        let mut acc = [0.0; 4];
+                        for (x, dr) in pv[9 * c..9 * c + 9].iter().zip(dv) {
+                            for (a, d) in acc.iter_mut().zip(dr) {
+                                *a += x * d;
                             }
-                            pd[(c, mm)] = acc;
+                        }
+                        for mm in 0..3 {
+                            pd[(c, mm)] = acc[mm];
                         }
                     }
                     blk += m_i * pd;
@@ -842,14 +903,7 @@ pub fn normal_equations(
                 }
             }
             let (j0, j1, j2) = (&jr[0], &jr[1], &jr[2]);
-            for a in 0..m {
-                let wa = [wl * j0[a], wl * j1[a], wl * j2[a]];
-                lg[a] += wa[0] * r.x + wa[1] * r.y + wa[2] * r.z;
-                let row = &mut lh[a * m..(a + 1) * m];
-                for b in a..m {
-                    row[b] += wa[0] * j0[b] + wa[1] * j1[b] + wa[2] * j2[b];
-                }
-            }
+            rank3_update(&mut lh, &mut lg, [j0, j1, j2], wl, &r);
             if let Some(gk) = class.group {
                 let mo = &mut mom[gk];
                 mo.used = true;
@@ -990,6 +1044,43 @@ pub fn gradient(
 /// through ∂vec(R_j)/∂θ_j, a coefficient `Σ_i S_ic · M_iᵀ wl_i r_i +
 /// Σ_k U_kc · b_k`.
 pub fn evaluate_gradient_into(
+    pts: &Points<'_>,
+    layout: &Layout,
+    p: &FrameParams,
+    shape: &(Vec<f64>, Vec<Vector3<f64>>),
+    target: &[f64],
+    loss: Loss,
+    out: &mut Evaluated,
+) -> (f64, DVector<f64>) {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx") {
+        // SAFETY: the CPU has AVX (checked just above).
+        return unsafe { evaluate_gradient_avx(pts, layout, p, shape, target, loss, out) };
+    }
+    evaluate_gradient_impl(pts, layout, p, shape, target, loss, out)
+}
+
+/// [`evaluate_gradient_into`] compiled for AVX, bit for bit the same (see
+/// [`normal_equations_avx`]).
+///
+/// # Safety
+/// The CPU must support AVX.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx")]
+unsafe fn evaluate_gradient_avx(
+    pts: &Points<'_>,
+    layout: &Layout,
+    p: &FrameParams,
+    shape: &(Vec<f64>, Vec<Vector3<f64>>),
+    target: &[f64],
+    loss: Loss,
+    out: &mut Evaluated,
+) -> (f64, DVector<f64>) {
+    evaluate_gradient_impl(pts, layout, p, shape, target, loss, out)
+}
+
+#[inline(always)]
+fn evaluate_gradient_impl(
     pts: &Points<'_>,
     layout: &Layout,
     p: &FrameParams,
