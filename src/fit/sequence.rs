@@ -56,7 +56,9 @@ pub struct SeqOptions {
     pub jump_rms: f64,
     /// Degree of the polynomial that continues the previous frames into a
     /// warm start: 0 the last frame, 1 constant velocity, 2 constant
-    /// acceleration.
+    /// acceleration (the default: on the bench's swinging motion it starts
+    /// closer than constant velocity, 4.2 against 5.2 iterations per
+    /// frame).
     pub extrapolation: usize,
 }
 
@@ -74,7 +76,7 @@ impl Default for SeqOptions {
             restart_rms: 0.01,
             warm_iter: 20,
             jump_rms: 0.05,
-            extrapolation: 1,
+            extrapolation: 2,
         }
     }
 }
@@ -405,4 +407,66 @@ fn joint_lm(
         f.cost = *c;
     }
     accepted
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Frames at t = 0, 1, 2 of a motion quadratic in t (dyadic values:
+    /// the continuation is exact in floating point). Joint 1 wraps (a jump
+    /// of more than 0.5 rad between frames); coefficient 1 is not per frame.
+    fn frames() -> Vec<FrameFit> {
+        (0..3)
+            .map(|t| {
+                let t = t as f64;
+                let q = 0.0625 * t * t + 0.125 * t;
+                FrameFit {
+                    params: FrameParams {
+                        theta: vec![[q, -q, 0.5 * q], [0.0, 0.0, 1.5 * t]],
+                        trans: [0.25 * t * t + 0.5 * t + 0.125, t, 0.0],
+                        coeffs: vec![0.5 * t * t, 4.0 + t],
+                    },
+                    cost: 0.0,
+                    iterations: 0,
+                    converged: true,
+                    start_cost: 0.0,
+                }
+            })
+            .collect()
+    }
+
+    #[test]
+    fn extrapolation_continues_the_motion_by_its_degree() {
+        let fits = frames();
+        let layout = Layout {
+            frame_coeffs: vec![0],
+            shared_coeffs: Vec::new(),
+        };
+        let last = &fits[2].params;
+        // Degree 0: the last frame.
+        let p0 = extrapolate(&fits, &layout, 0);
+        assert_eq!(p0.theta, last.theta);
+        assert_eq!(p0.trans, last.trans);
+        assert_eq!(p0.coeffs, last.coeffs);
+        // Degree 2: the quadratic's value at t = 3, exactly; the wrapping
+        // joint and the held coefficient stay at the last frame.
+        let p2 = extrapolate(&fits, &layout, 2);
+        let q3 = 0.0625 * 9.0 + 0.125 * 3.0;
+        assert_eq!(p2.theta[0], [q3, -q3, 0.5 * q3]);
+        assert_eq!(p2.theta[1], last.theta[1]);
+        assert_eq!(p2.trans, [0.25 * 9.0 + 0.5 * 3.0 + 0.125, 3.0, 0.0]);
+        assert_eq!(p2.coeffs, vec![0.5 * 9.0, last.coeffs[1]]);
+        // Degree 1: constant velocity from the last two frames.
+        let p1 = extrapolate(&fits, &layout, 1);
+        let (a, b) = (&fits[2].params, &fits[1].params);
+        assert_eq!(p1.trans[0], 2.0 * a.trans[0] - b.trans[0]);
+        assert_eq!(p1.theta[0][0], 2.0 * a.theta[0][0] - b.theta[0][0]);
+        assert_ne!(p1.trans[0], p2.trans[0], "the degrees differ");
+        // With fewer frames than the degree needs, the degree drops.
+        assert_eq!(extrapolate(&fits[..2], &layout, 2).trans, {
+            let (a, b) = (&fits[1].params, &fits[0].params);
+            [0, 1, 2].map(|m| 2.0 * a.trans[m] - b.trans[m])
+        });
+    }
 }
