@@ -388,8 +388,10 @@ fn pose_chain(
 }
 
 /// Point `i` of the shaped rest points `shaped` plus its pose correctives
-/// for the features `feats`.
-#[inline]
+/// for the features `feats`. Always inlined: it runs once per point in
+/// every evaluation, and inlined into [`evaluate_gradient_avx`] it is
+/// compiled for AVX too.
+#[inline(always)]
 fn corrected(pts: &Points<'_>, feats: &[[f64; 9]], shaped: &[f64], i: usize) -> Vector3<f64> {
     let mut x = point(shaped, i);
     for b in pts.corr_ptr[i]..pts.corr_ptr[i + 1] {
