@@ -347,11 +347,12 @@ pub fn evaluate_into(
 ) {
     let feats = pose_chain(pts, p, &shape.1, out);
     let n = pts.n();
-    out.rest.clone_from(&shape.0);
+    // Every entry is written below: no copy of the shaped points first.
+    out.rest.resize(3 * n, 0.0);
     out.posed.resize(3 * n, 0.0);
     let t = Vector3::new(p.trans[0], p.trans[1], p.trans[2]);
     for i in 0..n {
-        let x = corrected(pts, &feats, &out.rest, i);
+        let x = corrected(pts, &feats, &shape.0, i);
         out.rest[3 * i..3 * i + 3].copy_from_slice(x.as_slice());
         let mut y = t;
         for (k, wk) in pts.weights.row(i) {
@@ -1104,7 +1105,7 @@ fn evaluate_gradient_impl(
     let fj = frame_jac(pts, p, out, &cols);
     let n3 = pts.base.len();
     let np = pts.n();
-    out.rest.clone_from(&shape.0);
+    out.rest.resize(3 * np, 0.0);
     out.posed.resize(3 * np, 0.0);
     let t = Vector3::new(p.trans[0], p.trans[1], p.trans[2]);
     let mut a = vec![Vector3::<f64>::zeros(); k];
@@ -1116,7 +1117,7 @@ fn evaluate_gradient_impl(
     // The point's skinned influences W_ik·A_k·x, until its residual is known.
     let mut ys: Vec<(usize, f64, Vector3<f64>)> = Vec::with_capacity(k);
     for i in 0..np {
-        let x = corrected(pts, &feats, &out.rest, i);
+        let x = corrected(pts, &feats, &shape.0, i);
         out.rest[3 * i..3 * i + 3].copy_from_slice(x.as_slice());
         let mut v = t;
         let mut m_i = Matrix3::zeros();
