@@ -777,18 +777,18 @@ pub fn gender_warning(model: &BodyModel, clip: &Sampled) -> Option<String> {
 
 /// Largest |Δ J_k| per unit weight over the shape morph targets of `avatar`.
 fn shape_morph_joint_shift(model: &BodyModel, avatar: &crate::rig::Avatar) -> Option<f64> {
-    let r = model.range(ShapeKind::Shape)?;
-    let v = model.n_verts();
+    model.range(ShapeKind::Shape)?;
+    // load2 (issue 10): the targets carry their joint offsets (regressed
+    // from the stored basis), so no f64 view of the shape basis is built.
     avatar
         .morphs
         .iter()
         .filter_map(|m| match m.kind {
-            crate::rig::MorphKind::Shape { component } => {
-                let row = r.start + component;
-                let basis = &model.shapedirs[row * 3 * v..(row + 1) * 3 * v];
-                let shift = crate::eval::kernels::regress_joints(&model.joint_regressor, basis);
-                shift.iter().map(|d| d.norm()).reduce(f64::max)
-            }
+            crate::rig::MorphKind::Shape { .. } => m
+                .joint_offsets
+                .iter()
+                .map(|&d| nalgebra::Vector3::from(d).norm())
+                .reduce(f64::max),
             _ => None,
         })
         .reduce(f64::max)

@@ -9,7 +9,7 @@
 
 use nalgebra::{Matrix3, Vector3};
 
-use crate::model::SparseRows;
+use crate::model::{DirsBand, SparseRows};
 
 /// A rigid transform `p ↦ R·p + t`.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -225,6 +225,33 @@ pub fn regress_joints(regressor: &SparseRows, verts: &[f64]) -> Vec<Vector3<f64>
             j
         })
         .collect()
+}
+
+/// [`regress_joints`] of each component of a basis band: the joint offsets
+/// 𝒥 · b_c per unit coefficient, (K, 3) for each of `band`'s components in
+/// order. The same sums in the same order as [`regress_joints`] on the
+/// component's own (V, 3) row, so the results are bit-identical.
+pub fn regress_band(regressor: &SparseRows, band: &DirsBand<'_>) -> Vec<Vec<Vector3<f64>>> {
+    let w = band.components().len();
+    let mut out = vec![Vec::with_capacity(regressor.rows); w];
+    let mut xyz = [[0.0; DirsBand::WIDTH]; 3];
+    let mut acc = Vec::with_capacity(w);
+    for k in 0..regressor.rows {
+        acc.clear();
+        acc.resize(w, Vector3::zeros());
+        for (v, wt) in regressor.row(k) {
+            for (axis, row) in xyz.iter_mut().enumerate() {
+                band.coordinate(3 * v + axis, &mut row[..w]);
+            }
+            for (j, a) in acc.iter_mut().enumerate() {
+                *a += wt * Vector3::new(xyz[0][j], xyz[1][j], xyz[2][j]);
+            }
+        }
+        for (o, &a) in out.iter_mut().zip(&acc) {
+            o.push(a);
+        }
+    }
+    out
 }
 
 /// The kinematic chain. Inputs: local rotations R_k, rest joints J_k (model

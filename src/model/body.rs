@@ -545,6 +545,135 @@ impl Dirs {
     }
 }
 
+/// Components per band of [`Dirs::bands`].
+const BAND: usize = DirsBand::WIDTH;
+
+/// The stored values a [`DirsBand`] reads.
+#[derive(Clone, Copy)]
+enum Stored<'a> {
+    F64(&'a [f64]),
+    F32(&'a [f32]),
+}
+
+/// Up to 16 components of a [`Dirs`] basis, read in place from its stored
+/// copy (no component-major view is built).
+pub struct DirsBand<'a> {
+    data: Stored<'a>,
+    comps: &'a [usize],
+    /// Stride of a coordinate and of a component in `data`.
+    strides: (usize, usize),
+    /// The first component when the band's components are consecutive and
+    /// adjacent in `data` (a file's vertex-major layout): each coordinate
+    /// is then one contiguous run.
+    run: Option<usize>,
+}
+
+impl DirsBand<'_> {
+    /// Most components in one band: 16 float32 values are one 64-byte
+    /// cache line of a stored (V·3, N) row.
+    pub const WIDTH: usize = 16;
+
+    /// The components of the band, in the order given to [`Dirs::bands`].
+    pub fn components(&self) -> &[usize] {
+        self.comps
+    }
+
+    /// Coordinate `i` (3·vertex + axis) of each of the band's components,
+    /// widened to f64 (exactly), into `out[j]` for component `comps[j]`.
+    #[inline]
+    pub fn coordinate(&self, i: usize, out: &mut [f64]) {
+        let (ri, rc) = self.strides;
+        let base = i * ri;
+        if let Some(c0) = self.run {
+            let w = self.comps.len();
+            match self.data {
+                Stored::F64(d) => out[..w].copy_from_slice(&d[base + c0..base + c0 + w]),
+                Stored::F32(d) => {
+                    for (o, &x) in out.iter_mut().zip(&d[base + c0..base + c0 + w]) {
+                        *o = x as f64;
+                    }
+                }
+            }
+            return;
+        }
+        match self.data {
+            Stored::F64(d) => {
+                for (o, &c) in out.iter_mut().zip(self.comps) {
+                    *o = d[base + c * rc];
+                }
+            }
+            Stored::F32(d) => {
+                for (o, &c) in out.iter_mut().zip(self.comps) {
+                    *o = d[base + c * rc] as f64;
+                }
+            }
+        }
+    }
+}
+
+impl Dirs {
+    /// `f` of each band of `comps` (consecutive runs of up to 16 of them,
+    /// bands in parallel), the results concatenated in band order. The
+    /// bands read the stored copy in place, so exports gather morph targets
+    /// without the component-major f64 view.
+    pub fn bands<R: Send>(
+        &self,
+        comps: &[usize],
+        f: impl Fn(&DirsBand<'_>) -> Vec<R> + Sync,
+    ) -> Vec<R> {
+        use rayon::prelude::*;
+        assert!(
+            comps.iter().all(|&c| c < self.n),
+            "components within the basis"
+        );
+        let (data, strides) = match &self.data {
+            DirsData::Components(d) => (Stored::F64(d), (1, self.n3)),
+            DirsData::Vertices64(d) => (Stored::F64(d), (self.n, 1)),
+            DirsData::Vertices32(d) => (Stored::F32(d), (self.n, 1)),
+        };
+        comps
+            .par_chunks(BAND)
+            .flat_map_iter(|band| {
+                let consecutive = band.windows(2).all(|p| p[1] == p[0] + 1);
+                f(&DirsBand {
+                    data,
+                    comps: band,
+                    strides,
+                    run: (strides.1 == 1 && consecutive).then(|| band[0]),
+                })
+            })
+            .collect()
+    }
+
+    /// For each component, whether any of its values is non-zero: one
+    /// pass over the stored copy (no view is built).
+    pub fn nonzero_components(&self) -> Vec<bool> {
+        let mut nz = vec![false; self.n];
+        fn mark<T: Copy + Into<f64>>(d: &[T], n: usize, nz: &mut [bool]) {
+            for row in d.chunks_exact(n.max(1)) {
+                for (z, &x) in nz.iter_mut().zip(row) {
+                    *z |= x.into() != 0.0;
+                }
+            }
+        }
+        match &self.data {
+            DirsData::Components(d) => {
+                for (z, comp) in nz.iter_mut().zip(d.chunks_exact(self.n3.max(1))) {
+                    *z = comp.iter().any(|&x| x != 0.0);
+                }
+            }
+            DirsData::Vertices64(d) => mark(d, self.n, &mut nz),
+            DirsData::Vertices32(d) => mark(d, self.n, &mut nz),
+        }
+        nz
+    }
+
+    /// True when every value is exactly zero (no view is built).
+    pub fn all_zero(&self) -> bool {
+        !self.nonzero_components().contains(&true)
+    }
+}
+
 /// A checked body model. Read one with [`crate::model::load`].
 #[derive(Debug, Clone)]
 pub struct BodyModel {

@@ -21,7 +21,8 @@ use std::path::Path;
 
 pub use arrays::{Array, ArrayData, ArrayMap, CscMatrix, Entry};
 pub use body::{
-    BodyModel, Dirs, Family, HandPca, HandSide, ModelParts, ShapeKind, ShapeRange, SparseRows, Uvs,
+    BodyModel, Dirs, DirsBand, Family, HandPca, HandSide, ModelParts, ShapeKind, ShapeRange,
+    SparseRows, Uvs,
 };
 pub use info::ModelInfo;
 

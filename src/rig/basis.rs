@@ -646,7 +646,7 @@ pub fn resolve(
             "give --corrective-basis N or --corrective-tolerance, not both",
         ));
     }
-    let no_correctives = f == 0 || model.posedirs.iter().all(|&x| x == 0.0);
+    let no_correctives = f == 0 || model.posedirs.all_zero();
     if wants_basis && no_correctives {
         return Err(Error::setting(
             Setting::CorrectiveBasis,
@@ -774,7 +774,7 @@ pub struct Spectrum {
 /// The plain spectrum of `model`'s correctives, `None` without any.
 pub fn spectrum(model: &BodyModel) -> Result<Option<Spectrum>> {
     let f = model.n_pose_features();
-    if f == 0 || model.posedirs.iter().all(|&x| x == 0.0) {
+    if f == 0 || model.posedirs.all_zero() {
         return Ok(None);
     }
     let fac = Factorisation::new(&model.posedirs, f, None)?;

@@ -11,7 +11,7 @@ use super::{
 };
 use crate::error::{Error, Result, Setting};
 use crate::eval::kernels;
-use crate::model::{BodyModel, ShapeKind, Uvs};
+use crate::model::{BodyModel, Dirs, DirsBand, ShapeKind, Uvs};
 
 /// Which shape components become morph targets.
 #[derive(Debug, Clone, PartialEq, Eq, Default)]
@@ -213,16 +213,11 @@ pub struct RigFrames<'a> {
 impl<'a> RigFrames<'a> {
     /// Prepare for `avatar`, built from `model` with `bind_coeffs`.
     pub fn new(model: &'a BodyModel, avatar: &Avatar, bind_coeffs: &[f64]) -> RigFrames<'a> {
-        let v = model.n_verts();
         let s = model.n_shape_total();
-        let joint_basis = (0..s)
-            .map(|c| {
-                kernels::regress_joints(
-                    &model.joint_regressor,
-                    &model.shapedirs[c * 3 * v..(c + 1) * 3 * v],
-                )
-            })
-            .collect();
+        let comps: Vec<usize> = (0..s).collect();
+        let joint_basis = model
+            .shapedirs
+            .bands(&comps, |b| kernels::regress_band(&model.joint_regressor, b));
         let mut carried = vec![false; s];
         let kinds: Vec<MorphKind> = avatar.morphs.iter().map(|m| m.kind).collect();
         for kind in &kinds {
@@ -482,6 +477,10 @@ type Morphs = (
     Option<std::sync::Arc<super::basis::CorrectiveBasis>>,
 );
 
+/// A shape-basis morph target: offsets at the mesh's vertices, and the
+/// joint offsets (K, 3) per unit weight.
+type ShapeTarget = (Vec<[f32; 3]>, Vec<[f64; 3]>);
+
 fn build_morphs(model: &BodyModel, opts: &AvatarOptions, source: &[u32]) -> Result<Morphs> {
     let v = model.n_verts();
     let n3 = 3 * v;
@@ -495,14 +494,18 @@ fn build_morphs(model: &BodyModel, opts: &AvatarOptions, source: &[u32]) -> Resu
             })
             .collect()
     };
-    let joints_of = |row: usize| -> Vec<[f64; 3]> {
-        kernels::regress_joints(
-            &model.joint_regressor,
-            &model.shapedirs[row * n3..(row + 1) * n3],
-        )
-        .iter()
-        .map(|j| [j.x, j.y, j.z])
-        .collect()
+    // Shape-basis targets (shape, expression, DMPL components `comps`):
+    // offsets and joint offsets, read in bands from the stored basis.
+    let shape_targets = |comps: &[usize]| -> Vec<ShapeTarget> {
+        let offsets = gather_targets(&model.shapedirs, comps, source);
+        let joints = model
+            .shapedirs
+            .bands(comps, |b| kernels::regress_band(&model.joint_regressor, b));
+        offsets
+            .into_iter()
+            .zip(joints)
+            .map(|(o, j)| (o, j.iter().map(|j| [j.x, j.y, j.z]).collect()))
+            .collect()
     };
     let mut morphs = Vec::new();
     if let Some(r) = model.range(ShapeKind::Shape) {
@@ -517,12 +520,13 @@ fn build_morphs(model: &BodyModel, opts: &AvatarOptions, source: &[u32]) -> Resu
                 ))
             }
         };
-        for c in 0..n {
+        let comps: Vec<usize> = (r.start..r.start + n).collect();
+        for (c, (offsets, joint_offsets)) in shape_targets(&comps).into_iter().enumerate() {
             morphs.push(Morph {
                 name: format!("shape_{c:03}"),
                 kind: MorphKind::Shape { component: c },
-                offsets: gather(&model.shapedirs, r.start + c),
-                joint_offsets: joints_of(r.start + c),
+                offsets,
+                joint_offsets,
             });
         }
     } else if !matches!(opts.shape_morphs, ShapeMorphs::None) {
@@ -548,12 +552,13 @@ fn build_morphs(model: &BodyModel, opts: &AvatarOptions, source: &[u32]) -> Resu
                 ))
             }
         };
-        for c in 0..n {
+        let comps: Vec<usize> = (r.start..r.start + n).collect();
+        for (c, (offsets, joint_offsets)) in shape_targets(&comps).into_iter().enumerate() {
             morphs.push(Morph {
                 name: format!("expression_{c:03}"),
                 kind: MorphKind::Expression { component: c },
-                offsets: gather(&model.shapedirs, r.start + c),
-                joint_offsets: joints_of(r.start + c),
+                offsets,
+                joint_offsets,
             });
         }
     } else if !matches!(expression, ShapeMorphs::None) {
@@ -568,14 +573,14 @@ fn build_morphs(model: &BodyModel, opts: &AvatarOptions, source: &[u32]) -> Resu
         // --- learn (issue 16): `all` skips joints whose correctives are all
         // zero (a model with learned correctives for some joints only), so
         // files carry no empty targets.
-        CorrectiveSel::All => (1..k)
-            .filter(|&j| {
-                model.n_pose_features() == 0
-                    || model.posedirs[(j - 1) * 9 * n3..j * 9 * n3]
-                        .iter()
-                        .any(|&x| x != 0.0)
-            })
-            .collect(),
+        CorrectiveSel::All => {
+            let nonzero = model.posedirs.nonzero_components();
+            (1..k)
+                .filter(|&j| {
+                    model.n_pose_features() == 0 || nonzero[(j - 1) * 9..j * 9].contains(&true)
+                })
+                .collect()
+        }
         // --- end learn ---
         CorrectiveSel::Joints(names) => names
             .iter()
@@ -619,13 +624,15 @@ fn build_morphs(model: &BodyModel, opts: &AvatarOptions, source: &[u32]) -> Resu
     }
     // --- end basis ---
     if model.n_pose_features() > 0 && basis.is_none() {
+        let comps: Vec<usize> = joints.iter().flat_map(|&j| (j - 1) * 9..j * 9).collect();
+        let mut offsets = gather_targets(&model.posedirs, &comps, source).into_iter();
         for j in joints {
             for row in 0..3 {
                 for col in 0..3 {
                     morphs.push(Morph {
                         name: format!("{}_r{row}{col}", model.joint_names[j]),
                         kind: MorphKind::Corrective { joint: j, row, col },
-                        offsets: gather(&model.posedirs, (j - 1) * 9 + 3 * row + col),
+                        offsets: offsets.next().expect("one gathered target per feature"),
                         joint_offsets: Vec::new(),
                     });
                 }
@@ -633,16 +640,38 @@ fn build_morphs(model: &BodyModel, opts: &AvatarOptions, source: &[u32]) -> Resu
         }
     }
     if let Some(r) = model.range(ShapeKind::Dmpl) {
-        for c in 0..r.len {
+        let comps: Vec<usize> = (r.start..r.start + r.len).collect();
+        for (c, (offsets, joint_offsets)) in shape_targets(&comps).into_iter().enumerate() {
             morphs.push(Morph {
                 name: format!("dmpl_{c}"),
                 kind: MorphKind::Dmpl { component: c },
-                offsets: gather(&model.shapedirs, r.start + c),
-                joint_offsets: joints_of(r.start + c),
+                offsets,
+                joint_offsets,
             });
         }
     }
     Ok((morphs, basis))
+}
+
+/// The offsets of components `comps` of `dirs` at the mesh's `source`
+/// vertices, as float32, one target per component in order; read in bands
+/// straight from the stored basis (its layout and precision), so no
+/// component-major f64 view is built.
+fn gather_targets(dirs: &Dirs, comps: &[usize], source: &[u32]) -> Vec<Vec<[f32; 3]>> {
+    dirs.bands(comps, |band| {
+        let w = band.components().len();
+        let mut out = vec![Vec::with_capacity(source.len()); w];
+        let mut xyz = [[0.0; DirsBand::WIDTH]; 3];
+        for &s in source {
+            for (axis, row) in xyz.iter_mut().enumerate() {
+                band.coordinate(3 * s as usize + axis, &mut row[..w]);
+            }
+            for (j, o) in out.iter_mut().enumerate() {
+                o.push([xyz[0][j] as f32, xyz[1][j] as f32, xyz[2][j] as f32]);
+            }
+        }
+        out
+    })
 }
 
 /// "no joint named X", with the nearest names first.
