@@ -151,18 +151,85 @@ pub fn write_npy(frames: &Frames, field: NpyField, path: &Path) -> Result<()> {
         NpyField::Joints => frames.n_joints,
     };
     write_atomic(path, |w| {
-        let e = werr(path);
         w.write_all(&npy_f32_header(&[frames.n_frames, per, 3]))
-            .map_err(&e)?;
-        let mut buf = Vec::new();
-        frames.source.run(false, &mut |c| {
-            let values = match field {
-                NpyField::Vertices => c.vertices,
-                NpyField::Joints => c.joints,
-            };
-            encode_chunk(path, "a coordinate", values, 3 * per, c.first, &mut buf)?;
-            w.write_all(le_bytes(&buf)).map_err(&e)
+            .map_err(werr(path))?;
+        write_behind(w, path, |out| {
+            frames.source.run(false, &mut |c| {
+                let values = match field {
+                    NpyField::Vertices => c.vertices,
+                    NpyField::Joints => c.joints,
+                };
+                let mut buf = out.buffer();
+                encode_chunk(path, "a coordinate", values, 3 * per, c.first, &mut buf)?;
+                out.send(buf)
+            })
         })
+    })
+}
+
+/// The hand-over of [`write_behind`]: encoded chunks go to the writing
+/// thread, and its written buffers come back for reuse.
+struct WriteBehind<'p> {
+    full: std::sync::mpsc::SyncSender<Vec<f32>>,
+    empty: std::sync::mpsc::Receiver<Vec<f32>>,
+    path: &'p Path,
+}
+
+impl WriteBehind<'_> {
+    /// A buffer to encode the next chunk into (a written one when there is
+    /// one, so its pages are not faulted in again).
+    fn buffer(&self) -> Vec<f32> {
+        self.empty.try_recv().unwrap_or_default()
+    }
+
+    /// Queue `buf` (little-endian float32) to be written after the chunks
+    /// before it. An error when the writer has stopped (its own error is
+    /// the one [`write_behind`] reports).
+    fn send(&self, buf: Vec<f32>) -> Result<()> {
+        self.full
+            .send(buf)
+            .map_err(|_| Error::output(self.path, "the writing thread stopped"))
+    }
+}
+
+/// Run `produce` while a second thread writes the buffers it sends to the
+/// file behind `w`, in order: chunk i is written, and flushed to the disk,
+/// while chunk i + 1 is evaluated, so the final sync of
+/// [`write_atomic`] waits for one chunk instead of the whole file. At most
+/// two encoded chunks wait, so memory stays bounded. A write error stops
+/// the producer at its next send and is the error returned.
+fn write_behind<T>(
+    w: &mut std::io::BufWriter<std::fs::File>,
+    path: &Path,
+    produce: impl FnOnce(&WriteBehind) -> Result<T>,
+) -> Result<T> {
+    use std::sync::mpsc;
+    // What is buffered (the header) goes first; the chunks go to the file
+    // directly.
+    w.flush().map_err(werr(path))?;
+    let file = w.get_mut();
+    std::thread::scope(|scope| {
+        let (full, to_write) = mpsc::sync_channel::<Vec<f32>>(1);
+        let (give_back, empty) = mpsc::channel();
+        let writer = scope.spawn(move || -> std::io::Result<()> {
+            for buf in to_write {
+                file.write_all(le_bytes(&buf))?;
+                // Start the disk write now, while the producer evaluates
+                // the next chunk (durability is still the final sync's).
+                file.sync_data()?;
+                // The producer may be gone already; the buffer is then dropped.
+                let _ = give_back.send(buf);
+            }
+            Ok(())
+        });
+        let hand = WriteBehind { full, empty, path };
+        let produced = produce(&hand);
+        drop(hand);
+        let written = writer
+            .join()
+            .expect("the npy writing thread does not panic");
+        written.map_err(werr(path))?;
+        produced
     })
 }
 
