@@ -741,3 +741,85 @@ fn presets_set_what_the_table_says_and_leave_explicit_options_alone() {
         &text[..400.min(text.len())]
     );
 }
+
+/// A 240-frame clip (AMASS layout, 156 values a frame) whose keys barely
+/// bend the joints except key `wild`, which bends every joint far.
+fn write_spiky_clip(path: &Path, frames: usize, wild: usize) {
+    let mut rng = Rng(17);
+    let phase: Vec<f64> = (0..156).map(|_| rng.range(0.0, 6.28)).collect();
+    let spike: Vec<f64> = (0..156).map(|_| rng.range(-1.2, 1.2)).collect();
+    let mut poses = Vec::with_capacity(frames * 156);
+    for f in 0..frames {
+        for c in 0..156 {
+            poses.push(if f == wild {
+                spike[c]
+            } else {
+                0.05 * (f as f64 / 30.0 * 2.0 + phase[c]).sin()
+            });
+        }
+    }
+    let mut w = bodyport::model::npy::NpzWriter::new();
+    w.add_f64("poses", &[frames, 156], &poses);
+    w.add_f64("trans", &[frames, 3], &vec![0.0; frames * 3]);
+    w.add_f64("betas", &[10], &[0.0; 10]);
+    w.add_f64("mocap_framerate", &[], &[30.0]);
+    w.write(path).unwrap();
+}
+
+#[test]
+fn meshopt_budget_holds_at_a_key_between_the_sampled_ones() {
+    // The steps are first chosen on every 15th of 240 keys; key 7 is not
+    // one of them and needs the finest steps. Chosen on the sample alone,
+    // that key came out several times over the 0.1 mm budget.
+    let dir = tempfile::tempdir().unwrap();
+    let (model, _) = smpl_fixture(dir.path());
+    let m = model.to_str().unwrap();
+    let clip = dir.path().join("spiky.npz");
+    // not a tolerance: clip length and the one wild key
+    let (frames, wild) = (240, 7);
+    write_spiky_clip(&clip, frames, wild);
+    let c = clip.to_str().unwrap();
+    let reference = dir.path().join("ref.npy");
+    run(&["pose", m, "--motion", c, "-o", reference.to_str().unwrap()]);
+    let reference = read_f64(&reference);
+    let out = dir.path().join("spiky.glb");
+    let stderr = run(&[
+        "export",
+        m,
+        "--motion",
+        c,
+        "--compress",
+        "meshopt",
+        "-o",
+        out.to_str().unwrap(),
+    ]);
+    let (measured, _) = reported(&stderr);
+    let f = open(&std::fs::read(&out).unwrap());
+    let nv3 = reference.len() / frames;
+    let errs: Vec<f64> = (0..frames)
+        .map(|key| max_dist(&skin(&f, Some(key)), &reference[key * nv3..(key + 1) * nv3]))
+        .collect();
+    let worst = errs.iter().copied().fold(0.0, f64::max);
+    // the wild key is the worst by far: the fixture tests what it says
+    let calm = errs
+        .iter()
+        .enumerate()
+        .filter(|&(i, _)| i != wild)
+        .map(|(_, &e)| e)
+        .fold(0.0, f64::max);
+    assert_eq!(errs[wild], worst, "{errs:?}");
+    assert!(worst > calm, "{worst} vs {calm}");
+    assert!(
+        worst <= tolerance("compressed_vertex_m"),
+        "key {wild}: {worst} m over the budget"
+    );
+    // the reported figure and the map's are the true max over every key
+    assert!(
+        (worst - measured).abs() <= tolerance("vertex_m"),
+        "{worst} vs {measured}"
+    );
+    let rec = &f.json["meshes"][0]["extras"]["bodyport"]["compression"];
+    let map_err = rec["measuredMaxErrorMetres"].as_f64().unwrap();
+    assert!((map_err - worst).abs() <= tolerance("vertex_m"), "{rec}");
+    assert_eq!(rec["states"], frames, "{rec}");
+}

@@ -20,9 +20,13 @@
 //! error over a sample of the written states stays within
 //! [`DELTA_TARGET_M`]. The weight keys then get the coarsest step whose
 //! measured error (deltas and weights as decoded) stays within
-//! [`TOTAL_TARGET_M`]. The measured error over every written state and the
-//! bound (the sum of the per-target terms above, at the worst state) are
-//! reported. The quaternion filter is implemented but off ([`QUAT_FILTER`]).
+//! [`TOTAL_TARGET_M`]. Both are chosen on up to 16 evenly spaced written
+//! states, then every written state (every key, every vertex) is measured
+//! with those steps; states over [`BUDGET_M`] join the sample and the steps
+//! are chosen again ([`choose_steps`]), so no key between the sampled ones
+//! is left over the budget. The measured error over every written state and
+//! the bound (the sum of the per-target terms above, at the worst state)
+//! are reported. The quaternion filter is implemented but off ([`QUAT_FILTER`]).
 //!
 //! The skinned mesh's node transform is ignored by glTF, so the
 //! dequantisation (scale `s`, offset `o`) goes into every inverse bind
@@ -88,9 +92,15 @@ pub const QUAT_FILTER: bool = false;
 /// half of the 0.1 mm budget.
 pub const DELTA_TARGET_M: f64 = 5e-5;
 /// Target of the measured error of deltas and weight keys together when
-/// choosing the weight step (m): 0.07 mm, the rest of the 0.1 mm budget is
-/// margin for the states between the sampled ones.
+/// choosing the weight step (m): 0.07 mm on the sampled states; the check
+/// of every state against [`BUDGET_M`] catches the keys between them.
 pub const TOTAL_TARGET_M: f64 = 7e-5;
+/// The error budget of `meshopt` files (m), issue 11's 0.1 mm: after the
+/// steps are chosen on a sample of the written states, every state is
+/// checked against it ([`choose_steps`]).
+pub const BUDGET_M: f64 = 1e-4;
+/// Over-budget states added to the sample per round of [`choose_steps`].
+const ADDED_PER_ROUND: usize = 8;
 /// Coarsest per-target delta exponent: step 8·s (about 0.2 mm per unit
 /// weight), for targets whose weights stay near zero in the written states.
 const DELTA_MIN_K: i32 = -3;
@@ -283,13 +293,106 @@ pub fn grid_positions(avatar: &Avatar, grid: &Grid) -> Vec<[f64; 3]> {
         .collect()
 }
 
+/// The steps of a `meshopt` file: per-target delta exponents k_t (step
+/// s·2^−k_t) and the weight exponent k_w (step 2^−k_w; None when no clip
+/// keys morph weights).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Steps {
+    /// Delta exponent of every morph target.
+    pub delta_ks: Vec<i32>,
+    /// Weight-key exponent (animated exports with morph targets).
+    pub weight_k: Option<i32>,
+    /// Written states the steps were finally chosen on (the initial sample
+    /// plus the keys the check over every key added).
+    pub chosen_on: usize,
+}
+
+/// Every written state as a client decodes it with the steps `ks` / `wk`.
+fn decoded_with(avatar: &Avatar, grid: &Grid, positions: &[[f64; 3]], ks: &[i32]) -> Decoded {
+    Decoded {
+        positions: positions.to_vec(),
+        deltas: avatar
+            .morphs
+            .iter()
+            .zip(ks)
+            .map(|(m, &k)| exp_decoded(&m.offsets, grid, k))
+            .collect(),
+        delta_steps: ks.iter().map(|&k| grid.step * 2f64.powi(-k)).collect(),
+        rotations: Vec::new(),
+        weights: Vec::new(),
+    }
+}
+
+/// The weight keys of every clip as decoded at exponent −k.
+fn decoded_weight_keys(avatar: &Avatar, k: i32) -> Vec<Vec<Vec<f64>>> {
+    avatar
+        .clips
+        .iter()
+        .map(|c| {
+            c.frames
+                .iter()
+                .map(|f| decode_weights(&f.morph_weights, k))
+                .collect()
+        })
+        .collect()
+}
+
+/// Choose the steps of a `meshopt` file: first on [`sample_states`]
+/// ([`choose_delta_exponents`], then [`choose_weight_exponent`]), then
+/// check every written state (every key, every vertex) as decoded with
+/// those steps. While a state is over [`BUDGET_M`], the worst such states
+/// (at most [`ADDED_PER_ROUND`] a round) join the sample and both choices
+/// are made again on it: a key between the sampled ones that needs finer
+/// steps gets them. Ends when every state is within the budget or every
+/// state is in the sample (then the targets hold on every key).
+/// `animated_weights`: the weight keys go through the exponential filter.
+pub fn choose_steps(avatar: &Avatar, grid: &Grid, animated_weights: bool) -> Steps {
+    let all = written_states(avatar);
+    let mut states = sample_states(avatar);
+    let positions = grid_positions(avatar, grid);
+    loop {
+        let delta_ks = choose_delta_exponents(avatar, grid, &positions, &states);
+        let mut dec = decoded_with(avatar, grid, &positions, &delta_ks);
+        let weight_k = animated_weights.then(|| choose_weight_exponent(avatar, &mut dec, &states));
+        if let Some(k) = weight_k {
+            dec.weights = decoded_weight_keys(avatar, k);
+        }
+        let steps = Steps {
+            delta_ks,
+            weight_k,
+            chosen_on: states.len(),
+        };
+        if states.len() >= all.len() {
+            return steps;
+        }
+        let errs = state_errors(avatar, &dec, &all);
+        let mut over: Vec<(f64, usize)> = errs
+            .iter()
+            .enumerate()
+            .filter(|&(i, e)| e.0 > BUDGET_M && !states.iter().any(|s| std::ptr::eq(*s, all[i])))
+            .map(|(i, e)| (e.0, i))
+            .collect();
+        if over.is_empty() {
+            return steps;
+        }
+        over.sort_by(|a, b| b.0.total_cmp(&a.0).then(a.1.cmp(&b.1)));
+        states.extend(over.iter().take(ADDED_PER_ROUND).map(|&(_, i)| all[i]));
+    }
+}
+
 /// Per-target delta exponents k_t (step s·2^−k_t), deterministic. When no
 /// written state has a non-zero weight (a rest export a runtime will
 /// drive), every target gets [`REST_K`]. Otherwise k_t is the smallest with
-/// `max|w_t| · s·2^−k_t ≤ E` (within [`DELTA_MIN_K`] and the finest that
-/// fits the 24-bit mantissa), E the coarsest power of two whose measured
-/// error over [`sample_states`] stays within [`DELTA_TARGET_M`].
-pub fn choose_delta_exponents(avatar: &Avatar, grid: &Grid) -> Vec<i32> {
+/// `max|w_t| · s·2^−k_t ≤ E` (max over every written state; within
+/// [`DELTA_MIN_K`] and the finest that fits the 24-bit mantissa), E the
+/// coarsest power of two whose measured error over `states` stays within
+/// [`DELTA_TARGET_M`]. `positions`: [`grid_positions`].
+pub fn choose_delta_exponents(
+    avatar: &Avatar,
+    grid: &Grid,
+    positions: &[[f64; 3]],
+    states: &[&FrameState],
+) -> Vec<i32> {
     let kmax: Vec<i32> = avatar
         .morphs
         .iter()
@@ -327,23 +430,8 @@ pub fn choose_delta_exponents(avatar: &Avatar, grid: &Grid) -> Vec<i32> {
             })
             .collect()
     };
-    let states = sample_states(avatar);
-    let positions = grid_positions(avatar, grid);
-    let error_at = |ks: &[i32]| {
-        let dec = Decoded {
-            positions: positions.clone(),
-            deltas: avatar
-                .morphs
-                .iter()
-                .zip(ks)
-                .map(|(m, &k)| exp_decoded(&m.offsets, grid, k))
-                .collect(),
-            delta_steps: ks.iter().map(|&k| grid.step * 2f64.powi(-k)).collect(),
-            rotations: Vec::new(),
-            weights: Vec::new(),
-        };
-        measure_states(avatar, &dec, &states).0
-    };
+    let error_at =
+        |ks: &[i32]| measure_states(avatar, &decoded_with(avatar, grid, positions, ks), states).0;
     // E = s · 2^j: the coarsest j (bisection over j in [lo, hi]) within target
     let (mut lo, mut hi) = (-24i32, 8i32);
     if error_at(&ks_for(grid.step * 2f64.powi(hi))) <= DELTA_TARGET_M {
@@ -361,24 +449,14 @@ pub fn choose_delta_exponents(avatar: &Avatar, grid: &Grid) -> Vec<i32> {
 }
 
 /// The exponent k_w of the animated morph weights (step 2^−k_w): the
-/// coarsest whose measured error over [`sample_states`], with the positions
-/// and deltas of `dec`, stays within [`TOTAL_TARGET_M`]. `dec.weights` is
-/// used as scratch and left empty.
-pub fn choose_weight_exponent(avatar: &Avatar, dec: &mut Decoded) -> i32 {
-    let states = sample_states(avatar);
+/// coarsest whose measured error over `states`, with the positions and
+/// deltas of `dec`, stays within [`TOTAL_TARGET_M`]. `dec.weights` is used
+/// as scratch and left empty.
+pub fn choose_weight_exponent(avatar: &Avatar, dec: &mut Decoded, states: &[&FrameState]) -> i32 {
     let (lo_k, hi_k) = WEIGHT_K;
     let mut ok = |k: i32| {
-        dec.weights = avatar
-            .clips
-            .iter()
-            .map(|c| {
-                c.frames
-                    .iter()
-                    .map(|f| decode_weights(&f.morph_weights, k))
-                    .collect()
-            })
-            .collect();
-        measure_states(avatar, dec, &states).0 <= TOTAL_TARGET_M
+        dec.weights = decoded_weight_keys(avatar, k);
+        measure_states(avatar, dec, states).0 <= TOTAL_TARGET_M
     };
     let k = if ok(lo_k) {
         lo_k
@@ -548,6 +626,15 @@ pub fn measure(avatar: &Avatar, dec: &Decoded) -> (f64, usize, f64) {
 /// `dec.rotations` / `dec.weights` are used only when they hold every frame
 /// of every clip).
 fn measure_states(avatar: &Avatar, dec: &Decoded, states: &[&FrameState]) -> (f64, usize, f64) {
+    let errs = state_errors(avatar, dec, states);
+    let max = errs.iter().map(|e| e.0).fold(0.0, f64::max);
+    let bound = errs.iter().map(|e| e.1).fold(0.0, f64::max);
+    (max, states.len(), bound)
+}
+
+/// Per state of `states`: the largest vertex distance and the bound
+/// (see [`measure_states`]).
+fn state_errors(avatar: &Avatar, dec: &Decoded, states: &[&FrameState]) -> Vec<(f64, f64)> {
     use rayon::prelude::*;
     let exact_base: Vec<[f64; 3]> = avatar
         .mesh
@@ -594,7 +681,7 @@ fn measure_states(avatar: &Avatar, dec: &Decoded, states: &[&FrameState]) -> (f6
         })
         .collect();
     let r3 = 3f64.sqrt();
-    let errs: Vec<(f64, f64)> = states
+    states
         .par_iter()
         .map(|(st, (rot, wts))| {
             let a = skin(avatar, &exact_base, &exact_d, st, None, None);
@@ -616,8 +703,5 @@ fn measure_states(avatar: &Avatar, dec: &Decoded, states: &[&FrameState]) -> (f6
                 .sum();
             (e, bound)
         })
-        .collect();
-    let max = errs.iter().map(|e| e.0).fold(0.0, f64::max);
-    let bound = errs.iter().map(|e| e.1).fold(0.0, f64::max);
-    (max, states.len(), bound)
+        .collect()
 }

@@ -301,11 +301,15 @@ pub fn build_with(avatar: &Avatar, opts: GltfOptions) -> Result<(Root, Vec<u8>, 
     let mut targets = Vec::with_capacity(avatar.morphs.len());
     let mut sparse_targets = 0;
     let mut decoded_deltas: Vec<Vec<[f32; 3]>> = Vec::new();
-    // per-target delta exponents (meshopt), steps s·2^−k_t
-    let delta_ks: Vec<i32> = if cmode.meshopt() {
-        compact::choose_delta_exponents(avatar, &grid)
-    } else {
-        vec![0; avatar.morphs.len()]
+    // per-target delta exponents (meshopt), steps s·2^−k_t, and the weight
+    // keys' exponent, checked against the budget at every written state
+    let animated_weights = cmode.meshopt() && !avatar.clips.is_empty() && !avatar.morphs.is_empty();
+    let steps = cmode
+        .meshopt()
+        .then(|| compact::choose_steps(avatar, &grid, animated_weights));
+    let delta_ks: Vec<i32> = match &steps {
+        Some(s) => s.delta_ks.clone(),
+        None => vec![0; avatar.morphs.len()],
     };
     let delta_steps: Vec<f64> = delta_ks
         .iter()
@@ -707,6 +711,7 @@ pub fn build_with(avatar: &Avatar, opts: GltfOptions) -> Result<(Root, Vec<u8>, 
     });
     // meshopt: the weight keys through the exponential filter, at the
     // coarsest step that keeps the measured error within its target
+    let weight_k = steps.as_ref().and_then(|s| s.weight_k);
     let mut dec = compact::Decoded {
         positions: decoded_positions,
         deltas: decoded_deltas,
@@ -714,8 +719,6 @@ pub fn build_with(avatar: &Avatar, opts: GltfOptions) -> Result<(Root, Vec<u8>, 
         rotations: Vec::new(),
         weights: Vec::new(),
     };
-    let weight_k = (cmode.meshopt() && !avatar.clips.is_empty() && !avatar.morphs.is_empty())
-        .then(|| compact::choose_weight_exponent(avatar, &mut dec));
     let mut decoded_rotations = Vec::new();
     let mut decoded_weights = Vec::new();
     for clip in &avatar.clips {
@@ -816,9 +819,13 @@ pub fn build_with(avatar: &Avatar, opts: GltfOptions) -> Result<(Root, Vec<u8>, 
                 if cmode.meshopt() {
                     format!(
                         "f32 grid units, exponential filter, step {:.4}–{:.4} µm by target \
-                         (coarser where the written weights stay small): ≤ √3·step_t/2·|w_t| per target",
+                         (coarser where the written weights stay small; chosen on {} of the {} written \
+                         states, every state checked within {:.3} mm): ≤ √3·step_t/2·|w_t| per target",
                         step_range.0 * 1e6,
-                        step_range.1 * 1e6
+                        step_range.1 * 1e6,
+                        steps.as_ref().map_or(0, |s| s.chosen_on),
+                        states,
+                        compact::BUDGET_M * 1e3
                     )
                 } else {
                     format!(
