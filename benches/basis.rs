@@ -2,7 +2,10 @@
 //! (issue 11), held out: each factorisation is fitted on one clip's poses
 //! and the error is measured on another clip's. Side by side:
 //! - plain: the truncated SVD of the corrective matrix P (all features alike);
-//! - weighted: the pose-weighted basis (`--basis-poses` of the fitting clip);
+//! - clip-weighted: weighted by the fitting clip's second moment alone (λ = 0);
+//! - weighted: what `--basis-poses` of the fitting clip does, the clip's
+//!   second moment plus λ = `PRIOR_LAMBDA` × the default pose set's
+//!   (`rig::basis::Weighting`); a sweep over λ follows each table;
 //! - strongest: only the N per-joint corrective targets with the largest
 //!   ‖column of P‖ × RMS of their feature on the fitting clip (what a runtime
 //!   that caps the correctives does, e.g. Unity's SMPL package);
@@ -11,17 +14,26 @@
 //! Errors are max and RMS vertex distance of the corrective offset from the
 //! full correctives' (`rig::basis`: it bounds the posed vertex error).
 //!
-//! Models: SMPL, SMPL-H and SMPL-X sized synthetic bodies with structured
-//! correctives (see [`structured`]: the real model files are licensed and
-//! never used here), and the bundled MakeHuman sample with its 162 learned
-//! correctives (fitted on samples/makehuman_walk.npz, measured on
-//! samples/makehuman_reach.npz).
+//! Models (the real SMPL-family files are licensed and never used here):
+//! SMPL, SMPL-H and SMPL-X sized structured synthetic bodies (vertices
+//! around the bones of the family's skeleton, smooth skin weights blending
+//! neighbouring bones, [`structured`] and [`skin_weights`]) whose
+//! correctives are learned by bodyport's learner against dual-quaternion
+//! skinning ([`learned`]: `learn::learn`, as `bodyport learn-correctives`),
+//! like real correctives are learned; with `--random-fields` also the same
+//! bodies with nine independent smooth random fields per joint as
+//! correctives (the incompressible worst case); and the bundled MakeHuman
+//! sample with its 162 learned correctives (fitted on
+//! samples/makehuman_walk.npz, measured on samples/makehuman_reach.npz).
 //!
 //! Last, the SMPL-X case within 256 morph targets: 10 shape + 100
 //! expression targets + the basis, through the library's `export` with
 //! `--morph-budget 256`; the report line is printed.
 //!
-//! `cargo bench --bench basis` (add `--quick` to skip the SMPL-X export).
+//! `cargo bench --bench basis` (add `--quick` to skip the SMPL-X export,
+//! `--random-fields` for the random-field tables, `--no-learned` to skip
+//! the learner's bodies and the SMPL-X export: the smallest run, the
+//! sample's table and, with `--random-fields`, the random-field ones).
 
 #![allow(clippy::needless_range_loop)] // index loops over parallel arrays read best here
 
@@ -31,7 +43,9 @@ use std::time::Instant;
 use bodyport::eval::kernels::rodrigues;
 use bodyport::learn::poses::Poses;
 use bodyport::model::{BodyModel, Family, ModelParts, ShapeKind, ShapeRange, SparseRows};
-use bodyport::rig::basis::{subset_error, ErrorFigures, Factorisation, PoseSet};
+use bodyport::rig::basis::{
+    subset_error, ErrorFigures, Factorisation, PoseSet, Weighting, PRIOR_LAMBDA,
+};
 
 /// splitmix64 in [0, 1).
 struct Rng(u64);
@@ -209,18 +223,21 @@ fn structured(family: Family, v: usize, seed: u64) -> BodyModel {
             }
         }
     }
-    let mut w = vec![0.0; v * k];
+    let w = skin_weights(&sk, &xyz, &owner);
+    // each joint regressed from its 16 nearest vertices (their mean is near it)
     let mut reg = vec![0.0; k * v];
-    for (vi, &j) in owner.iter().enumerate() {
-        w[vi * k + j] = 1.0;
-        reg[j * v + vi] = 1.0;
-    }
     for j in 0..k {
-        let s: f64 = reg[j * v..(j + 1) * v].iter().sum();
-        if s == 0.0 {
-            reg[j * v] = 1.0;
-        } else {
-            reg[j * v..(j + 1) * v].iter_mut().for_each(|x| *x /= s);
+        let mut near: Vec<(f64, usize)> = (0..v)
+            .map(|vi| {
+                (
+                    dist([xyz[3 * vi], xyz[3 * vi + 1], xyz[3 * vi + 2]], sk.pos[j]),
+                    vi,
+                )
+            })
+            .collect();
+        near.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+        for &(_, vi) in near.iter().take(16) {
+            reg[j * v + vi] = 1.0 / 16.0;
         }
     }
     let parts = ModelParts {
@@ -244,6 +261,85 @@ fn structured(family: Family, v: usize, seed: u64) -> BodyModel {
         hands: vec![],
     };
     BodyModel::new(parts, Path::new("structured synthetic")).expect("valid model")
+}
+
+/// Smooth skin weights, as tests/python/fixtures.py's: each joint's bone is
+/// the segments to its children (a leaf: 0.6 of its parent bone onwards);
+/// a vertex weighs joint k by exp(−½((d_k − d_min)/σ)²), σ = 0.45 × the
+/// limb radius of the vertex's bone + 4 mm, at most 4 influences, none
+/// below 2 % of the largest, normalised. Vertices near a joint blend the
+/// two bones, so LBS and DQS differ there, as on a real body.
+fn skin_weights(sk: &Skeleton, xyz: &[f64], owner: &[usize]) -> Vec<f64> {
+    let k = sk.parents.len();
+    let v = owner.len();
+    let mut segs: Vec<Vec<([f64; 3], [f64; 3])>> = vec![vec![]; k];
+    for c in 0..k {
+        if let Some(p) = sk.parents[c] {
+            segs[p].push((sk.pos[p], sk.pos[c]));
+        }
+    }
+    for j in 0..k {
+        if segs[j].is_empty() {
+            let a = sk.pos[j];
+            let d = sk.parents[j].map_or([0.0, 0.1, 0.0], |p| {
+                [0, 1, 2].map(|c| 0.6 * (a[c] - sk.pos[p][c]))
+            });
+            segs[j].push((a, [a[0] + d[0], a[1] + d[1], a[2] + d[2]]));
+        }
+    }
+    let seg_dist = |x: [f64; 3], (a, b): ([f64; 3], [f64; 3])| {
+        let ab = [b[0] - a[0], b[1] - a[1], b[2] - a[2]];
+        let len2 = (ab[0] * ab[0] + ab[1] * ab[1] + ab[2] * ab[2]).max(1e-12);
+        let t = (((x[0] - a[0]) * ab[0] + (x[1] - a[1]) * ab[1] + (x[2] - a[2]) * ab[2]) / len2)
+            .clamp(0.0, 1.0);
+        dist(x, [a[0] + t * ab[0], a[1] + t * ab[1], a[2] + t * ab[2]])
+    };
+    let mut w = vec![0.0; v * k];
+    for vi in 0..v {
+        let x = [xyz[3 * vi], xyz[3 * vi + 1], xyz[3 * vi + 2]];
+        let d: Vec<f64> = (0..k)
+            .map(|j| {
+                segs[j]
+                    .iter()
+                    .map(|&s| seg_dist(x, s))
+                    .fold(f64::INFINITY, f64::min)
+            })
+            .collect();
+        let dmin = d.iter().copied().fold(f64::INFINITY, f64::min);
+        let sigma = 0.45 * sk.radius[owner[vi]] + 0.004;
+        let mut cand: Vec<(f64, usize)> = (0..k)
+            .map(|j| ((-0.5 * ((d[j] - dmin) / sigma).powi(2)).exp(), j))
+            .collect();
+        cand.sort_by(|a, b| b.0.total_cmp(&a.0).then(a.1.cmp(&b.1)));
+        let top = cand[0].0;
+        let kept: Vec<(f64, usize)> = cand
+            .into_iter()
+            .take(4)
+            .filter(|c| c.0 >= 0.02 * top)
+            .collect();
+        let sum: f64 = kept.iter().map(|c| c.0).sum();
+        for (x, j) in kept {
+            w[vi * k + j] = x / sum;
+        }
+    }
+    w
+}
+
+/// The structured body of [`structured`] with its correctives replaced by
+/// ones bodyport's learner (`learn::learn`, what `bodyport
+/// learn-correctives` runs) fits to dual-quaternion skinning of the same
+/// mesh and skin, from the fitting clip's frames plus the learner's
+/// default 1500 random poses — the way the bundled sample's were made.
+fn learned(family: Family, v: usize, train: &Poses) -> (BodyModel, f64) {
+    let base = structured(family, v, 11);
+    let opts = bodyport::learn::LearnOptions {
+        n_test: 16,
+        ..Default::default()
+    };
+    let t0 = Instant::now();
+    let (model, _) = bodyport::learn::learn(&base, std::slice::from_ref(train), &[], &opts)
+        .expect("learned correctives");
+    (model, t0.elapsed().as_secs_f64())
 }
 
 fn dist(a: [f64; 3], b: [f64; 3]) -> f64 {
@@ -282,17 +378,33 @@ fn clip(amp: &[f64], frames: usize, seed: u64) -> Poses {
     p
 }
 
-/// One row per N: plain, weighted, strongest, drop.
+/// λ values of the prior sweep (the held-out max error at each N).
+const LAMBDAS: [f64; 6] = [0.0, 0.1, 0.25, 0.5, 1.0, 2.0];
+
+/// One row per N: plain, weighted by the clip alone (λ = 0), weighted as
+/// `--basis-poses` does (clip + λ·prior, λ = [`PRIOR_LAMBDA`]), strongest,
+/// drop; then the held-out max error against λ.
 fn table(name: &str, model: &BodyModel, train: &Poses, test: &Poses) {
     let f = model.n_pose_features();
     let fit = PoseSet::of(train, "fit");
     let held = PoseSet::of(test, "held out");
+    let prior = PoseSet::default_for(model);
     let t0 = Instant::now();
     let plain = Factorisation::new(&model.posedirs, f, None).unwrap();
     let t_plain = t0.elapsed().as_secs_f64();
-    let weighted = Factorisation::new(&model.posedirs, f, Some(&fit)).unwrap();
+    let weighted = |lambda: f64| {
+        let w = Weighting {
+            clip: &fit,
+            prior: Some(&prior),
+            lambda,
+        };
+        Factorisation::new(&model.posedirs, f, Some(w)).unwrap()
+    };
+    let clip_only = weighted(0.0);
+    let shipped = weighted(PRIOR_LAMBDA);
     let cp = plain.error_curve(&held);
-    let cw = weighted.error_curve(&held);
+    let cc = clip_only.error_curve(&held);
+    let cw = shipped.error_curve(&held);
     // per-joint targets by strength on the fitting clip
     let n3 = 3 * model.n_verts();
     let mut strength: Vec<(f64, usize)> = (0..f)
@@ -323,24 +435,30 @@ fn table(name: &str, model: &BodyModel, train: &Poses, test: &Poses) {
         fit.n,
         held.n
     );
-    println!("| N | plain max / rms (mm) | weighted | N strongest | drop | weighted ÷ strongest (max) | weighted ÷ drop (max) |");
-    println!("|---|---|---|---|---|---|---|");
+    println!("| N | plain max / rms (mm) | clip-weighted (λ = 0) | weighted (λ = {PRIOR_LAMBDA}) | N strongest | drop | weighted ÷ strongest (max) | weighted ÷ drop (max) |");
+    println!("|---|---|---|---|---|---|---|---|");
     let drop = cp[0];
-    for n in [16usize, 32, 64, 128, f] {
-        if n > f {
-            continue;
-        }
+    let ns: Vec<usize> = [16usize, 32, 64, 128, f]
+        .into_iter()
+        .filter(|&n| n <= f)
+        .collect();
+    for &n in &ns {
         let keep: Vec<usize> = strength.iter().take(n).map(|s| s.1).collect();
         let st = subset_error(&model.posedirs, f, &keep, &held);
-        let (p, w) = (cp[n.min(plain.rank)], cw[n.min(weighted.rank)]);
+        let (p, c, w) = (
+            cp[n.min(plain.rank)],
+            cc[n.min(clip_only.rank)],
+            cw[n.min(shipped.rank)],
+        );
         println!(
-            "| {} | {} | {} | {} | {} | {:.3} | {:.4} |",
+            "| {} | {} | {} | {} | {} | {} | {:.3} | {:.4} |",
             if n == f {
                 format!("{n} (full)")
             } else {
                 n.to_string()
             },
             mm(p),
+            mm(c),
             mm(w),
             mm(st),
             mm(drop),
@@ -348,19 +466,61 @@ fn table(name: &str, model: &BodyModel, train: &Poses, test: &Poses) {
             w.max_m / drop.max_m.max(1e-300)
         );
     }
+    // the choice of λ: held-out max error (mm) at each N
+    let cols: Vec<usize> = ns.iter().copied().filter(|&n| n < f).collect();
+    println!(
+        "  λ sweep, held-out max (mm) at N = {}:",
+        cols.iter()
+            .map(|n| n.to_string())
+            .collect::<Vec<_>>()
+            .join(" / ")
+    );
+    for lambda in LAMBDAS {
+        let fac = weighted(lambda);
+        let c = fac.error_curve(&held);
+        println!(
+            "  λ = {lambda}: {}",
+            cols.iter()
+                .map(|&n| format!("{:.2}", c[n.min(fac.rank)].max_m * 1e3))
+                .collect::<Vec<_>>()
+                .join(" / ")
+        );
+    }
 }
 
 fn main() {
     let quick = std::env::args().any(|a| a == "--quick");
+    let random_fields = std::env::args().any(|a| a == "--random-fields");
+    let no_learned = std::env::args().any(|a| a == "--no-learned");
     println!("eigen-corrective basis, held-out error (fit on one clip, measured on another)");
+    let mut smplx = None;
     for (name, family, v) in [
-        ("SMPL (structured synthetic)", Family::Smpl, 6890),
-        ("SMPL-H (structured synthetic)", Family::SmplH, 6890),
-        ("SMPL-X (structured synthetic)", Family::SmplX, 10475),
+        ("SMPL", Family::Smpl, 6890),
+        ("SMPL-H", Family::SmplH, 6890),
+        ("SMPL-X", Family::SmplX, 10475),
     ] {
-        let model = structured(family, v, 11);
         let amp = skeleton(family).amp;
-        table(name, &model, &clip(&amp, 300, 1), &clip(&amp, 200, 2));
+        let (train, test) = (clip(&amp, 300, 1), clip(&amp, 200, 2));
+        let learned = (!no_learned).then(|| learned(family, v, &train));
+        if let Some((model, secs)) = &learned {
+            table(
+                &format!("{name} (structured synthetic, learned correctives; learner {secs:.0} s)"),
+                model,
+                &train,
+                &test,
+            );
+        }
+        if random_fields {
+            table(
+                &format!("{name} (structured synthetic, random-field correctives)"),
+                &structured(family, v, 11),
+                &train,
+                &test,
+            );
+        }
+        if family == Family::SmplX {
+            smplx = learned.map(|(m, _)| m);
+        }
     }
     let repo = Path::new(env!("CARGO_MANIFEST_DIR"));
     let mh = bodyport::model::load(&repo.join("samples/makehuman.npz")).expect("bundled sample");
@@ -374,16 +534,16 @@ fn main() {
         &read("makehuman_walk.npz"),
         &read("makehuman_reach.npz"),
     );
-    if !quick {
-        smplx_within_256();
+    if let (false, Some(m)) = (quick, smplx) {
+        smplx_within_256(&m);
     }
 }
 
-/// SMPL-X (structured, 300 shape + 100 expression components) animated
+/// SMPL-X (structured, learned correctives, 300 shape + 100 expression
+/// components) animated
 /// with expression tracks within 256 morph targets.
-fn smplx_within_256() {
+fn smplx_within_256(base: &BodyModel) {
     use bodyport::app::{export_with, ExportSettings, Inputs};
-    let base = structured(Family::SmplX, 10475, 11);
     let mut parts = base.parts().clone();
     let v = base.n_verts();
     let mut rng = Rng(5);
@@ -452,10 +612,11 @@ fn smplx_within_256() {
                     let c = bodyport::motion::read_clip(p).expect("clip");
                     PoseSet::of(&Poses::from_clip(&model, &c).expect("clip fits"), "")
                 };
+                let (fit, prior) = (read(&train), PoseSet::default_for(&model));
                 let fac = Factorisation::new(
                     &model.posedirs,
                     model.n_pose_features(),
-                    Some(&read(&train)),
+                    Some(Weighting::with_prior(&fit, &prior)),
                 )
                 .unwrap();
                 let e = fac.measured_error(&model.posedirs, b.len(), &read(&test));

@@ -456,3 +456,58 @@ fn usd_export_carries_the_basis_and_its_weights() {
     assert!(text.contains("float[] correctiveBasisMatrix = ["));
     assert!(text.contains("blendShapeWeights.timeSamples"));
 }
+
+/// Poses of the fixture's model: every joint from 1 to `moving` - 1 turned
+/// by a random rotation vector within ±`amp` rad, the rest at rest.
+fn poses(n: usize, moving: usize, amp: f64, seed: u64) -> bodyport::learn::poses::Poses {
+    let mut rng = Rng(seed);
+    let mut p = bodyport::learn::poses::Poses::new(K);
+    for _ in 0..n {
+        for j in 0..K {
+            let r = if j >= 1 && j < moving {
+                [0; 3].map(|_| rng.range(-amp, amp))
+            } else {
+                [0.0; 3]
+            };
+            p.rotations.push(bodyport::eval::kernels::rodrigues(r));
+        }
+    }
+    p
+}
+
+#[test]
+fn the_prior_keeps_joints_the_fitting_clip_leaves_still() {
+    use bodyport::rig::basis::{Factorisation, PoseSet, Weighting};
+    // not a tolerance: the fitting clip moves joints 1..12 only; held-out
+    // poses move every joint; N between the clip's 99 features and all 207
+    let (moving, n) = (12, 140);
+    let model = common::synth_model(K, V, 10, 31);
+    let f = model.n_pose_features();
+    let fit = PoseSet::of(&poses(200, moving, 0.6, 1), "fit");
+    let held = PoseSet::of(&poses(100, K, 0.4, 2), "held out");
+    let prior = PoseSet::default_for(&model);
+    let clip_only = Factorisation::new(&model.posedirs, f, Some(Weighting::clip(&fit))).unwrap();
+    let mixed = Factorisation::new(
+        &model.posedirs,
+        f,
+        Some(Weighting::with_prior(&fit, &prior)),
+    )
+    .unwrap();
+    let (c, m) = (
+        clip_only.measured_error(&model.posedirs, n, &held),
+        mixed.measured_error(&model.posedirs, n, &held),
+    );
+    // without the prior, the joints the clip leaves still get (almost) no
+    // components and their correctives are dropped on the held-out poses
+    assert!(c.max_m > tolerance("significant_m"), "clip only {c:?}");
+    assert!(m.max_m < c.max_m / 2.0, "with prior {m:?}, clip only {c:?}");
+    // on the fitting clip itself the prior costs little
+    let (cf, mf) = (
+        clip_only.measured_error(&model.posedirs, n, &fit),
+        mixed.measured_error(&model.posedirs, n, &fit),
+    );
+    assert!(
+        mf.max_m < 2.0 * cf.max_m.max(tolerance("significant_m")),
+        "{mf:?} vs {cf:?}"
+    );
+}

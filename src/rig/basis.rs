@@ -12,11 +12,17 @@
 //! the user picks:
 //! - plain: ‖P − B A‖_F, every feature equally (a truncated SVD of P);
 //! - pose-weighted (`--basis-poses`): the mean squared offset error over
-//!   the frames of the given clips, E‖(P − B A) f‖² = ‖(P − B A) L‖²_F with
-//!   C = FᵀF / S + ρ·mean(diag C)·I = L Lᵀ (F the S frames' features, ρ =
-//!   [`POSE_RIDGE`], which keeps features the clips never move represented
-//!   a little and L invertible). With P L = U Σ Wᵀ, B = P L W_N and
-//!   A = W_Nᵀ L⁻¹.
+//!   a pose distribution, E‖(P − B A) f‖² = ‖(P − B A) L‖²_F with L Lᵀ =
+//!   C + ρ·mean(diag C)·I (ρ = [`POSE_RIDGE`] keeps L invertible), C the
+//!   distribution's second moment ([`Weighting`]): the clips' frames'
+//!   C_clip = FᵀF / S (F the S frames' features) mixed with a prior that
+//!   covers every joint's range, C = C_clip + λ·(tr C_clip / tr C_prior)·
+//!   C_prior, C_prior the default pose set's (below) and λ =
+//!   [`PRIOR_LAMBDA`]. The clips decide which correctives matter most; the
+//!   prior keeps joints the clips barely move represented, so the basis
+//!   also holds on other clips (λ was picked by the held-out max error of
+//!   `cargo bench --bench basis`: fitted on one clip, measured on another).
+//!   With P L = U Σ Wᵀ, B = P L W_N and A = W_Nᵀ L⁻¹.
 //!
 //! Both come from the Gram matrix (P L)ᵀ(P L) (F × F ≤ 486 × 486, f64) and
 //! nalgebra's symmetric eigendecomposition. Each row of A is then scaled to
@@ -56,6 +62,10 @@ use crate::model::BodyModel;
 pub const RANK_TOLERANCE: f64 = 1e-6;
 /// Ridge ρ of the pose second moment, relative to its mean diagonal.
 pub const POSE_RIDGE: f64 = 1e-3;
+/// λ of `--basis-poses`: the share of the default pose set's second moment
+/// (random poses over every joint's plausible range, trace-normalised)
+/// mixed into the clips' ([`Weighting`]).
+pub const PRIOR_LAMBDA: f64 = 0.5;
 /// Poses of the default error set.
 pub const DEFAULT_POSES: usize = 256;
 /// Seed of the default error set.
@@ -224,14 +234,75 @@ fn gemm(
     crate::eval::kernels::gemm_strided(m, k, n, a, (u(rsa), u(csa)), b, (u(rsb), u(csb)))
 }
 
+/// The pose weighting of a factorisation: the second moment of the clips'
+/// features, mixed with a prior that covers every joint's range:
+/// C = C_clip + λ·(tr C_clip / tr C_prior)·C_prior (then the ridge ρ).
+#[derive(Debug, Clone, Copy)]
+pub struct Weighting<'a> {
+    /// The clips' frames.
+    pub clip: &'a PoseSet,
+    /// The prior's poses (`--basis-poses`: the default pose set).
+    pub prior: Option<&'a PoseSet>,
+    /// λ, the prior's share relative to the clips' (trace-normalised).
+    pub lambda: f64,
+}
+
+impl<'a> Weighting<'a> {
+    /// The clips alone (λ = 0).
+    pub fn clip(clip: &'a PoseSet) -> Weighting<'a> {
+        Weighting {
+            clip,
+            prior: None,
+            lambda: 0.0,
+        }
+    }
+
+    /// The clips and `prior` at [`PRIOR_LAMBDA`].
+    pub fn with_prior(clip: &'a PoseSet, prior: &'a PoseSet) -> Weighting<'a> {
+        Weighting {
+            clip,
+            prior: Some(prior),
+            lambda: PRIOR_LAMBDA,
+        }
+    }
+
+    /// C (F × F) before the ridge.
+    fn moment(&self, f: usize) -> Result<DMatrix<f64>> {
+        let m = |p: &PoseSet| {
+            let fm = DMatrix::from_row_slice(p.n, f, &p.features);
+            fm.transpose() * &fm / p.n.max(1) as f64
+        };
+        let mut c = m(self.clip);
+        let tr = c.trace();
+        if tr.is_nan() || tr <= 0.0 {
+            return Err(Error::setting(
+                Setting::BasisPoses,
+                format!(
+                    "{}: no frame bends a joint, so the clips say nothing about which correctives matter",
+                    self.clip.label
+                ),
+            ));
+        }
+        if let (Some(p), true) = (self.prior, self.lambda > 0.0) {
+            let cp = m(p);
+            let tp = cp.trace();
+            if tp > 0.0 {
+                c += cp * (self.lambda * tr / tp);
+            }
+        }
+        Ok(c)
+    }
+}
+
 impl Factorisation {
     /// Factor `posedirs` ((F, 3V) feature-major, as [`BodyModel::posedirs`]),
     /// plain or weighted by the poses of `weight`.
     pub fn new(
         posedirs: &[f64],
         n_features: usize,
-        weight: Option<&PoseSet>,
+        weight: Option<Weighting>,
     ) -> Result<Factorisation> {
+        let moment = weight.map(|w| w.moment(n_features)).transpose()?;
         // Features whose corrective is all zero (joints without learned
         // correctives) take no part: factor the others, give A zero columns.
         let n3 = posedirs.len().checked_div(n_features).unwrap_or(0);
@@ -239,23 +310,15 @@ impl Factorisation {
             .filter(|&c| posedirs[c * n3..(c + 1) * n3].iter().any(|&x| x != 0.0))
             .collect();
         if active.len() == n_features || active.is_empty() {
-            return Factorisation::dense(posedirs, n_features, weight);
+            return Factorisation::dense(posedirs, n_features, moment);
         }
         let na = active.len();
         let mut pd = Vec::with_capacity(na * n3);
         for &c in &active {
             pd.extend_from_slice(&posedirs[c * n3..(c + 1) * n3]);
         }
-        let w = weight.map(|p| PoseSet {
-            label: p.label.clone(),
-            features: p
-                .features
-                .chunks_exact(n_features)
-                .flat_map(|row| active.iter().map(|&c| row[c]))
-                .collect(),
-            n: p.n,
-        });
-        let mut fac = Factorisation::dense(&pd, na, w.as_ref())?;
+        let m = moment.map(|c| DMatrix::from_fn(na, na, |i, j| c[(active[i], active[j])]));
+        let mut fac = Factorisation::dense(&pd, na, m)?;
         let mut a = vec![0.0; fac.rank * n_features];
         for i in 0..fac.rank {
             for (k, &c) in active.iter().enumerate() {
@@ -271,7 +334,7 @@ impl Factorisation {
     fn dense(
         posedirs: &[f64],
         n_features: usize,
-        weight: Option<&PoseSet>,
+        moment: Option<DMatrix<f64>>,
     ) -> Result<Factorisation> {
         let f = n_features;
         let n3 = posedirs.len().checked_div(f).unwrap_or(0);
@@ -279,19 +342,10 @@ impl Factorisation {
         let g0 = gemm(f, n3, f, posedirs, n3 as isize, 1, posedirs, 1, n3 as isize);
         let g0 = DMatrix::from_row_slice(f, f, &g0);
         // L: identity, or the Cholesky factor of the pose second moment.
-        let l = match weight {
+        let l = match moment {
             None => None,
-            Some(p) => {
-                let s = p.n.max(1) as f64;
-                let fm = DMatrix::from_row_slice(p.n, f, &p.features);
-                let mut c = fm.transpose() * &fm / s;
+            Some(mut c) => {
                 let mean_diag = c.trace() / f as f64;
-                if mean_diag.is_nan() || mean_diag <= 0.0 {
-                    return Err(Error::setting(
-                        Setting::BasisPoses,
-                        format!("{}: no frame bends a joint, so the clips say nothing about which correctives matter", p.label),
-                    ));
-                }
                 for i in 0..f {
                     c[(i, i)] += POSE_RIDGE * mean_diag;
                 }
@@ -688,7 +742,14 @@ pub fn resolve(
         }
     }
     let weight = plan.weight.as_ref();
-    let fac = Factorisation::new(&model.posedirs, f, weight.map(|w| &w.poses))?;
+    let prior = weight.map(|w| (w, PoseSet::default_for(model)));
+    let fac = Factorisation::new(
+        &model.posedirs,
+        f,
+        prior
+            .as_ref()
+            .map(|(w, p)| Weighting::with_prior(&w.poses, p)),
+    )?;
     let poses = match weight {
         Some(w) => w.poses.thinned(MAX_ERROR_POSES),
         None => PoseSet::default_for(model),
@@ -872,7 +933,7 @@ mod tests {
             n: 32,
         };
         let plain = Factorisation::new(&p, f, None).unwrap();
-        let weighted = Factorisation::new(&p, f, Some(&set)).unwrap();
+        let weighted = Factorisation::new(&p, f, Some(Weighting::clip(&set))).unwrap();
         for row in weighted.matrix(5).chunks_exact(f) {
             let n: f64 = row.iter().map(|x| x * x).sum::<f64>().sqrt();
             assert!((n - 1.0).abs() < 1e-6, "row length {n}");
