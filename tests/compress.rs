@@ -746,6 +746,9 @@ fn presets_set_what_the_table_says_and_leave_explicit_options_alone() {
 /// bend the joints except key `wild`, which bends every joint far.
 fn write_spiky_clip(path: &Path, frames: usize, wild: usize) {
     let mut rng = Rng(17);
+    // phases in [0, 6.28), not 2π: the fixture's values, with which the
+    // wild key is the worst and the old sample-only choice exceeds the budget
+    #[allow(clippy::approx_constant)]
     let phase: Vec<f64> = (0..156).map(|_| rng.range(0.0, 6.28)).collect();
     let spike: Vec<f64> = (0..156).map(|_| rng.range(-1.2, 1.2)).collect();
     let mut poses = Vec::with_capacity(frames * 156);
