@@ -142,6 +142,16 @@ enum Command {
         /// squares; ignored with --robust).
         #[arg(long, default_value_t = 7e-4)]
         margin: f64,
+        /// Rounds of the worst-case fit's pose-space search: each looks for
+        /// poses within the random poses' joint ranges on which a vertex
+        /// breaks --margin and solves it again with them (0: none).
+        #[arg(long, default_value_t = 6)]
+        search: usize,
+        /// After the last search round, scale down the correction of each
+        /// vertex the search still finds breaking --margin until it finds
+        /// none (meets the margin out of sample, corrects less).
+        #[arg(long)]
+        search_scale: bool,
         /// Joint-name prefixes that get no correctives (comma-separated).
         #[arg(long, value_delimiter = ',')]
         leave_out: Vec<String>,
@@ -361,6 +371,8 @@ fn run(cli: Cli) -> Result<()> {
             robust,
             robust_factor,
             margin,
+            search,
+            search_scale,
             leave_out,
             precision,
             compress,
@@ -382,6 +394,8 @@ fn run(cli: Cli) -> Result<()> {
                     robust_iterations: robust,
                     robust_factor,
                     margin,
+                    search_rounds: search,
+                    search_scale,
                     ..Default::default()
                 },
                 write: WriteOptions {
@@ -408,6 +422,21 @@ fn run(cli: Cli) -> Result<()> {
                     r.fit.scaled,
                     r.fit.smallest_scale
                 );
+            }
+            if r.fit.searched > 0 {
+                eprintln!(
+                    "pose-space search: {} vertices, {} constraint-only poses added, at most {} rounds; largest increase found last {:+.3} mm",
+                    r.fit.searched,
+                    r.fit.search_poses,
+                    r.fit.search_rounds,
+                    r.fit.search_worst * 1e3
+                );
+                if r.fit.search_scaled > 0 {
+                    eprintln!(
+                        "pose-space search: {} vertices not converged after the last round, scaled down (smallest scale {:.3})",
+                        r.fit.search_scaled, r.fit.search_smallest_scale
+                    );
+                }
             }
             eprintln!(
                 "shrunk the correctives of {} vertices ({} removed, smallest scale kept {:.3}) to stay within {:.2} mm of LBS on {} training + validation poses",

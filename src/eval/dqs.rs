@@ -72,8 +72,20 @@ pub fn skin_dqs(
     }
 }
 
-/// The blended rigid transform of vertex `v` (see [`skin_dqs`]).
+/// The blended rigid transform of vertex `v` (see [`skin_dqs`]), from
+/// every joint's dual quaternion.
 pub fn vertex_transform(weights: &SparseRows, dq: &[DualQuat], v: usize) -> Rigid {
+    blend_row(weights, v, |k| dq[k])
+}
+
+/// The blended rigid transform of vertex `v` straight from the skinning
+/// transforms, converting only the joints that weight it (a search over
+/// one vertex's poses computes only those).
+pub fn vertex_transform_of(weights: &SparseRows, skinning: &[Rigid], v: usize) -> Rigid {
+    blend_row(weights, v, |k| DualQuat::from_rigid(&skinning[k]))
+}
+
+fn blend_row(weights: &SparseRows, v: usize, dq: impl Fn(usize) -> DualQuat) -> Rigid {
     let (a, b) = (weights.indptr[v], weights.indptr[v + 1]);
     let idx = &weights.indices[a..b];
     let w = &weights.values[a..b];
@@ -84,11 +96,11 @@ pub fn vertex_transform(weights: &SparseRows, dq: &[DualQuat], v: usize) -> Rigi
             pivot = i;
         }
     }
-    let p = dq[idx[pivot] as usize].real;
+    let p = dq(idx[pivot] as usize).real;
     let mut real = Quaternion::new(0.0, 0.0, 0.0, 0.0);
     let mut dual = Quaternion::new(0.0, 0.0, 0.0, 0.0);
     for (&k, &wk) in idx.iter().zip(w) {
-        let q = &dq[k as usize];
+        let q = dq(k as usize);
         let s = if q.real.dot(&p) < 0.0 { -wk } else { wk };
         real += q.real * s;
         dual += q.dual * s;

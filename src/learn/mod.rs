@@ -19,6 +19,7 @@
 //!   bytes.
 
 pub mod poses;
+pub mod search;
 pub mod worst;
 
 use std::collections::BTreeMap;
@@ -33,7 +34,7 @@ use crate::eval::dqs::{self, DualQuat};
 use crate::eval::kernels::{self, Rigid};
 use crate::model::bodyfile::{write_model, WriteOptions};
 use crate::model::BodyModel;
-pub use poses::{random_poses, range_of, JointRange, Poses};
+pub use poses::{random_poses, range_of, JointRange, PoseSpace, Poses};
 
 /// How to learn.
 #[derive(Debug, Clone, PartialEq)]
@@ -76,6 +77,16 @@ pub struct LearnOptions {
     /// plain least squares). Below the 1 mm goal so that poses the fit has
     /// not seen stay within it. Ignored with `robust_iterations > 0`.
     pub margin: f64,
+    /// Rounds of the pose-space search of the bounded fit ([`search`]):
+    /// each round looks for poses inside the random poses' box on which a
+    /// vertex breaks the margin, adds them as constraint-only poses and
+    /// solves the vertex again (0: training poses only).
+    pub search_rounds: usize,
+    /// When the last search round still finds poses breaking the margin,
+    /// scale the vertex's correction down until the search finds none
+    /// ([`search`], step 4). Off by default: on the sample it meets the
+    /// 1 mm goal but loses the 3× one (samples/README.md).
+    pub search_scale: bool,
 }
 
 impl Default for LearnOptions {
@@ -93,6 +104,8 @@ impl Default for LearnOptions {
             robust_iterations: 0,
             robust_factor: 4.0,
             margin: 7e-4,
+            search_rounds: 6,
+            search_scale: false,
         }
     }
 }
@@ -103,6 +116,13 @@ impl Default for LearnOptions {
 pub trait Target: Sync {
     /// The posed position the corrected LBS should reach for vertex `v`.
     fn posed(&self, pose: usize, v: usize, skinning: &[Rigid], shaped: &[f64]) -> Vector3<f64>;
+
+    /// The same on any pose given by its skinning transforms (only those
+    /// of the joints weighting `v` need be set); `None`: the target is
+    /// known on the training poses only, and no pose-space search runs.
+    fn posed_free(&self, _v: usize, _skinning: &[Rigid], _shaped: &[f64]) -> Option<Vector3<f64>> {
+        None
+    }
 }
 
 /// Dual-quaternion skinning as the target.
@@ -132,6 +152,15 @@ impl Target for DqsTarget<'_> {
             shaped[3 * v + 1],
             shaped[3 * v + 2],
         ))
+    }
+
+    fn posed_free(&self, v: usize, skinning: &[Rigid], shaped: &[f64]) -> Option<Vector3<f64>> {
+        let a = dqs::vertex_transform_of(self.weights, skinning, v);
+        Some(a.apply(&Vector3::new(
+            shaped[3 * v],
+            shaped[3 * v + 1],
+            shaped[3 * v + 2],
+        )))
     }
 }
 
@@ -240,6 +269,20 @@ pub struct FitReport {
     pub scaled: usize,
     /// The smallest such scale (1: none).
     pub smallest_scale: f64,
+    /// Vertices the pose-space search looked at ([`search`]).
+    pub searched: usize,
+    /// Constraint-only poses it added over all vertices.
+    pub search_poses: usize,
+    /// Most search rounds that added poses for one vertex.
+    pub search_rounds: usize,
+    /// The largest increase over LBS the last search of any vertex found
+    /// (metres; within the margin when the search converged).
+    pub search_worst: f64,
+    /// Vertices whose search had not converged after the last round and
+    /// whose correction was scaled down until it did.
+    pub search_scaled: usize,
+    /// The smallest such scale (1: none).
+    pub search_smallest_scale: f64,
 }
 
 /// Fit the corrective basis (feature-major (9·(K−1), 3V), as
@@ -339,8 +382,13 @@ pub fn fit(
         })
         .collect::<Result<_>>()?;
 
+    // Pose-space search (bounded fit only, targets known off the training
+    // poses): the random poses' box and the rest joints.
+    let space = PoseSpace::new(model);
+    let rest_joints = crate::eval::rest_joints(model, &vec![0.0; model.n_shape_total()]);
+
     // Per vertex: rest-space target offsets, right-hand side, solve.
-    let solved: Vec<Option<(DMatrix<f64>, Option<worst::VertexStats>)>> = (0..v)
+    let solved: Vec<Option<Solved>> = (0..v)
         .into_par_iter()
         .map(|vi| {
             let set = &sup[vi];
@@ -390,6 +438,7 @@ pub fn fit(
             rhs /= n as f64;
             let mut x = factors[g].solve(&rhs);
             let mut stats = None;
+            let mut sstats = SearchStats::default();
             if robust {
                 x = robust_refit(&feats, p, &idx, &kept, n, x, opts);
             } else if bounded {
@@ -401,11 +450,67 @@ pub fn fit(
                         m: *m,
                     })
                     .collect();
-                let (xb, st) = worst::fit_vertex(&data, &factors[g], &x, opts.margin);
+                let mut data = data;
+                let (mut xb, mut st) = worst::fit_vertex(&data, &factors[g], &x, opts.margin);
+                if opts.search_rounds > 0 && search::can_exceed(&xb, &entries, opts.margin) {
+                    let mut vs = search::VertexSearch::new(
+                        model,
+                        &space,
+                        target,
+                        &rest_joints,
+                        vi,
+                        set,
+                        &entries,
+                    );
+                    sstats.searched = true;
+                    let seed = |round: usize| {
+                        opts.seed
+                            .wrapping_add(3)
+                            .wrapping_mul(0x9E37_79B9_7F4A_7C15)
+                            ^ ((vi as u64) << 8 | round as u64)
+                    };
+                    for round in 0..=opts.search_rounds {
+                        let found = vs.worst_poses(&xb, opts.margin, seed(round));
+                        sstats.worst = found.worst;
+                        if found.poses.is_empty() {
+                            break;
+                        }
+                        if round == opts.search_rounds && opts.search_scale {
+                            // Not converged: scale the correction down until
+                            // the search finds no pose breaking the margin.
+                            // Each pose's bound holds on an interval [0, α_p]
+                            // of scales (its error is convex in the scale), so
+                            // a smaller scale keeps every pose already met.
+                            let mut pending = found;
+                            for s in 1..=search::SCALE_ROUNDS {
+                                let a = search::largest_scale_on(&xb, &pending.poses, opts.margin);
+                                xb *= a;
+                                sstats.scale *= a;
+                                pending = vs.worst_poses(&xb, opts.margin, seed(round + s));
+                                sstats.worst = pending.worst;
+                                if pending.poses.is_empty() {
+                                    break;
+                                }
+                            }
+                            break;
+                        }
+                        if round == opts.search_rounds {
+                            break;
+                        }
+                        sstats.poses += found.poses.len();
+                        sstats.rounds = round + 1;
+                        data.extend(found.poses);
+                        let (x2, st2) = worst::fit_vertex(&data, &factors[g], &x, opts.margin);
+                        xb = x2;
+                        st.cuts += st2.cuts;
+                        st.rounds = st.rounds.max(st2.rounds);
+                        st.scale = st2.scale;
+                    }
+                }
                 x = xb;
                 stats = Some(st);
             }
-            Some((x, stats))
+            Some((x, stats, sstats))
         })
         .collect();
 
@@ -414,9 +519,22 @@ pub fn fit(
     let mut vertices = 0;
     let (mut constrained, mut cuts, mut most_rounds, mut scaled, mut smallest_scale) =
         (0, 0, 0, 0, 1.0f64);
+    let (mut searched, mut search_poses, mut search_rounds, mut search_worst) =
+        (0, 0, 0, f64::NEG_INFINITY);
+    let (mut search_scaled, mut search_smallest_scale) = (0, 1.0f64);
     for (vi, x) in solved.iter().enumerate() {
-        let Some((x, st)) = x else { continue };
+        let Some((x, st, ss)) = x else { continue };
         vertices += 1;
+        if ss.searched {
+            searched += 1;
+            search_poses += ss.poses;
+            search_rounds = search_rounds.max(ss.rounds);
+            search_worst = search_worst.max(ss.worst);
+            if ss.scale < 1.0 {
+                search_scaled += 1;
+                search_smallest_scale = search_smallest_scale.min(ss.scale);
+            }
+        }
         if let Some(st) = st {
             if !st.feasible_at_start {
                 constrained += 1;
@@ -453,8 +571,40 @@ pub fn fit(
         most_rounds,
         scaled,
         smallest_scale,
+        searched,
+        search_poses,
+        search_rounds,
+        search_worst,
+        search_scaled,
+        search_smallest_scale,
     };
     Ok((basis, report))
+}
+
+/// One vertex's solution: coefficients, bounded-fit and search statistics.
+type Solved = (DMatrix<f64>, Option<worst::VertexStats>, SearchStats);
+
+/// What the pose-space search did for one vertex.
+#[derive(Debug, Clone, Copy)]
+struct SearchStats {
+    searched: bool,
+    poses: usize,
+    rounds: usize,
+    worst: f64,
+    /// Scale applied after the last round (1: none).
+    scale: f64,
+}
+
+impl Default for SearchStats {
+    fn default() -> Self {
+        SearchStats {
+            searched: false,
+            poses: 0,
+            rounds: 0,
+            worst: f64::NEG_INFINITY,
+            scale: 1.0,
+        }
+    }
 }
 
 /// The blended LBS matrix `M_v = Σ_k W[v,k]·R_k` of vertex `v`.

@@ -166,30 +166,62 @@ fn joint_axes(model: &BodyModel, j: &[Vector3<f64>]) -> Vec<[Vector3<f64>; 3]> {
         .collect()
 }
 
+/// The box random poses are drawn from: per joint its (d, f, s) axes,
+/// its [`range_of`] box (`None`: at rest) and its mirror sign. A point of
+/// the box is given in unit coordinates `u ∈ [0, 1]³` per joint (0: the
+/// lower end of the range, 1: the upper end).
+#[derive(Debug, Clone)]
+pub struct PoseSpace {
+    axes: Vec<[Vector3<f64>; 3]>,
+    /// Each joint's range, `None` for a joint kept at rest.
+    pub ranges: Vec<Option<JointRange>>,
+    mirror: Vec<f64>,
+}
+
+impl PoseSpace {
+    /// The pose box of `model` (rest joints at β = 0).
+    pub fn new(model: &BodyModel) -> PoseSpace {
+        let j = crate::eval::rest_joints(model, &vec![0.0; model.n_shape_total()]);
+        PoseSpace {
+            axes: joint_axes(model, &j),
+            ranges: model.joint_names.iter().map(|n| range_of(n)).collect(),
+            mirror: model
+                .joint_names
+                .iter()
+                .map(|n| if n.ends_with("_r") { -1.0 } else { 1.0 })
+                .collect(),
+        }
+    }
+
+    /// The local rotation of joint `i` at unit coordinates `u` (twist,
+    /// flex, side); the identity for a joint at rest.
+    pub fn rotation(&self, i: usize, u: [f64; 3]) -> Matrix3<f64> {
+        let Some(r) = self.ranges[i] else {
+            return Matrix3::identity();
+        };
+        let at = |r: [f64; 2], t: f64| r[0] + (r[1] - r[0]) * t;
+        let [d, f, s] = self.axes[i];
+        let m = self.mirror[i];
+        let v = d * (m * at(r.twist, u[0])) + f * at(r.flex, u[1]) + s * (m * at(r.side, u[2]));
+        rodrigues([v.x, v.y, v.z])
+    }
+}
+
 /// `n` random poses, seeded: each joint's (twist, flex, side) uniform in
 /// its [`range_of`] box, independently.
 pub fn random_poses(model: &BodyModel, n: usize, seed: u64) -> Poses {
     let k = model.n_joints();
-    let j = crate::eval::rest_joints(model, &vec![0.0; model.n_shape_total()]);
-    let axes = joint_axes(model, &j);
-    let ranges: Vec<Option<JointRange>> = model.joint_names.iter().map(|n| range_of(n)).collect();
-    let mirror: Vec<f64> = model
-        .joint_names
-        .iter()
-        .map(|n| if n.ends_with("_r") { -1.0 } else { 1.0 })
-        .collect();
+    let space = PoseSpace::new(model);
     let mut rng = SplitMix64::new(seed);
-    let mut u = |r: [f64; 2]| r[0] + (r[1] - r[0]) * rng.uniform();
     let mut rotations = Vec::with_capacity(n * k);
     for _ in 0..n {
         for i in 0..k {
-            let Some(r) = ranges[i] else {
+            if space.ranges[i].is_none() {
                 rotations.push(Matrix3::identity());
                 continue;
-            };
-            let [d, f, s] = axes[i];
-            let v = d * (mirror[i] * u(r.twist)) + f * u(r.flex) + s * (mirror[i] * u(r.side));
-            rotations.push(rodrigues([v.x, v.y, v.z]));
+            }
+            let u = [rng.uniform(), rng.uniform(), rng.uniform()];
+            rotations.push(space.rotation(i, u));
         }
     }
     Poses {
