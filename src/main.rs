@@ -145,7 +145,7 @@ enum Command {
         /// Rounds of the worst-case fit's pose-space search: each looks for
         /// poses within the random poses' joint ranges on which a vertex
         /// breaks --margin and solves it again with them (0: none).
-        #[arg(long, default_value_t = 6)]
+        #[arg(long, default_value_t = 0)]
         search: usize,
         /// After the last search round, scale down the correction of each
         /// vertex the search still finds breaking --margin until it finds

@@ -104,7 +104,7 @@ impl Default for LearnOptions {
             robust_iterations: 0,
             robust_factor: 4.0,
             margin: 7e-4,
-            search_rounds: 6,
+            search_rounds: 0,
             search_scale: false,
         }
     }
