@@ -12,17 +12,7 @@ use bodyport::fit::sequence::{fit_sequence, SeqOptions, ShapeMode};
 use bodyport::fit::solver::{self, FrameParams, Layout, Points};
 use bodyport::fit::target::natural_key;
 use bodyport::model::{BodyModel, ShapeKind, ShapeRange};
-use common::{bin, synth_parts, vertex_tolerance, Rng};
-
-/// A named tolerance from tests/tolerances.json (the shared table).
-fn tolerance(key: &str) -> f64 {
-    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/tolerances.json");
-    let v: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(&path).expect("tolerances.json")).unwrap();
-    v[key]
-        .as_f64()
-        .unwrap_or_else(|| panic!("tolerance {key} in tests/tolerances.json"))
-}
+use common::{bin, synth_parts, tolerance, vertex_tolerance, Rng};
 
 /// A synthetic model with a shape range and an expression-like second
 /// range, so every coefficient path is exercised.

@@ -12,17 +12,7 @@ use std::time::{Duration, Instant};
 
 use bodyport::model::npy::{read_npy, NpzWriter};
 use bodyport::model::{ArrayData, ModelParts};
-use common::{bin, synth_parts};
-
-/// A named tolerance from tests/tolerances.json.
-fn tolerance(key: &str) -> f64 {
-    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/tolerances.json");
-    let v: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap();
-    v[key]
-        .as_f64()
-        .unwrap_or_else(|| panic!("{key} in tolerances.json"))
-}
+use common::{bin, synth_parts, tolerance};
 
 fn vertex_major(basis: &[f64], v: usize, s: usize) -> Vec<f64> {
     let mut out = vec![0.0; basis.len()];

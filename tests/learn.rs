@@ -3,6 +3,7 @@
 //! and its glTF export.
 
 use crate::common;
+use common::tolerance;
 
 use std::path::Path;
 
@@ -11,16 +12,6 @@ use bodyport::eval::rodrigues;
 use bodyport::learn::{self, LearnOptions, Poses, Target};
 use bodyport::model::BodyModel;
 use nalgebra::Vector3;
-
-/// A named entry of tests/tolerances.json.
-fn tolerance(key: &str) -> f64 {
-    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/tolerances.json");
-    let v: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap();
-    v[key]
-        .as_f64()
-        .unwrap_or_else(|| panic!("{key} in tests/tolerances.json"))
-}
 
 /// Targets generated from a known basis: LBS of `v + P·f(θ)`.
 struct FromBasis<'a> {
