@@ -390,8 +390,8 @@ fn pose_chain(
 
 /// Point `i` of the shaped rest points `shaped` plus its pose correctives
 /// for the features `feats`. Always inlined: it runs once per point in
-/// every evaluation, and inlined into [`evaluate_gradient_avx`] it is
-/// compiled for AVX too.
+/// every evaluation, and inlined into the AVX version of
+/// [`evaluate_gradient_into`] it is compiled for AVX too.
 #[inline(always)]
 fn corrected(pts: &Points<'_>, feats: &[[f64; 9]], shaped: &[f64], i: usize) -> Vector3<f64> {
     let mut x = point(shaped, i);
@@ -708,34 +708,15 @@ fn rank3_update(lh: &mut [f64], lg: &mut [f64], rows: [&[f64]; 3], wl: f64, r: &
 /// coefficients) are multiplied point by point, densely per class of
 /// points with the same columns ([`NormalPlan`]). The result is the exact
 /// JᵀWJ and JᵀWr, to rounding.
-pub fn normal_equations(
-    pts: &Points<'_>,
-    layout: &Layout,
-    p: &FrameParams,
-    ev: &Evaluated,
-    target: &[f64],
-    loss: Loss,
-    active: Active,
-) -> Normal {
-    #[cfg(target_arch = "x86_64")]
-    if std::arch::is_x86_feature_detected!("avx") {
-        // SAFETY: the CPU has AVX (checked just above).
-        return unsafe { normal_equations_avx(pts, layout, p, ev, target, loss, active) };
-    }
-    normal_equations_impl(pts, layout, p, ev, target, loss, active)
-}
-
-/// [`normal_equations`] compiled for AVX: its inner loops ([`rank3_update`],
-/// the corrective blocks) run four lanes wide instead of SSE2's two. AVX
-/// without FMA: the same multiplications and additions in the same order,
-/// so the matrix is bit for bit the one of the plain build.
 ///
-/// # Safety
-/// The CPU must support AVX.
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx")]
-unsafe fn normal_equations_avx(
-    pts: &Points<'_>,
+/// Compiled twice, plain and for AVX, chosen once at run time
+/// (`multiversion`): AVX runs the inner loops (the rank-3 updates, the
+/// corrective blocks) four lanes wide instead of SSE2's two. AVX without
+/// FMA: the same multiplications and additions in the same order, so the
+/// result is bit for bit the same on every x86-64 CPU.
+#[multiversion::multiversion(targets("x86_64+avx"))]
+pub fn normal_equations<'a>(
+    pts: &Points<'a>,
     layout: &Layout,
     p: &FrameParams,
     ev: &Evaluated,
@@ -1045,33 +1026,11 @@ pub fn gradient(
 /// `a_k = Σ_i wl_i y_ik × r_i` and `b_k = Σ_i wl_i W_ik r_i`, summed up the
 /// tree once per frame; the correctives add `Σ_i P_ijᵀ M_iᵀ wl_i r_i`
 /// through ∂vec(R_j)/∂θ_j, a coefficient `Σ_i S_ic · M_iᵀ wl_i r_i +
-/// Σ_k U_kc · b_k`.
-pub fn evaluate_gradient_into(
-    pts: &Points<'_>,
-    layout: &Layout,
-    p: &FrameParams,
-    shape: &(Vec<f64>, Vec<Vector3<f64>>),
-    target: &[f64],
-    loss: Loss,
-    out: &mut Evaluated,
-) -> (f64, DVector<f64>) {
-    #[cfg(target_arch = "x86_64")]
-    if std::arch::is_x86_feature_detected!("avx") {
-        // SAFETY: the CPU has AVX (checked just above).
-        return unsafe { evaluate_gradient_avx(pts, layout, p, shape, target, loss, out) };
-    }
-    evaluate_gradient_impl(pts, layout, p, shape, target, loss, out)
-}
-
-/// [`evaluate_gradient_into`] compiled for AVX, bit for bit the same (see
-/// [`normal_equations_avx`]).
-///
-/// # Safety
-/// The CPU must support AVX.
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx")]
-unsafe fn evaluate_gradient_avx(
-    pts: &Points<'_>,
+/// Σ_k U_kc · b_k`. Compiled plain and for AVX, bit for bit the same (see
+/// [`normal_equations`]).
+#[multiversion::multiversion(targets("x86_64+avx"))]
+pub fn evaluate_gradient_into<'a>(
+    pts: &Points<'a>,
     layout: &Layout,
     p: &FrameParams,
     shape: &(Vec<f64>, Vec<Vector3<f64>>),
