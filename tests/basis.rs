@@ -46,12 +46,7 @@ fn write_clip(path: &Path, frames: usize, seed: u64, freq: f64) {
             poses.push((f as f64 / 30.0 * freq + phase[c]).sin() * amp[c]);
         }
     }
-    let mut w = bodyport::model::npy::NpzWriter::new();
-    w.add_f64("poses", &[frames, 156], &poses);
-    w.add_f64("trans", &[frames, 3], &vec![0.0; frames * 3]);
-    w.add_f64("betas", &[16], &[0.3; 16]);
-    w.add_f64("mocap_framerate", &[], &[30.0]);
-    w.write(path).unwrap();
+    common::write_amass_clip(path, 156, &poses, &[0.3; 16], 30.0);
 }
 
 struct Fixture {

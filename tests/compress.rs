@@ -761,12 +761,7 @@ fn write_spiky_clip(path: &Path, frames: usize, wild: usize) {
             });
         }
     }
-    let mut w = bodyport::model::npy::NpzWriter::new();
-    w.add_f64("poses", &[frames, 156], &poses);
-    w.add_f64("trans", &[frames, 3], &vec![0.0; frames * 3]);
-    w.add_f64("betas", &[10], &[0.0; 10]);
-    w.add_f64("mocap_framerate", &[], &[30.0]);
-    w.write(path).unwrap();
+    common::write_amass_clip(path, 156, &poses, &[0.0; 10], 30.0);
 }
 
 #[test]

@@ -166,6 +166,18 @@ pub fn bin() -> PathBuf {
 
 /// Write `parts` as a model file in the smplx npz layout (vertex-major bases,
 /// dense regressor and weights, kintree with the root stored as 2^32 − 1).
+/// An AMASS-style clip at `path`: `poses` (frame-major, `per_frame`
+/// axis-angle values a frame), zero translation, `betas`, `fps`.
+pub fn write_amass_clip(path: &Path, per_frame: usize, poses: &[f64], betas: &[f64], fps: f64) {
+    let frames = poses.len() / per_frame;
+    let mut w = bodyport::model::npy::NpzWriter::new();
+    w.add_f64("poses", &[frames, per_frame], poses);
+    w.add_f64("trans", &[frames, 3], &vec![0.0; frames * 3]);
+    w.add_f64("betas", &[betas.len()], betas);
+    w.add_f64("mocap_framerate", &[], &[fps]);
+    w.write(path).unwrap();
+}
+
 pub fn write_smplx_npz(parts: &ModelParts, path: &Path) {
     let v = parts.v_template.len() / 3;
     let k = parts.parents.len();
