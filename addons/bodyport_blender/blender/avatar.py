@@ -165,7 +165,7 @@ def _import_glb(glb: Path, live, model, dmpl_file):
     for pb in arm.pose.bones:
         pb.rotation_mode = "QUATERNION"
     arm[MESH_KEY] = ob
-    scales = _scale_basis_into_sliders(arm, ob, m)
+    scales, basis_ranges = _scale_basis_into_sliders(arm, ob, m)
     arm[MAP_KEY] = m.to_json()
     arm[REST_KEY] = json.dumps({k: list(v) for k, v in m.baked.items()})
     arm[LIVE_KEY] = False
@@ -173,7 +173,7 @@ def _import_glb(glb: Path, live, model, dmpl_file):
         arm[MODEL_KEY] = str(Path(model).resolve())
         if dmpl_file:
             arm[DMPL_KEY] = str(Path(dmpl_file).resolve())
-    _repair_sliders(arm, m, doc, anims, scales)
+    _repair_sliders(arm, m, doc, anims, scales, basis_ranges)
     if rate is not None:
         fps, base = rates.scene_rate(rate)
         if base != 1.0:
@@ -214,19 +214,21 @@ def _check_rest_frames(arm, m, glb):
             raise AvatarError(f"{glb}: bone {name} head {head} is not at its joint {m.bind_joints[j]}")
 
 
-def _scale_basis_into_sliders(arm, ob, m) -> dict:
+def _scale_basis_into_sliders(arm, ob, m) -> tuple:
     """A corrective-basis weight w = A f can reach beyond Blender's ±10 slider limit on some
     pose (io.rig.basis_weight_range gives its exact range), where Blender would clamp it. Such a
     target's shape key is stored s times larger (a power of two, io.rig.slider_scale) and its
     row of A (in the armature's map), the file's keyed values and so every driver use w / s:
-    the mesh is the same, no value is clamped. Returns {target: s} for the scaled targets."""
+    the mesh is the same, no value is clamped. Returns ({target: s} for the scaled targets,
+    {target: (lo, hi)}: each basis weight's range as the shape key now holds it, w / s)."""
     if m.basis is None:
-        return {}
+        return {}, {}
     lo, hi = rig.basis_weight_range(m.basis.matrix)
-    scales = {}
+    scales, ranges = {}, {}
     blocks = key_blocks(arm, m)
     for i, t in enumerate(m.basis.targets):
         s = rig.slider_scale(max(-lo[i], hi[i]), COEFF_LIMIT)
+        ranges[t] = (lo[i] / s, hi[i] / s)  # the range is linear in the row: exact
         if s == 1.0:
             continue
         kb = blocks[t]
@@ -248,10 +250,10 @@ def _scale_basis_into_sliders(arm, ob, m) -> dict:
     if scales:
         arm[BASIS_SCALE_KEY] = json.dumps({str(t): s for t, s in scales.items()})
     ob.data.update()
-    return scales
+    return scales, ranges
 
 
-def _repair_sliders(arm, m, doc, anims, scales):
+def _repair_sliders(arm, m, doc, anims, scales, basis):
     """Slider ranges that hold every value: R − I entries lie in [−2, 1]; a basis weight in its
     exact range over every pose (after _scale_basis_into_sliders); coefficients get Blender's
     whole ±10 (a value beyond it is an error, never a clamp)."""
@@ -264,10 +266,6 @@ def _repair_sliders(arm, m, doc, anims, scales):
             values.append(w.reshape(-1, len(blocks)))
     values = np.concatenate([v.reshape(-1, len(blocks)) for v in values]) if blocks else np.zeros((0, 0))
     corrective = {t for t, *_ in m.correctives}
-    basis = {}
-    if m.basis is not None:
-        lo, hi = rig.basis_weight_range(m.basis.matrix)  # the rows already divided by their scale
-        basis = {t: (lo[i], hi[i]) for i, t in enumerate(m.basis.targets)}
     for i, kb in enumerate(blocks):
         if i in corrective:
             lo, hi = rig.slider_range(values[:, i], *CORRECTIVE_RANGE)
