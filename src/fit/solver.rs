@@ -724,19 +724,6 @@ pub fn normal_equations<'a>(
     loss: Loss,
     active: Active,
 ) -> Normal {
-    normal_equations_impl(pts, layout, p, ev, target, loss, active)
-}
-
-#[inline(always)]
-fn normal_equations_impl(
-    pts: &Points<'_>,
-    layout: &Layout,
-    p: &FrameParams,
-    ev: &Evaluated,
-    target: &[f64],
-    loss: Loss,
-    active: Active,
-) -> Normal {
     let k = pts.k();
     let nf = layout.n_frame(k);
     let cols: Vec<usize> = layout
@@ -1031,19 +1018,6 @@ pub fn gradient(
 #[multiversion::multiversion(targets("x86_64+avx"))]
 pub fn evaluate_gradient_into<'a>(
     pts: &Points<'a>,
-    layout: &Layout,
-    p: &FrameParams,
-    shape: &(Vec<f64>, Vec<Vector3<f64>>),
-    target: &[f64],
-    loss: Loss,
-    out: &mut Evaluated,
-) -> (f64, DVector<f64>) {
-    evaluate_gradient_impl(pts, layout, p, shape, target, loss, out)
-}
-
-#[inline(always)]
-fn evaluate_gradient_impl(
-    pts: &Points<'_>,
     layout: &Layout,
     p: &FrameParams,
     shape: &(Vec<f64>, Vec<Vector3<f64>>),

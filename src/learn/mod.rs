@@ -197,12 +197,7 @@ pub fn supports(model: &BodyModel, learned: &[bool]) -> Vec<Vec<usize>> {
     }
     (0..model.n_verts())
         .map(|v| {
-            let row: Vec<usize> = model
-                .weights
-                .row(v)
-                .filter(|&(_, w)| w > 0.0)
-                .map(|(j, _)| j)
-                .collect();
+            let row = model.weights.positive_columns(v);
             if row.len() < 2 {
                 return Vec::new();
             }

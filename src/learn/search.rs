@@ -102,12 +102,7 @@ impl<'a> VertexSearch<'a> {
         entries: &'a [Vec<usize>],
     ) -> VertexSearch<'a> {
         let k = model.n_joints();
-        let weighting: Vec<usize> = model
-            .weights
-            .row(v)
-            .filter(|&(_, w)| w > 0.0)
-            .map(|(j, _)| j)
-            .collect();
+        let weighting = model.weights.positive_columns(v);
         let ancestors = |j: usize| {
             let mut a = vec![j];
             let mut c = j;

@@ -147,6 +147,15 @@ impl SparseRows {
             .map(|(&c, &v)| (c as usize, v))
     }
 
+    /// The columns of row `r` whose value is positive (a vertex's weighting
+    /// joints, for the skinning weights), in stored order.
+    pub fn positive_columns(&self, r: usize) -> Vec<usize> {
+        self.row(r)
+            .filter(|&(_, w)| w > 0.0)
+            .map(|(c, _)| c)
+            .collect()
+    }
+
     /// Number of stored entries in row `r`.
     pub fn row_len(&self, r: usize) -> usize {
         self.indptr[r + 1] - self.indptr[r]
