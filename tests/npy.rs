@@ -697,28 +697,61 @@ fn read_npy_reports_missing_file_as_io_error() {
     assert!(matches!(e, Error::Io { .. }), "{e:?}");
 }
 
-/// Deflated members are inflated by bodyport's own reader (zlib-rs), which
-/// checks the CRC-32 and the size the archive declares: a damaged CRC, a
-/// damaged stream and a cut stream are corrupt files, and an intact
-/// deflated member reads back exactly.
+/// Deflated members are inflated whole by bodyport's own reader
+/// (libdeflate), which checks the CRC-32 and the size the archive declares:
+/// a damaged CRC and a damaged stream are corrupt files naming the member,
+/// and an intact deflated member reads back exactly. Float64 members (C and
+/// Fortran order) are inflated into their final buffer, other dtypes
+/// through the general payload reader; both paths are checked.
 #[test]
 fn deflated_members_are_checked_against_their_crc_and_size() {
     let values: Vec<f64> = (0..5000).map(|i| (i as f64 * 0.37).sin()).collect();
-    let member = encode_npy(&[5000], NpyData::F64(&values)).unwrap();
-    let honest = zip_of(&[("a.npy", &member, true)]);
-    let map = parse_npz(Path::new(FILE), &honest).unwrap();
-    match &map.entries["a"] {
-        Entry::Dense(Array {
-            data: ArrayData::Float(v),
-            ..
-        }) => assert!(v == &values, "values differ"),
-        other => panic!("{other:?}"),
+    let ints: Vec<i64> = (0..5000).map(|i| (i * 7919) % 1000 - 500).collect();
+    let le_i64: Vec<u8> = ints.iter().flat_map(|x| x.to_le_bytes()).collect();
+    // C order, Fortran order (5000 = 50 x 100) and int64 (the general path).
+    let c_order = encode_npy(&[5000], NpyData::F64(&values)).unwrap();
+    let fortran = npy(1, &header("<f8", true, "(50, 100)"), &le_f64(&values));
+    let int64 = npy(1, &header("<i8", false, "(5000,)"), &le_i64);
+    let mut transposed = vec![0.0; 5000];
+    for i in 0..50 {
+        for j in 0..100 {
+            transposed[i * 100 + j] = values[j * 50 + i];
+        }
     }
+    for (what, member, expect) in [
+        ("float64", &c_order, ArrayData::Float(values.clone())),
+        (
+            "float64 Fortran order",
+            &fortran,
+            ArrayData::Float(transposed),
+        ),
+        ("int64", &int64, ArrayData::Int(ints.clone())),
+    ] {
+        let honest = zip_of(&[("a.npy", member, true)]);
+        let map = parse_npz(Path::new(FILE), &honest).unwrap();
+        match &map.entries["a"] {
+            Entry::Dense(Array { data, .. }) => assert!(data == &expect, "{what}: values differ"),
+            other => panic!("{what}: {other:?}"),
+        }
+        for (damage, z) in damaged(&honest) {
+            match parse_npz(Path::new(FILE), &z) {
+                Err(Error::Corrupt { detail, .. }) => {
+                    assert!(detail.contains("'a'"), "{what}, {damage}: {detail}")
+                }
+                other => panic!("{what}, {damage}: expected Corrupt, got {other:?}"),
+            }
+        }
+    }
+}
+
+/// Copies of a one-member deflated zip with a damaged CRC-32 (in both
+/// headers) and with damaged compressed data.
+fn damaged(honest: &[u8]) -> Vec<(&'static str, Vec<u8>)> {
     let central = honest.windows(4).position(|w| w == b"PK\x01\x02").unwrap();
     let local = honest.windows(4).position(|w| w == b"PK\x03\x04").unwrap();
     // not a tolerance: offsets of the CRC-32 in the local and central headers.
     let (crc_local, crc_central) = (local + 14, central + 16);
-    let mut bad_crc = honest.clone();
+    let mut bad_crc = honest.to_vec();
     for at in [crc_local, crc_central] {
         bad_crc[at] ^= 0xff;
     }
@@ -726,16 +759,41 @@ fn deflated_members_are_checked_against_their_crc_and_size() {
     let name_len = u16::from_le_bytes([honest[local + 26], honest[local + 27]]) as usize;
     let extra_len = u16::from_le_bytes([honest[local + 28], honest[local + 29]]) as usize;
     let data = local + 30 + name_len + extra_len;
-    let mut bad_stream = honest.clone();
+    let mut bad_stream = honest.to_vec();
     for b in &mut bad_stream[data + 200..data + 260] {
         *b ^= 0x5a;
     }
-    for (what, z) in [("CRC", bad_crc), ("stream", bad_stream)] {
-        match parse_npz(Path::new(FILE), &z) {
+    vec![("CRC", bad_crc), ("stream", bad_stream)]
+}
+
+/// A model file's float32 bases stay float32 (`read_npz_model`): a deflated
+/// float32 member is inflated straight into its final buffer, read back
+/// exactly, and a damaged CRC or stream is a corrupt file naming it.
+#[test]
+fn deflated_float32_members_kept_as_stored_are_checked() {
+    use bodyport::model::arrays::OwnedFloats;
+    use bodyport::model::npy::read_npz_model;
+    let values: Vec<f32> = (0..6000).map(|i| (i as f32 * 0.11).cos()).collect();
+    let bytes: Vec<u8> = values.iter().flat_map(|x| x.to_le_bytes()).collect();
+    let member = npy(1, &header("<f4", false, "(2000, 3)"), &bytes);
+    let honest = zip_of(&[("posedirs.npy", &member, true)]);
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("model.npz");
+    std::fs::write(&path, &honest).unwrap();
+    let mut map = read_npz_model(&path, &["posedirs"]).unwrap();
+    let (shape, data) = map.take_floats("posedirs", "(V, 3)", |_| true).unwrap();
+    assert_eq!(shape, [2000, 3]);
+    match data {
+        OwnedFloats::F32(v) => assert!(v == values, "values differ"),
+        OwnedFloats::F64(_) => panic!("widened to f64"),
+    }
+    for (damage, z) in damaged(&honest) {
+        std::fs::write(&path, &z).unwrap();
+        match read_npz_model(&path, &["posedirs"]) {
             Err(Error::Corrupt { detail, .. }) => {
-                assert!(detail.contains("'a'"), "{what}: {detail}")
+                assert!(detail.contains("'posedirs'"), "{damage}: {detail}")
             }
-            other => panic!("{what}: expected Corrupt, got {other:?}"),
+            other => panic!("{damage}: expected Corrupt, got {other:?}"),
         }
     }
 }

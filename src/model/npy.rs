@@ -122,82 +122,93 @@ fn read_member<R: Read>(ctx: &Ctx, r: &mut R, h: &Parsed, keep_f32: bool) -> Res
     Ok(Member::Array(read_body(ctx, r, h)?))
 }
 
-/// A deflated npz member inflated with zlib-rs (about 15% less CPU than
-/// the zip crate's miniz_oxide on the deflated SMPL-X fixture, where most
-/// of a load goes to inflating), checking the CRC-32 and size the archive
-/// declares.
-struct Inflater<'a> {
-    inf: zlib_rs::Inflate,
-    input: &'a [u8],
-    crc: u32,
-    out: u64,
-    done: bool,
+/// Inflate a deflated npz member whole with libdeflate (the archive
+/// declares its size, so the output buffer is allocated once) and check the
+/// CRC-32 and size the archive declares. Float payloads in native byte
+/// order (float32 kept as stored, float64) are inflated into their final
+/// typed buffer and the npy header is moved off the front in place; other
+/// members go through [`read_member`] from the inflated bytes.
+fn inflate_member(
+    ctx: &Ctx,
+    raw: &[u8],
+    (crc, size): (u32, u64),
+    h: &Parsed,
+    keep_f32: bool,
+) -> Result<Member> {
+    let size = usize::try_from(size).map_err(|_| {
+        ctx.corrupt(format!(
+            "declares {size} bytes, more than memory can address"
+        ))
+    })?;
+    let start = usize::try_from(h.data_start).unwrap_or(usize::MAX);
+    let native = h.dtype.big_endian == cfg!(target_endian = "big");
+    let fast32 = keep_f32 && h.dtype.kind == Kind::Float && h.dtype.size == 4 && native;
+    let fast64 = h.dtype.kind == Kind::Float && h.dtype.size == 8 && native;
+    let payload = h.count.saturating_mul(h.dtype.size);
+    if (fast32 || fast64) && start.checked_add(payload) == Some(size) {
+        if fast32 {
+            let mut v = vec![0f32; size.div_ceil(4)];
+            inflate_into(ctx, raw, crc, &mut bytemuck::cast_slice_mut(&mut v)[..size])?;
+            let v = drop_header(v, start, h.count);
+            let v = if h.fortran_order {
+                fortran_to_c(&h.shape, v)
+            } else {
+                v
+            };
+            return Ok(Member::F32(h.shape.clone(), v));
+        }
+        let mut v = vec![0f64; size.div_ceil(8)];
+        inflate_into(ctx, raw, crc, &mut bytemuck::cast_slice_mut(&mut v)[..size])?;
+        let v = drop_header(v, start, h.count);
+        let v = if h.fortran_order {
+            fortran_to_c(&h.shape, v)
+        } else {
+            v
+        };
+        return Ok(Member::Array(Array {
+            shape: h.shape.clone(),
+            data: ArrayData::Float(v),
+        }));
+    }
+    let mut bytes = vec![0u8; size];
+    inflate_into(ctx, raw, crc, &mut bytes)?;
+    let mut body = bytes.get(start..).unwrap_or_default();
+    read_member(ctx, &mut body, h, keep_f32)
 }
 
-impl<'a> Inflater<'a> {
-    fn new(input: &'a [u8]) -> Inflater<'a> {
-        Inflater {
-            // Raw deflate (no zlib header), 32 KiB window, as zip stores it.
-            inf: zlib_rs::Inflate::new(false, 15),
-            input,
-            crc: 0,
-            out: 0,
-            done: false,
+/// Inflate the raw deflate stream `raw` into `out`, which must be filled
+/// exactly (the declared size), with the CRC-32 `crc`.
+fn inflate_into(ctx: &Ctx, raw: &[u8], crc: u32, out: &mut [u8]) -> Result<()> {
+    let size = out.len();
+    let made = match libdeflater::Decompressor::new().deflate_decompress(raw, out) {
+        Ok(n) => n,
+        Err(libdeflater::DecompressionError::InsufficientSpace) => {
+            return Err(ctx.corrupt(format!(
+                "the member holds more bytes than the {size} it declares"
+            )))
         }
-    }
-
-    /// Check the end of the stream against the declared CRC-32 and size.
-    fn finish(mut self, ctx: &Ctx, crc: u32, size: u64) -> Result<()> {
-        let mut rest = [0u8; 1];
-        match self.read(&mut rest) {
-            Ok(0) if self.out == size && self.crc == crc => Ok(()),
-            Ok(0) => Err(ctx.corrupt(format!(
-                "cannot extract: {} bytes with CRC-32 {:08x}, the archive declares {size} with {crc:08x}",
-                self.out, self.crc
-            ))),
-            Ok(_) => Err(ctx.corrupt("the member holds more bytes than it declares".into())),
-            Err(e) => Err(ctx.corrupt(format!("cannot extract: {e}"))),
+        Err(libdeflater::DecompressionError::BadData) => {
+            return Err(ctx
+                .corrupt("cannot extract: invalid deflate data (a damaged or cut stream)".into()))
         }
+    };
+    let got = libdeflater::crc32(&out[..made]);
+    if made != size || got != crc {
+        return Err(ctx.corrupt(format!(
+            "cannot extract: {made} bytes with CRC-32 {got:08x}, the archive declares {size} with {crc:08x}"
+        )));
     }
+    Ok(())
 }
 
-impl Read for Inflater<'_> {
-    fn read(&mut self, buf: &mut [u8]) -> std::io::Result<usize> {
-        if self.done || buf.is_empty() {
-            return Ok(0);
-        }
-        loop {
-            let (in0, out0) = (self.inf.total_in(), self.inf.total_out());
-            let status = self
-                .inf
-                .decompress(self.input, buf, zlib_rs::InflateFlush::NoFlush)
-                .map_err(|e| {
-                    std::io::Error::new(
-                        std::io::ErrorKind::InvalidData,
-                        format!("invalid deflate data ({})", e.as_str()),
-                    )
-                })?;
-            let used = (self.inf.total_in() - in0) as usize;
-            let made = (self.inf.total_out() - out0) as usize;
-            self.input = &self.input[used..];
-            self.crc = zlib_rs::crc32::crc32(self.crc, &buf[..made]);
-            self.out += made as u64;
-            if status == zlib_rs::Status::StreamEnd {
-                self.done = true;
-                return Ok(made);
-            }
-            if made > 0 {
-                return Ok(made);
-            }
-            if used == 0 {
-                // No progress: the input ran out before the stream's end.
-                return Err(std::io::Error::new(
-                    std::io::ErrorKind::UnexpectedEof,
-                    "the deflate stream ends early",
-                ));
-            }
-        }
-    }
+/// `v`'s bytes hold an npy header of `start` bytes and then `count`
+/// elements: move the elements to the front (in place) and keep only them.
+fn drop_header<T: bytemuck::Pod>(mut v: Vec<T>, start: usize, count: usize) -> Vec<T> {
+    let bytes: &mut [u8] = bytemuck::cast_slice_mut(&mut v);
+    let n = count * std::mem::size_of::<T>();
+    bytes.copy_within(start..start + n, 0);
+    v.truncate(count);
+    v
 }
 
 /// [`parse_npz_with`], keeping the float32 members named in `keep_f32` as stored.
@@ -279,13 +290,10 @@ fn parse_npz_keeping(
                 let Some(raw) = bytes.get(start..end) else {
                     return Err(ctx.corrupt("the compressed data ends early".into()));
                 };
-                let (crc, size) = (file.crc32(), file.size());
+                let declared = (file.crc32(), file.size());
                 drop(file);
-                let mut r = Inflater::new(raw);
-                std::io::copy(&mut (&mut r).take(h.data_start), &mut std::io::sink())
-                    .map_err(|e| ctx.corrupt(format!("cannot extract: {e}")))?;
-                let member = read_member(&ctx, &mut r, h, keep_f32.contains(&key.as_str()))?;
-                return r.finish(&ctx, crc, size).map(|()| member);
+                let keep = keep_f32.contains(&key.as_str());
+                return inflate_member(&ctx, raw, declared, h, keep);
             }
             let mut file = file;
             std::io::copy(&mut (&mut file).take(h.data_start), &mut std::io::sink())
