@@ -6,7 +6,7 @@ use std::path::{Path, PathBuf};
 use crate::error::{Error, Result, Setting};
 use crate::eval::{evaluate, Batch, Posed, CHUNK};
 use crate::export::frames::{
-    self, Chunk, FrameSource, Frames as FramesIr, MeshUvs, NpyField, Sink,
+    self, Chunk, Chunk32, FrameSource, Frames as FramesIr, MeshUvs, NpyField, Sink, Sink32,
 };
 use crate::export::mesh::{write_obj, write_ply, MeshFrame};
 use crate::export::vat::{OffsetBase, VatOptions, VatReport};
@@ -324,6 +324,27 @@ impl FrameSource for Evaluator<'_> {
     fn run(&self, normals: bool, sink: &mut Sink) -> Result<()> {
         crate::eval::evaluate_chunks(self.model, self.batch, self.chunk, |first, posed| {
             emit(self.model, first, posed, normals, sink)
+        })
+    }
+
+    fn run_f32(&self, sink: &mut Sink32) -> Result<()> {
+        let per_frame = 3 * self.model.n_verts();
+        let per_joints = 3 * self.model.n_joints();
+        crate::eval::evaluate_chunks_f32(self.model, self.batch, self.chunk, |first, v, j| {
+            // For messages only: the frame evaluated alone in f64 (a
+            // frame's values do not depend on its chunk).
+            let exact = |i: usize| {
+                let frame = first + i / per_frame.max(1);
+                let one = crate::eval::evaluate(self.model, &self.batch.slice(frame, 1));
+                one.vertices[i % per_frame.max(1)]
+            };
+            sink(Chunk32 {
+                first,
+                n: j.len() / per_joints.max(1),
+                vertices: v,
+                joints: j,
+                exact: &exact,
+            })
         })
     }
 }

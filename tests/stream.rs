@@ -225,6 +225,7 @@ fn pose_joints_come_from_the_one_evaluation_of_the_vertices() {
         frames: FRAMES,
         chunk: CHUNK,
         bad: usize::MAX,
+        value: f64::NAN,
     };
     let counted = Counted(&inner, std::cell::Cell::new(0));
     let rest = [0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0, 0.0];
@@ -288,11 +289,13 @@ fn streamed_exr_blocks_are_the_exr_crates_own_encoding() {
     }
 }
 
-/// Frames of a small mesh with a NaN in frame `bad`, in chunks of `chunk`.
+/// Frames of a small mesh with `value` (NaN unless given) in frame `bad`,
+/// in chunks of `chunk`.
 struct Poisoned {
     frames: usize,
     chunk: usize,
     bad: usize,
+    value: f64,
 }
 
 impl FrameSource for Poisoned {
@@ -301,7 +304,7 @@ impl FrameSource for Poisoned {
             let n = self.chunk.min(self.frames - first);
             let mut v: Vec<f64> = (0..n * 9).map(|i| (i % 7) as f64 * 0.1).collect();
             if (first..first + n).contains(&self.bad) {
-                v[(self.bad - first) * 9 + 4] = f64::NAN;
+                v[(self.bad - first) * 9 + 4] = self.value;
             }
             let j = vec![0.0; n * 3];
             let nrm = vec![0.0; n * 9];
@@ -324,6 +327,7 @@ fn a_nan_at_frame_700_leaves_no_output_file() {
         frames: 1000,
         chunk: 256,
         bad: 700,
+        value: f64::NAN,
     };
     let rest = [0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0, 0.0];
     let frames = Frames {
@@ -347,6 +351,36 @@ fn a_nan_at_frame_700_leaves_no_output_file() {
         .map(|e| e.unwrap().file_name())
         .collect();
     assert!(left.is_empty(), "left behind: {left:?}");
+}
+
+/// The `.npy` writer takes float32 vertices (`FrameSource::run_f32`); a
+/// value beyond float32 is reported with its f64 value, not the float32
+/// inf it rounds to.
+#[test]
+fn a_value_beyond_float32_is_named_by_its_f64_value() {
+    let tmp = tempfile::tempdir().unwrap();
+    let source = Poisoned {
+        frames: 1000,
+        chunk: 256,
+        bad: 700,
+        value: -1e300,
+    };
+    let rest = [0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0, 0.0];
+    let frames = Frames {
+        rest: &rest,
+        faces: &[[0, 1, 2]],
+        uvs: None,
+        n_joints: 1,
+        n_frames: 1000,
+        fps: Some(30.0),
+        source: &source,
+    };
+    let path = tmp.path().join("v.npy");
+    let e = write_npy(&frames, NpyField::Vertices, &path)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("frame 700 holds -1000000000"), "{e}");
+    assert!(!path.exists());
 }
 
 #[test]

@@ -294,13 +294,13 @@ pub fn kinematic_chain(
 /// trans`, with `shaped` (V, 3) the shaped rest vertices, `corr` (V, 3) the
 /// pose-corrective offsets (empty: none), both in rest model space, and
 /// `out` (V, 3) in posed model space.
-pub fn skin_lbs(
+pub fn skin_lbs<T: Store>(
     weights: &SparseRows,
     skinning: &[Rigid],
     shaped: &[f64],
     corr: &[f32],
     trans: [f64; 3],
-    out: &mut [f64],
+    out: &mut [T],
 ) {
     // Flat 3×4 rows keep the per-vertex blend in registers.
     let flat: Vec<[f64; 12]> = skinning
@@ -339,12 +339,36 @@ pub fn skin_lbs(
             }
         }
         for r in 0..3 {
-            out[3 * v + r] = m[4 * r] * p[0]
-                + m[4 * r + 1] * p[1]
-                + m[4 * r + 2] * p[2]
-                + m[4 * r + 3]
-                + trans[r];
+            out[3 * v + r] = T::from_f64(
+                m[4 * r] * p[0]
+                    + m[4 * r + 1] * p[1]
+                    + m[4 * r + 2] * p[2]
+                    + m[4 * r + 3]
+                    + trans[r],
+            );
         }
+    }
+}
+
+/// What a kernel's results are stored as: f64 itself, or f32 rounded from
+/// the f64 result (`x as f32`, so a float32 output has the bits a later
+/// conversion of the f64 result would give).
+pub trait Store: Copy + Default + Send + Sync {
+    /// The stored form of `x`.
+    fn from_f64(x: f64) -> Self;
+}
+
+impl Store for f64 {
+    #[inline(always)]
+    fn from_f64(x: f64) -> f64 {
+        x
+    }
+}
+
+impl Store for f32 {
+    #[inline(always)]
+    fn from_f64(x: f64) -> f32 {
+        x as f32
     }
 }
 

@@ -107,6 +107,30 @@ pub fn evaluate_chunks(
     Ok(())
 }
 
+/// [`evaluate_chunks`] with the vertices stored as float32: `sink` gets the
+/// index of each chunk's first frame, its vertices (n, V, 3) rounded from
+/// the f64 evaluation (the bits of `x as f32` of [`evaluate_chunks`]'
+/// values; NaN stays NaN, values beyond float32 become ±inf) and its joints
+/// (n, K, 3) in f64. No f64 copy of the vertices is made. `sink` may take
+/// the vertex buffer (leaving another `Vec` in its place, e.g. a written
+/// one handed back for reuse); it is resized for every chunk.
+pub fn evaluate_chunks_f32(
+    model: &BodyModel,
+    batch: &Batch,
+    chunk: usize,
+    mut sink: impl FnMut(usize, &mut Vec<f32>, &[f64]) -> crate::error::Result<()>,
+) -> crate::error::Result<()> {
+    let chunk = chunk.max(1);
+    let mut ws = Workspace::default();
+    let (mut vertices, mut joints) = (Vec::new(), Vec::new());
+    for start in (0..batch.n_frames).step_by(chunk) {
+        let part = batch.slice(start, chunk.min(batch.n_frames - start));
+        evaluate_raw(model, &part, None, &mut ws, &mut vertices, &mut joints);
+        sink(start, &mut vertices, &joints)?;
+    }
+    Ok(())
+}
+
 /// Buffers of [`evaluate_into`] kept from one chunk to the next.
 #[derive(Default)]
 struct Workspace {
@@ -147,6 +171,21 @@ fn evaluate_into(
     ws: &mut Workspace,
     out: &mut Posed,
 ) {
+    out.n_frames = batch.n_frames;
+    evaluate_raw(model, batch, fixed, ws, &mut out.vertices, &mut out.joints);
+}
+
+/// The evaluation of [`evaluate_into`], with the vertices stored as `T`
+/// (see [`kernels::Store`]) in `vertices` and the joints in `joints`, both
+/// resized to the batch.
+fn evaluate_raw<T: kernels::Store>(
+    model: &BodyModel,
+    batch: &Batch,
+    fixed: Option<&[Vector3<f64>]>,
+    ws: &mut Workspace,
+    vertices: &mut Vec<T>,
+    joints: &mut Vec<f64>,
+) {
     let v = model.n_verts();
     let k = model.n_joints();
     let s = model.n_shape_total();
@@ -156,10 +195,8 @@ fn evaluate_into(
     assert_eq!(batch.trans.len(), f, "translations per frame");
 
     // Every value is written below (skinning and the chain assign, not add).
-    out.n_frames = f;
-    out.vertices.resize(f * v * 3, 0.0);
-    out.joints.resize(f * k * 3, 0.0);
-    let (vertices, joints) = (&mut out.vertices, &mut out.joints);
+    vertices.resize(f * v * 3, T::default());
+    joints.resize(f * k * 3, 0.0);
 
     // Shape stage shared by all frames when the coefficients are constant.
     let constant = match &batch.coeffs {

@@ -44,11 +44,54 @@ pub struct Chunk<'a> {
 /// Receives the chunks of a source, in order.
 pub type Sink<'s> = dyn FnMut(&Chunk) -> Result<()> + 's;
 
+/// Evaluated frames `first..first + n` with float32 vertices, from
+/// [`FrameSource::run_f32`].
+pub struct Chunk32<'a> {
+    /// Index of the first frame of the chunk in the output.
+    pub first: usize,
+    /// Frames in the chunk.
+    pub n: usize,
+    /// Vertices (n, V, 3), model space, metres, as float32: the bits of
+    /// `x as f32` of the f64 vertices [`FrameSource::run`] hands out (NaN
+    /// stays NaN, values beyond float32 become ±inf). A writer may take
+    /// the buffer, leaving another `Vec` (contents unspecified) in its place.
+    pub vertices: &'a mut Vec<f32>,
+    /// Joints (n, K, 3).
+    pub joints: &'a [f64],
+    /// The f64 value of `vertices[i]`, for a message about a value that
+    /// float32 cannot hold.
+    pub exact: &'a dyn Fn(usize) -> f64,
+}
+
+/// Receives the chunks of [`FrameSource::run_f32`], in order.
+pub type Sink32<'s> = dyn FnMut(Chunk32) -> Result<()> + 's;
+
 /// Where frames come from: called once per writer, it hands every chunk to
 /// the sink in frame order (with normals when `normals` is set).
 pub trait FrameSource {
     /// Produce every chunk, in order.
     fn run(&self, normals: bool, sink: &mut Sink) -> Result<()>;
+
+    /// Produce every chunk, in order, with float32 vertices (for writers
+    /// that store float32 only). By default the chunks of [`run`] are
+    /// converted; a source that can store its results as float32 directly
+    /// overrides it.
+    ///
+    /// [`run`]: FrameSource::run
+    fn run_f32(&self, sink: &mut Sink32) -> Result<()> {
+        let mut buf = Vec::new();
+        self.run(false, &mut |c| {
+            buf.clear();
+            buf.extend(c.vertices.iter().map(|&x| x as f32));
+            sink(Chunk32 {
+                first: c.first,
+                n: c.n,
+                vertices: &mut buf,
+                joints: c.joints,
+                exact: &|i| c.vertices[i],
+            })
+        })
+    }
 }
 
 /// The frames IR.
@@ -153,18 +196,67 @@ pub fn write_npy(frames: &Frames, field: NpyField, path: &Path) -> Result<()> {
     write_atomic(path, |w| {
         w.write_all(&npy_f32_header(&[frames.n_frames, per, 3]))
             .map_err(werr(path))?;
-        write_behind(w, path, |out| {
-            frames.source.run(false, &mut |c| {
-                let values = match field {
-                    NpyField::Vertices => c.vertices,
-                    NpyField::Joints => c.joints,
-                };
+        write_behind(w, path, |out| match field {
+            // The source stores float32 directly; its buffer goes to the
+            // writing thread and a written one takes its place.
+            NpyField::Vertices => frames.source.run_f32(&mut |c| {
+                check_f32(path, "a coordinate", c.vertices, 3 * per, c.first, c.exact)?;
+                to_le(c.vertices);
                 let mut buf = out.buffer();
-                encode_chunk(path, "a coordinate", values, 3 * per, c.first, &mut buf)?;
+                std::mem::swap(&mut buf, c.vertices);
                 out.send(buf)
-            })
+            }),
+            NpyField::Joints => frames.source.run(false, &mut |c| {
+                let mut buf = out.buffer();
+                encode_chunk(path, "a coordinate", c.joints, 3 * per, c.first, &mut buf)?;
+                out.send(buf)
+            }),
         })
     })
+}
+
+/// The [`check_chunk`] error for the first value of `values` (float32,
+/// frame-major, `per_frame` each, the first being frame `first`) that is
+/// not finite, naming its f64 value `exact(i)`. Checked in parallel blocks.
+fn check_f32(
+    path: &Path,
+    what: &str,
+    values: &[f32],
+    per_frame: usize,
+    first: usize,
+    exact: &dyn Fn(usize) -> f64,
+) -> Result<()> {
+    use rayon::prelude::*;
+    // not a tolerance: values per parallel task.
+    const BLOCK: usize = 1 << 15;
+    if values
+        .par_chunks(BLOCK)
+        .all(|b| b.iter().all(|y| y.is_finite()))
+    {
+        return Ok(());
+    }
+    let i = values
+        .iter()
+        .position(|y| !y.is_finite())
+        .expect("a value is not finite");
+    let f = first + i / per_frame.max(1);
+    Err(Error::output(
+        path,
+        format!(
+            "{what} of frame {f} holds {}, which a float32 file cannot store; nothing was written",
+            exact(i)
+        ),
+    ))
+}
+
+/// Store float32 values little-endian in place (nothing to do on a
+/// little-endian machine).
+fn to_le(values: &mut [f32]) {
+    if cfg!(target_endian = "big") {
+        for o in values.iter_mut() {
+            *o = f32::from_bits(o.to_bits().to_le());
+        }
+    }
 }
 
 /// The hand-over of [`write_behind`]: encoded chunks go to the writing
@@ -295,6 +387,26 @@ pub fn with_joints_npy<T>(
         fn run(&self, normals: bool, sink: &mut Sink) -> Result<()> {
             let mut buf = Vec::new();
             self.inner.run(normals, &mut |c| {
+                encode_chunk(
+                    self.path,
+                    "a joint",
+                    c.joints,
+                    self.per_frame,
+                    c.first,
+                    &mut buf,
+                )?;
+                self.out
+                    .borrow_mut()
+                    .write_all(le_bytes(&buf))
+                    .map_err(werr(self.path))?;
+                self.frames_seen.set(self.frames_seen.get() + c.n);
+                sink(c)
+            })
+        }
+
+        fn run_f32(&self, sink: &mut Sink32) -> Result<()> {
+            let mut buf = Vec::new();
+            self.inner.run_f32(&mut |c| {
                 encode_chunk(
                     self.path,
                     "a joint",
