@@ -28,6 +28,23 @@ use crate::error::{Error, Result};
 
 // ---------------------------------------------------------------- inputs
 
+/// Open an input file of at most `limit` bytes to read it in place, with
+/// its length; the checks of [`read_input`].
+pub fn open_input(path: &Path, limit: u64) -> Result<(File, u64)> {
+    let meta = std::fs::metadata(path).map_err(|e| Error::io(path, e))?;
+    if !meta.is_file() {
+        return Err(Error::Unsupported {
+            path: path.to_path_buf(),
+            detail: "not a regular file (a folder, FIFO, socket or device is never read)".into(),
+        });
+    }
+    crate::model::limits::Limits::check(path, "the file", meta.len(), limit)?;
+    let file = File::open(path).map_err(|e| Error::io(path, e))?;
+    let len = file.metadata().map_err(|e| Error::io(path, e))?.len();
+    crate::model::limits::Limits::check(path, "the file", len, limit)?;
+    Ok((file, len))
+}
+
 /// Read a whole input file of at most `limit` bytes. Only regular files
 /// (after following symlinks) are opened, so a FIFO, a device such as
 /// `/dev/zero` or a folder is an error naming the path.

@@ -744,8 +744,8 @@ fn deflated_members_are_checked_against_their_crc_and_size() {
     }
 }
 
-/// Copies of a one-member deflated zip with a damaged CRC-32 (in both
-/// headers) and with damaged compressed data.
+/// Copies of a one-member zip with a damaged CRC-32 (in both headers) and
+/// with damaged member data.
 fn damaged(honest: &[u8]) -> Vec<(&'static str, Vec<u8>)> {
     let central = honest.windows(4).position(|w| w == b"PK\x01\x02").unwrap();
     let local = honest.windows(4).position(|w| w == b"PK\x03\x04").unwrap();
@@ -755,7 +755,7 @@ fn damaged(honest: &[u8]) -> Vec<(&'static str, Vec<u8>)> {
     for at in [crc_local, crc_central] {
         bad_crc[at] ^= 0xff;
     }
-    // The compressed data starts after the 30-byte local header, the name and the extra field.
+    // The member data starts after the 30-byte local header, the name and the extra field.
     let name_len = u16::from_le_bytes([honest[local + 26], honest[local + 27]]) as usize;
     let extra_len = u16::from_le_bytes([honest[local + 28], honest[local + 29]]) as usize;
     let data = local + 30 + name_len + extra_len;
@@ -764,6 +764,47 @@ fn damaged(honest: &[u8]) -> Vec<(&'static str, Vec<u8>)> {
         *b ^= 0x5a;
     }
     vec![("CRC", bad_crc), ("stream", bad_stream)]
+}
+
+/// Stored members are read by offset, straight into their final buffers
+/// (from the file on Unix for `read_npz`, from memory for `parse_npz`),
+/// with the CRC-32 the archive declares checked: they read back exactly,
+/// and a damaged CRC or damaged data is a corrupt file naming the member,
+/// both ways.
+#[test]
+fn stored_members_are_checked_against_their_crc_from_memory_and_from_the_file() {
+    let values: Vec<f64> = (0..5000).map(|i| (i as f64 * 0.23).sin()).collect();
+    let member = encode_npy(&[5000], NpyData::F64(&values)).unwrap();
+    let honest = zip_of(&[("a.npy", &member, false)]);
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("a.npz");
+    std::fs::write(&path, &honest).unwrap();
+    for map in [
+        parse_npz(Path::new(FILE), &honest).unwrap(),
+        read_npz(&path).unwrap(),
+    ] {
+        match &map.entries["a"] {
+            Entry::Dense(Array {
+                data: ArrayData::Float(v),
+                ..
+            }) => assert!(v == &values, "values differ"),
+            other => panic!("{other:?}"),
+        }
+    }
+    for (damage, z) in damaged(&honest) {
+        std::fs::write(&path, &z).unwrap();
+        for (how, r) in [
+            ("memory", parse_npz(Path::new(FILE), &z)),
+            ("file", read_npz(&path)),
+        ] {
+            match r {
+                Err(Error::Corrupt { detail, .. }) => {
+                    assert!(detail.contains("'a'"), "{damage}, {how}: {detail}")
+                }
+                other => panic!("{damage}, {how}: expected Corrupt, got {other:?}"),
+            }
+        }
+    }
 }
 
 /// A model file's float32 bases stay float32 (`read_npz_model`): a deflated

@@ -41,17 +41,38 @@ pub fn read_npz(path: &Path) -> Result<ArrayMap> {
 
 /// [`read_npz`] under explicit limits.
 pub fn read_npz_with(path: &Path, limits: Limits) -> Result<ArrayMap> {
-    let bytes = crate::io::read_input(path, limits.file)?;
-    parse_npz_with(path, &bytes, limits)
+    read_npz_file(path, limits, &[])
 }
 
 /// [`read_npz`] for a model file: the float32 members named in `keep_f32`
 /// (the large bases) stay float32 as stored instead of being widened, and
 /// are taken out with [`ArrayMap::take_floats`].
 pub fn read_npz_model(path: &Path, keep_f32: &[&str]) -> Result<ArrayMap> {
-    let limits = Limits::from_env()?;
-    let bytes = crate::io::read_input(path, limits.file)?;
-    parse_npz_keeping(path, &bytes, limits, keep_f32)
+    read_npz_file(path, Limits::from_env()?, keep_f32)
+}
+
+/// Read an `.npz` from the file: on Unix its members are read by offset
+/// straight into their final buffers (a stored member is copied once,
+/// from the page cache; the whole file is never held), elsewhere the file
+/// is read whole first.
+fn read_npz_file(path: &Path, limits: Limits, keep_f32: &[&str]) -> Result<ArrayMap> {
+    #[cfg(unix)]
+    {
+        let (file, len) = crate::io::open_input(path, limits.file)?;
+        let archive = ZipArchive::new(&file).map_err(|e| {
+            zip_error(
+                path,
+                "cannot read the zip directory (is the file truncated?)",
+                e,
+            )
+        })?;
+        parse_npz_keeping(path, Source::File(&file, len), archive, limits, keep_f32)
+    }
+    #[cfg(not(unix))]
+    {
+        let bytes = crate::io::read_input(path, limits.file)?;
+        parse_bytes_keeping(path, &bytes, limits, keep_f32)
+    }
 }
 
 /// Read one `.npy` file.
@@ -98,7 +119,97 @@ pub fn parse_npz(path: &Path, bytes: &[u8]) -> Result<ArrayMap> {
 /// decompressed; the payloads are then inflated in parallel, each straight
 /// into its final buffer.
 pub fn parse_npz_with(path: &Path, bytes: &[u8], limits: Limits) -> Result<ArrayMap> {
-    parse_npz_keeping(path, bytes, limits, &[])
+    parse_bytes_keeping(path, bytes, limits, &[])
+}
+
+/// [`parse_npz_with`] of an archive in memory, keeping the float32 members
+/// named in `keep_f32` as stored.
+fn parse_bytes_keeping(
+    path: &Path,
+    bytes: &[u8],
+    limits: Limits,
+    keep_f32: &[&str],
+) -> Result<ArrayMap> {
+    let archive = ZipArchive::new(Cursor::new(bytes)).map_err(|e| {
+        zip_error(
+            path,
+            "cannot read the zip directory (is the file truncated?)",
+            e,
+        )
+    })?;
+    parse_npz_keeping(path, Source::Bytes(bytes), archive, limits, keep_f32)
+}
+
+/// Where an archive's bytes come from: memory, or the file itself, read by
+/// offset (so parallel readers need no shared position).
+#[derive(Clone, Copy)]
+enum Source<'a> {
+    Bytes(&'a [u8]),
+    #[cfg(unix)]
+    File(&'a std::fs::File, u64),
+}
+
+impl Source<'_> {
+    /// Bytes in the archive.
+    fn len(&self) -> u64 {
+        match self {
+            Source::Bytes(b) => b.len() as u64,
+            #[cfg(unix)]
+            Source::File(_, len) => *len,
+        }
+    }
+
+    /// Fill `buf` from `offset`; an `UnexpectedEof` error past the end.
+    fn read_at(&self, offset: u64, buf: &mut [u8]) -> std::io::Result<()> {
+        let eof = || std::io::Error::from(std::io::ErrorKind::UnexpectedEof);
+        match self {
+            Source::Bytes(b) => {
+                let at = usize::try_from(offset).map_err(|_| eof())?;
+                let end = at.checked_add(buf.len()).ok_or_else(eof)?;
+                buf.copy_from_slice(b.get(at..end).ok_or_else(eof)?);
+                Ok(())
+            }
+            #[cfg(unix)]
+            Source::File(f, len) => {
+                if offset.saturating_add(buf.len() as u64) > *len {
+                    return Err(eof());
+                }
+                std::os::unix::fs::FileExt::read_exact_at(*f, buf, offset)
+            }
+        }
+    }
+}
+
+/// A stored member's bytes `pos..end` of a [`Source`], with their CRC-32.
+struct StoredReader<'a> {
+    src: Source<'a>,
+    pos: u64,
+    end: u64,
+    crc: libdeflater::Crc,
+}
+
+impl Read for StoredReader<'_> {
+    fn read(&mut self, buf: &mut [u8]) -> std::io::Result<usize> {
+        let n = (buf.len() as u64).min(self.end.saturating_sub(self.pos)) as usize;
+        if n == 0 {
+            return Ok(0);
+        }
+        self.src.read_at(self.pos, &mut buf[..n])?;
+        self.crc.update(&buf[..n]);
+        self.pos += n as u64;
+        Ok(n)
+    }
+}
+
+/// The error of the zip crate while doing `what`.
+fn zip_error(path: &Path, what: &str, e: ZipError) -> Error {
+    match e {
+        ZipError::UnsupportedArchive(m) => Error::Unsupported {
+            path: path.to_path_buf(),
+            detail: format!("{what}: {m}"),
+        },
+        other => corrupt(path, "npz", format!("{what}: {other}")),
+    }
 }
 
 /// One decoded npz member.
@@ -211,28 +322,31 @@ fn drop_header<T: bytemuck::Pod>(mut v: Vec<T>, start: usize, count: usize) -> V
     v
 }
 
-/// [`parse_npz_with`], keeping the float32 members named in `keep_f32` as stored.
-fn parse_npz_keeping(
+/// Where a member's data lies in the archive and what it declares.
+struct Placed {
+    deflated: bool,
+    data_start: u64,
+    compressed: u64,
+    crc: u32,
+    size: u64,
+}
+
+/// [`parse_npz_with`] of the archive `archive` over `src`, keeping the
+/// float32 members named in `keep_f32` as stored.
+fn parse_npz_keeping<R: Read + Seek>(
     path: &Path,
-    bytes: &[u8],
+    src: Source,
+    mut archive: ZipArchive<R>,
     limits: Limits,
     keep_f32: &[&str],
 ) -> Result<ArrayMap> {
     use rayon::prelude::*;
-    let zip_err = |what: &str, e: ZipError| match e {
-        ZipError::UnsupportedArchive(m) => Error::Unsupported {
-            path: path.to_path_buf(),
-            detail: format!("{what}: {m}"),
-        },
-        other => corrupt(path, "npz", format!("{what}: {other}")),
-    };
-    let mut archive = ZipArchive::new(Cursor::new(bytes))
-        .map_err(|e| zip_err("cannot read the zip directory (is the file truncated?)", e))?;
-    refuse_duplicate_names(path, bytes, &archive)?;
+    let zip_err = |what: &str, e: ZipError| zip_error(path, what, e);
+    refuse_duplicate_names(path, src, &archive)?;
     let mut budget = Budget::new(path, limits);
     // Phase 1: names, size bounds and headers (only the first bytes of each
     // member are inflated).
-    let mut members: Vec<(usize, String, Parsed)> = Vec::new();
+    let mut members: Vec<(Placed, String, Parsed)> = Vec::new();
     for index in 0..archive.len() {
         let mut file = archive
             .by_index(index)
@@ -269,43 +383,65 @@ fn parse_npz_keeping(
             continue;
         }
         budget.take(&format!("member '{}'", quote_short(key)), h.decoded_bytes())?;
-        members.push((index, key.to_string(), h));
+        let deflated = match file.compression() {
+            CompressionMethod::Stored => false,
+            CompressionMethod::Deflated => true,
+            other => {
+                return Err(ctx.unsupported(format!(
+                    "compression method {other} (npz members are stored or deflated)"
+                )))
+            }
+        };
+        let placed = Placed {
+            deflated,
+            data_start: file.data_start(),
+            compressed,
+            crc: file.crc32(),
+            size: declared,
+        };
+        members.push((placed, key.to_string(), h));
     }
-    // Phase 2: payloads, in parallel across members.
+    // Phase 2: payloads, in parallel across members, each read by offset
+    // straight into its final buffer.
     let arrays: Vec<Result<Member>> = members
         .par_iter()
-        .map(|(index, key, h)| {
+        .map(|(at, key, h)| {
             let ctx = Ctx {
                 path,
                 format: "npz",
                 member: Some(key),
             };
-            let mut archive = archive.clone();
-            let file = archive
-                .by_index(*index)
-                .map_err(|e| zip_err(&format!("zip member #{index}"), e))?;
-            if file.compression() == CompressionMethod::Deflated {
-                let start = file.data_start() as usize;
-                let end = start.saturating_add(file.compressed_size() as usize);
-                let Some(raw) = bytes.get(start..end) else {
+            let keep = keep_f32.contains(&key.as_str());
+            if at.deflated {
+                let start = at.data_start;
+                if start.saturating_add(at.compressed) > src.len() {
                     return Err(ctx.corrupt("the compressed data ends early".into()));
-                };
-                let declared = (file.crc32(), file.size());
-                drop(file);
-                let keep = keep_f32.contains(&key.as_str());
-                return inflate_member(&ctx, raw, declared, h, keep);
+                }
+                let mut raw = vec![0u8; at.compressed as usize];
+                src.read_at(start, &mut raw)
+                    .map_err(|e| ctx.corrupt(format!("cannot extract: {e}")))?;
+                return inflate_member(&ctx, &raw, (at.crc, at.size), h, keep);
             }
-            let mut file = file;
-            std::io::copy(&mut (&mut file).take(h.data_start), &mut std::io::sink())
+            let mut r = StoredReader {
+                src,
+                pos: at.data_start,
+                end: at.data_start.saturating_add(at.size),
+                crc: libdeflater::Crc::new(),
+            };
+            if r.end > src.len() {
+                return Err(ctx.corrupt("truncated: the data ends early".into()));
+            }
+            std::io::copy(&mut (&mut r).take(h.data_start), &mut std::io::sink())
                 .map_err(|e| ctx.corrupt(format!("cannot extract: {e}")))?;
-            let array = read_member(&ctx, &mut file, h, keep_f32.contains(&key.as_str()))?;
-            // Reading to the end makes the zip reader check the CRC.
-            let mut rest = [0u8; 1];
-            match file.read(&mut rest) {
-                Ok(0) => Ok(array),
-                Ok(_) => Err(ctx.corrupt("the member holds more bytes than it declares".into())),
-                Err(e) => Err(ctx.corrupt(format!("cannot extract: {e}"))),
+            let member = read_member(&ctx, &mut r, h, keep)?;
+            let (made, got) = (r.pos - at.data_start, r.crc.sum());
+            if made != at.size || got != at.crc {
+                return Err(ctx.corrupt(format!(
+                    "cannot extract: {made} bytes with CRC-32 {got:08x}, the archive declares {} with {:08x}",
+                    at.size, at.crc
+                )));
             }
+            Ok(member)
         })
         .collect();
     let mut map = ArrayMap::new(path);
@@ -325,10 +461,20 @@ fn parse_npz_keeping(
 /// reading one of them.
 fn refuse_duplicate_names<R: Read + Seek>(
     path: &Path,
-    bytes: &[u8],
+    src: Source,
     archive: &ZipArchive<R>,
 ) -> Result<()> {
-    let mut at = usize::try_from(archive.central_directory_start()).unwrap_or(usize::MAX);
+    // The central directory runs from its start to the end of the archive.
+    let start = archive.central_directory_start();
+    let mut bytes = vec![0u8; src.len().saturating_sub(start) as usize];
+    if src.read_at(start, &mut bytes).is_err() {
+        return Err(corrupt(
+            path,
+            "npz",
+            "the central directory is inconsistent".into(),
+        ));
+    }
+    let mut at = 0usize;
     let mut seen = std::collections::HashSet::new();
     let mut records = 0usize;
     while let Some(rec) = bytes.get(at..at.saturating_add(46)) {
