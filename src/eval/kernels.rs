@@ -293,7 +293,11 @@ pub fn kinematic_chain(
 /// Linear blend skinning: `out_v = Σ_k W[v,k]·A_k·(shaped_v + corr_v) +
 /// trans`, with `shaped` (V, 3) the shaped rest vertices, `corr` (V, 3) the
 /// pose-corrective offsets (empty: none), both in rest model space, and
-/// `out` (V, 3) in posed model space.
+/// `out` (V, 3) in posed model space. Compiled plain and for AVX
+/// (`multiversion`, chosen at run time): the same multiplications and
+/// additions in the same order (Rust never fuses them), so the result is
+/// bit for bit the same on every x86-64 CPU.
+#[multiversion::multiversion(targets("x86_64+avx"))]
 pub fn skin_lbs<T: Store>(
     weights: &SparseRows,
     skinning: &[Rigid],
@@ -353,7 +357,7 @@ pub fn skin_lbs<T: Store>(
 /// What a kernel's results are stored as: f64 itself, or f32 rounded from
 /// the f64 result (`x as f32`, so a float32 output has the bits a later
 /// conversion of the f64 result would give).
-pub trait Store: Copy + Default + Send + Sync {
+pub trait Store: Copy + Default + Send + Sync + bytemuck::Zeroable {
     /// The stored form of `x`.
     fn from_f64(x: f64) -> Self;
 }
