@@ -28,6 +28,45 @@ use crate::error::{Error, Result};
 
 // ---------------------------------------------------------------- inputs
 
+/// A zeroed `Vec` of `n` values in newly mapped memory, which on Linux is
+/// asked to be backed by transparent huge pages (`madvise`, ignored where
+/// they are off): one page fault per 2 MiB instead of per 4 KiB when it is
+/// first written. For large buffers that are filled right away.
+pub fn fresh_vec<T: bytemuck::Zeroable + Clone>(n: usize) -> Vec<T> {
+    // vec! of zeros allocates zeroed memory (fresh pages for large sizes,
+    // not yet touched), so the advice comes before the first fault.
+    let mut v = vec![T::zeroed(); n];
+    advise_huge(v.as_mut_ptr().cast::<u8>(), n * std::mem::size_of::<T>());
+    v
+}
+
+/// Ask for transparent huge pages on the whole 2 MiB pages inside
+/// `ptr..ptr + len` (Linux; a no-op elsewhere, and below 4 MiB).
+#[allow(unused_variables)]
+fn advise_huge(ptr: *mut u8, len: usize) {
+    #[cfg(target_os = "linux")]
+    {
+        const HUGE: usize = 2 << 20;
+        const MADV_HUGEPAGE: i32 = 14;
+        extern "C" {
+            fn madvise(addr: *mut std::ffi::c_void, len: usize, advice: i32) -> i32;
+        }
+        if len < 2 * HUGE {
+            return;
+        }
+        let start = (ptr as usize).next_multiple_of(HUGE);
+        let end = (ptr as usize + len) / HUGE * HUGE;
+        if end > start {
+            // SAFETY: the range lies inside the caller's allocation and the
+            // advice changes only how its pages are backed, never their
+            // contents; a failure (e.g. no THP support) is harmless.
+            unsafe {
+                madvise(start as *mut std::ffi::c_void, end - start, MADV_HUGEPAGE);
+            }
+        }
+    }
+}
+
 /// Open an input file of at most `limit` bytes to read it in place, with
 /// its length; the checks of [`read_input`].
 pub fn open_input(path: &Path, limit: u64) -> Result<(File, u64)> {

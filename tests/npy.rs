@@ -773,8 +773,15 @@ fn damaged(honest: &[u8]) -> Vec<(&'static str, Vec<u8>)> {
 /// both ways.
 #[test]
 fn stored_members_are_checked_against_their_crc_from_memory_and_from_the_file() {
-    let values: Vec<f64> = (0..5000).map(|i| (i as f64 * 0.23).sin()).collect();
-    let member = encode_npy(&[5000], NpyData::F64(&values)).unwrap();
+    // not a tolerance: a small member, and one of 4.8 MB (read in parallel parts).
+    for n in [5000, 600_000] {
+        stored_member_is_checked(n);
+    }
+}
+
+fn stored_member_is_checked(n: usize) {
+    let values: Vec<f64> = (0..n).map(|i| (i as f64 * 0.23).sin()).collect();
+    let member = encode_npy(&[n], NpyData::F64(&values)).unwrap();
     let honest = zip_of(&[("a.npy", &member, false)]);
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("a.npz");
@@ -807,34 +814,41 @@ fn stored_members_are_checked_against_their_crc_from_memory_and_from_the_file() 
     }
 }
 
-/// A model file's float32 bases stay float32 (`read_npz_model`): a deflated
-/// float32 member is inflated straight into its final buffer, read back
-/// exactly, and a damaged CRC or stream is a corrupt file naming it.
+/// A model file's float32 bases stay float32 (`read_npz_model`): a
+/// float32 member, deflated or stored (small, or large enough to be read in
+/// parallel parts), is read straight into its final buffer, read back
+/// exactly, and a damaged CRC or member is a corrupt file naming it.
 #[test]
-fn deflated_float32_members_kept_as_stored_are_checked() {
+fn float32_members_kept_as_stored_are_checked() {
     use bodyport::model::arrays::OwnedFloats;
     use bodyport::model::npy::read_npz_model;
-    let values: Vec<f32> = (0..6000).map(|i| (i as f32 * 0.11).cos()).collect();
-    let bytes: Vec<u8> = values.iter().flat_map(|x| x.to_le_bytes()).collect();
-    let member = npy(1, &header("<f4", false, "(2000, 3)"), &bytes);
-    let honest = zip_of(&[("posedirs.npy", &member, true)]);
-    let dir = tempfile::tempdir().unwrap();
-    let path = dir.path().join("model.npz");
-    std::fs::write(&path, &honest).unwrap();
-    let mut map = read_npz_model(&path, &["posedirs"]).unwrap();
-    let (shape, data) = map.take_floats("posedirs", "(V, 3)", |_| true).unwrap();
-    assert_eq!(shape, [2000, 3]);
-    match data {
-        OwnedFloats::F32(v) => assert!(v == values, "values differ"),
-        OwnedFloats::F64(_) => panic!("widened to f64"),
-    }
-    for (damage, z) in damaged(&honest) {
-        std::fs::write(&path, &z).unwrap();
-        match read_npz_model(&path, &["posedirs"]) {
-            Err(Error::Corrupt { detail, .. }) => {
-                assert!(detail.contains("'posedirs'"), "{damage}: {detail}")
+    // not a tolerance: member sizes (the large one is 4.8 MB).
+    for (deflate, n) in [(true, 6000), (false, 6000), (false, 1_200_000)] {
+        let values: Vec<f32> = (0..n).map(|i| (i as f32 * 0.11).cos()).collect();
+        let bytes: Vec<u8> = values.iter().flat_map(|x| x.to_le_bytes()).collect();
+        let member = npy(1, &header("<f4", false, &format!("({}, 3)", n / 3)), &bytes);
+        let honest = zip_of(&[("posedirs.npy", &member, deflate)]);
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("model.npz");
+        std::fs::write(&path, &honest).unwrap();
+        let mut map = read_npz_model(&path, &["posedirs"]).unwrap();
+        let (shape, data) = map.take_floats("posedirs", "(V, 3)", |_| true).unwrap();
+        assert_eq!(shape, [n / 3, 3]);
+        match data {
+            OwnedFloats::F32(v) => assert!(v == values, "{n}: values differ"),
+            OwnedFloats::F64(_) => panic!("{n}: widened to f64"),
+        }
+        for (damage, z) in damaged(&honest) {
+            std::fs::write(&path, &z).unwrap();
+            match read_npz_model(&path, &["posedirs"]) {
+                Err(Error::Corrupt { detail, .. }) => {
+                    assert!(
+                        detail.contains("'posedirs'"),
+                        "{deflate} {n}, {damage}: {detail}"
+                    )
+                }
+                other => panic!("{deflate} {n}, {damage}: expected Corrupt, got {other:?}"),
             }
-            other => panic!("{damage}: expected Corrupt, got {other:?}"),
         }
     }
 }

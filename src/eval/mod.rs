@@ -195,7 +195,7 @@ fn evaluate_raw<T: kernels::Store>(
     assert_eq!(batch.trans.len(), f, "translations per frame");
 
     // Every value is written below (skinning and the chain assign, not add).
-    vertices.resize(f * v * 3, T::default());
+    resize_fresh(vertices, f * v * 3);
     joints.resize(f * k * 3, 0.0);
 
     // Shape stage shared by all frames when the coefficients are constant.
@@ -248,7 +248,7 @@ fn evaluate_raw<T: kernels::Store>(
             ws.feats32.clear();
             ws.feats32.extend(ws.feats.iter().map(|&x| x as f32));
             // sgemm overwrites (beta 0): the old contents do not matter.
-            ws.corr.resize(n * n3, 0.0);
+            resize_fresh(&mut ws.corr, n * n3);
             let (basis, rs, cs) = model.posedirs.f32_view();
             kernels::sgemm(n, p, n3, &ws.feats32, basis, (rs, cs), &mut ws.corr);
             &ws.corr
@@ -289,6 +289,17 @@ fn evaluate_raw<T: kernels::Store>(
                     }
                 }
             });
+    }
+}
+
+/// Resize `v` to `n` values; when it must grow, into fresh memory
+/// ([`crate::io::fresh_vec`]: huge pages where the system has them) rather
+/// than a copy of the old contents, which callers overwrite anyway.
+fn resize_fresh<T: kernels::Store>(v: &mut Vec<T>, n: usize) {
+    if v.capacity() < n {
+        *v = crate::io::fresh_vec(n);
+    } else {
+        v.resize(n, T::default());
     }
 }
 

@@ -546,9 +546,11 @@ impl Dirs {
         };
         let data: &[f32] = match &self.data {
             DirsData::Vertices32(d) => d,
-            DirsData::Components(d) | DirsData::Vertices64(d) => self
-                .f32_copy
-                .get_or_init(|| d.par_iter().map(|&x| x as f32).collect()),
+            DirsData::Components(d) | DirsData::Vertices64(d) => self.f32_copy.get_or_init(|| {
+                let mut v = crate::io::fresh_vec(d.len());
+                v.par_iter_mut().zip(d).for_each(|(o, &x)| *o = x as f32);
+                v
+            }),
         };
         (data, rs, cs)
     }

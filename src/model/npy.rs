@@ -201,6 +201,64 @@ impl Read for StoredReader<'_> {
     }
 }
 
+/// Bytes per part of a large stored payload read by [`read_split`].
+const PART: usize = 4 << 20;
+
+/// A stored float payload in native byte order (float64, or float32 kept
+/// as stored) of more than one [`PART`]: read into its final buffer in
+/// parts, in parallel (the copies from the page cache and the first
+/// touches of the new pages shared between threads), then checksummed.
+/// `None` for any other payload (read by [`read_member`]).
+fn read_split(r: &mut StoredReader, h: &Parsed, keep_f32: bool) -> Option<std::io::Result<Member>> {
+    let native = h.dtype.big_endian == cfg!(target_endian = "big");
+    let f64s = h.dtype.size == 8;
+    let f32s = h.dtype.size == 4 && keep_f32;
+    if h.dtype.kind != Kind::Float || !native || !(f64s || f32s) || h.count * h.dtype.size <= PART {
+        return None;
+    }
+    fn read<T: bytemuck::Pod + Send>(
+        r: &mut StoredReader,
+        count: usize,
+    ) -> std::io::Result<Vec<T>> {
+        use rayon::prelude::*;
+        let mut v = crate::io::fresh_vec::<T>(count);
+        let bytes: &mut [u8] = bytemuck::cast_slice_mut(&mut v);
+        if r.pos.saturating_add(bytes.len() as u64) > r.end {
+            return Err(std::io::ErrorKind::UnexpectedEof.into());
+        }
+        let (src, at) = (r.src, r.pos);
+        bytes
+            .par_chunks_mut(PART)
+            .enumerate()
+            .try_for_each(|(i, part)| src.read_at(at + (i * PART) as u64, part))?;
+        r.crc.update(bytes);
+        r.pos += bytes.len() as u64;
+        Ok(v)
+    }
+    Some((|| {
+        if f64s {
+            let v = read::<f64>(r, h.count)?;
+            let v = if h.fortran_order {
+                fortran_to_c(&h.shape, v)
+            } else {
+                v
+            };
+            Ok(Member::Array(Array {
+                shape: h.shape.clone(),
+                data: ArrayData::Float(v),
+            }))
+        } else {
+            let v = read::<f32>(r, h.count)?;
+            let v = if h.fortran_order {
+                fortran_to_c(&h.shape, v)
+            } else {
+                v
+            };
+            Ok(Member::F32(h.shape.clone(), v))
+        }
+    })())
+}
+
 /// The error of the zip crate while doing `what`.
 fn zip_error(path: &Path, what: &str, e: ZipError) -> Error {
     match e {
@@ -433,7 +491,10 @@ fn parse_npz_keeping<R: Read + Seek>(
             }
             std::io::copy(&mut (&mut r).take(h.data_start), &mut std::io::sink())
                 .map_err(|e| ctx.corrupt(format!("cannot extract: {e}")))?;
-            let member = read_member(&ctx, &mut r, h, keep)?;
+            let member = match read_split(&mut r, h, keep) {
+                Some(read) => read.map_err(|e| body_error(&ctx, h, PayloadError::Io(e)))?,
+                None => read_member(&ctx, &mut r, h, keep)?,
+            };
             let (made, got) = (r.pos - at.data_start, r.crc.sum());
             if made != at.size || got != at.crc {
                 return Err(ctx.corrupt(format!(
