@@ -316,7 +316,7 @@ fn inflate_member(
     let payload = h.count.saturating_mul(h.dtype.size);
     if (fast32 || fast64) && start.checked_add(payload) == Some(size) {
         if fast32 {
-            let mut v = vec![0f32; size.div_ceil(4)];
+            let mut v = crate::io::fresh_vec::<f32>(size.div_ceil(4));
             inflate_into(ctx, raw, crc, &mut bytemuck::cast_slice_mut(&mut v)[..size])?;
             let v = drop_header(v, start, h.count);
             let v = if h.fortran_order {
@@ -326,7 +326,7 @@ fn inflate_member(
             };
             return Ok(Member::F32(h.shape.clone(), v));
         }
-        let mut v = vec![0f64; size.div_ceil(8)];
+        let mut v = crate::io::fresh_vec::<f64>(size.div_ceil(8));
         inflate_into(ctx, raw, crc, &mut bytemuck::cast_slice_mut(&mut v)[..size])?;
         let v = drop_header(v, start, h.count);
         let v = if h.fortran_order {
@@ -339,7 +339,7 @@ fn inflate_member(
             data: ArrayData::Float(v),
         }));
     }
-    let mut bytes = vec![0u8; size];
+    let mut bytes = crate::io::fresh_vec::<u8>(size);
     inflate_into(ctx, raw, crc, &mut bytes)?;
     let mut body = bytes.get(start..).unwrap_or_default();
     read_member(ctx, &mut body, h, keep_f32)
@@ -475,7 +475,7 @@ fn parse_npz_keeping<R: Read + Seek>(
                 if start.saturating_add(at.compressed) > src.len() {
                     return Err(ctx.corrupt("the compressed data ends early".into()));
                 }
-                let mut raw = vec![0u8; at.compressed as usize];
+                let mut raw = crate::io::fresh_vec::<u8>(at.compressed as usize);
                 src.read_at(start, &mut raw)
                     .map_err(|e| ctx.corrupt(format!("cannot extract: {e}")))?;
                 return inflate_member(&ctx, &raw, (at.crc, at.size), h, keep);
