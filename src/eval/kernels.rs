@@ -306,27 +306,36 @@ pub fn skin_lbs<T: Store>(
     trans: [f64; 3],
     out: &mut [T],
 ) {
-    // Flat 3×4 rows keep the per-vertex blend in registers.
-    let flat: Vec<[f64; 12]> = skinning
+    // Each transform column-major with a zero fourth row, so the blend and
+    // the product run on whole columns of four lanes (vector registers);
+    // every lane computes what the row-by-row form computes, in the same
+    // order: m[4c + r] = Σ_j w_j·A_j[r][c], then
+    // ((m[r]·p0 + m[4 + r]·p1) + m[8 + r]·p2) + m[12 + r] + trans[r].
+    let flat: Vec<[f64; 16]> = skinning
         .iter()
         .map(|a| {
             let (r, t) = (&a.rot, &a.trans);
             [
                 r[(0, 0)],
-                r[(0, 1)],
-                r[(0, 2)],
-                t.x,
                 r[(1, 0)],
-                r[(1, 1)],
-                r[(1, 2)],
-                t.y,
                 r[(2, 0)],
+                0.0,
+                r[(0, 1)],
+                r[(1, 1)],
                 r[(2, 1)],
+                0.0,
+                r[(0, 2)],
+                r[(1, 2)],
                 r[(2, 2)],
+                0.0,
+                t.x,
+                t.y,
                 t.z,
+                0.0,
             ]
         })
         .collect();
+    let tr = [trans[0], trans[1], trans[2], 0.0];
     for v in 0..weights.rows {
         let mut p = [shaped[3 * v], shaped[3 * v + 1], shaped[3 * v + 2]];
         if !corr.is_empty() {
@@ -334,22 +343,20 @@ pub fn skin_lbs<T: Store>(
                 p[c] += corr[3 * v + c] as f64;
             }
         }
-        let mut m = [0.0f64; 12];
+        let mut m = [0.0f64; 16];
         let (a, b) = (weights.indptr[v], weights.indptr[v + 1]);
         for (&k, &w) in weights.indices[a..b].iter().zip(&weights.values[a..b]) {
             let t = &flat[k as usize];
-            for e in 0..12 {
+            for e in 0..16 {
                 m[e] += w * t[e];
             }
         }
+        let mut o = [0.0f64; 4];
+        for r in 0..4 {
+            o[r] = m[r] * p[0] + m[4 + r] * p[1] + m[8 + r] * p[2] + m[12 + r] + tr[r];
+        }
         for r in 0..3 {
-            out[3 * v + r] = T::from_f64(
-                m[4 * r] * p[0]
-                    + m[4 * r + 1] * p[1]
-                    + m[4 * r + 2] * p[2]
-                    + m[4 * r + 3]
-                    + trans[r],
-            );
+            out[3 * v + r] = T::from_f64(o[r]);
         }
     }
 }
