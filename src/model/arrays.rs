@@ -106,7 +106,9 @@ pub(crate) fn first_index<T: Sync>(vals: &[T], ok: impl Fn(&T) -> bool + Sync) -
     const BLOCK: usize = 1 << 16;
     vals.par_chunks(BLOCK)
         .enumerate()
-        .find_first(|(_, c)| !c.iter().all(&ok))
+        // A fold without early exit, so the block's test vectorises; the
+        // position is looked for only in the first failing block.
+        .find_first(|(_, c)| !c.iter().fold(true, |all, x| all & ok(x)))
         .and_then(|(b, c)| c.iter().position(|x| !ok(x)).map(|i| b * BLOCK + i))
 }
 
