@@ -6,6 +6,9 @@
 //! - weighted: what `--basis-poses` of the fitting clip does, the clip's
 //!   second moment plus λ = `PRIOR_LAMBDA` × the default pose set's
 //!   (`rig::basis::Weighting`); a sweep over λ follows each table;
+//! - per-joint: the same with only each joint's 9 × 9 block of the clip's
+//!   moment (`Weighting::per_joint`: without how the clip coordinates the
+//!   joints);
 //! - strongest: only the N per-joint corrective targets with the largest
 //!   ‖column of P‖ × RMS of their feature on the fitting clip (what a runtime
 //!   that caps the correctives does, e.g. Unity's SMPL package);
@@ -382,8 +385,9 @@ fn clip(amp: &[f64], frames: usize, seed: u64) -> Poses {
 const LAMBDAS: [f64; 6] = [0.0, 0.1, 0.25, 0.5, 1.0, 2.0];
 
 /// One row per N: plain, weighted by the clip alone (λ = 0), weighted as
-/// `--basis-poses` does (clip + λ·prior, λ = [`PRIOR_LAMBDA`]), strongest,
-/// drop; then the held-out max error against λ.
+/// `--basis-poses` does (clip + λ·prior, λ = [`PRIOR_LAMBDA`]), per-joint
+/// (the same with the clip's per-joint blocks), strongest, drop; then the
+/// held-out max error of the weighted basis against λ.
 fn table(name: &str, model: &BodyModel, train: &Poses, test: &Poses) {
     let f = model.n_pose_features();
     let fit = PoseSet::of(train, "fit");
@@ -392,19 +396,23 @@ fn table(name: &str, model: &BodyModel, train: &Poses, test: &Poses) {
     let t0 = Instant::now();
     let plain = Factorisation::new(&model.posedirs, f, None).unwrap();
     let t_plain = t0.elapsed().as_secs_f64();
-    let weighted = |lambda: f64| {
+    let weighting = |lambda: f64, per_joint: bool| {
         let w = Weighting {
             clip: &fit,
             prior: Some(&prior),
             lambda,
+            per_joint,
         };
         Factorisation::new(&model.posedirs, f, Some(w)).unwrap()
     };
+    let weighted = |lambda: f64| weighting(lambda, false);
     let clip_only = weighted(0.0);
     let shipped = weighted(PRIOR_LAMBDA);
+    let per_joint = weighting(PRIOR_LAMBDA, true);
     let cp = plain.error_curve(&held);
     let cc = clip_only.error_curve(&held);
     let cw = shipped.error_curve(&held);
+    let cj = per_joint.error_curve(&held);
     // per-joint targets by strength on the fitting clip
     let n3 = 3 * model.n_verts();
     let mut strength: Vec<(f64, usize)> = (0..f)
@@ -435,8 +443,8 @@ fn table(name: &str, model: &BodyModel, train: &Poses, test: &Poses) {
         fit.n,
         held.n
     );
-    println!("| N | plain max / rms (mm) | clip-weighted (λ = 0) | weighted (λ = {PRIOR_LAMBDA}) | N strongest | drop | weighted ÷ strongest (max) | weighted ÷ drop (max) |");
-    println!("|---|---|---|---|---|---|---|---|");
+    println!("| N | plain max / rms (mm) | clip-weighted (λ = 0) | weighted (λ = {PRIOR_LAMBDA}) | per-joint (λ = {PRIOR_LAMBDA}) | N strongest | drop | weighted ÷ strongest / ÷ drop (max) | per-joint ÷ strongest / ÷ drop (max) |");
+    println!("|---|---|---|---|---|---|---|---|---|");
     let drop = cp[0];
     let ns: Vec<usize> = [16usize, 32, 64, 128, f]
         .into_iter()
@@ -445,13 +453,21 @@ fn table(name: &str, model: &BodyModel, train: &Poses, test: &Poses) {
     for &n in &ns {
         let keep: Vec<usize> = strength.iter().take(n).map(|s| s.1).collect();
         let st = subset_error(&model.posedirs, f, &keep, &held);
-        let (p, c, w) = (
+        let (p, c, w, j) = (
             cp[n.min(plain.rank)],
             cc[n.min(clip_only.rank)],
             cw[n.min(shipped.rank)],
+            cj[n.min(per_joint.rank)],
         );
+        let ratios = |e: ErrorFigures| {
+            format!(
+                "{:.3} / {:.4}",
+                e.max_m / st.max_m.max(1e-300),
+                e.max_m / drop.max_m.max(1e-300)
+            )
+        };
         println!(
-            "| {} | {} | {} | {} | {} | {} | {:.3} | {:.4} |",
+            "| {} | {} | {} | {} | {} | {} | {} | {} | {} |",
             if n == f {
                 format!("{n} (full)")
             } else {
@@ -460,10 +476,11 @@ fn table(name: &str, model: &BodyModel, train: &Poses, test: &Poses) {
             mm(p),
             mm(c),
             mm(w),
+            mm(j),
             mm(st),
             mm(drop),
-            w.max_m / st.max_m.max(1e-300),
-            w.max_m / drop.max_m.max(1e-300)
+            ratios(w),
+            ratios(j)
         );
     }
     // the choice of λ: held-out max error (mm) at each N

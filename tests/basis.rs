@@ -506,3 +506,78 @@ fn the_prior_keeps_joints_the_fitting_clip_leaves_still() {
         "{mf:?} vs {cf:?}"
     );
 }
+
+/// Poses in which joints 1 to `moving` - 1 each turn about their own fixed
+/// axis (`axes`, seeded): all by one shared angle per frame
+/// (`coordinated`), or each by its own; angles within ±`amp` rad.
+fn axis_poses(
+    n: usize,
+    moving: usize,
+    amp: f64,
+    coordinated: bool,
+    seed: u64,
+) -> bodyport::learn::poses::Poses {
+    let mut axes = Rng(77);
+    let axis: Vec<[f64; 3]> = (0..K)
+        .map(|_| {
+            let a = [0; 3].map(|_| axes.range(-1.0, 1.0));
+            let l = (a[0] * a[0] + a[1] * a[1] + a[2] * a[2]).sqrt();
+            a.map(|x| x / l)
+        })
+        .collect();
+    let mut rng = Rng(seed);
+    let mut p = bodyport::learn::poses::Poses::new(K);
+    for _ in 0..n {
+        let shared = rng.range(-amp, amp);
+        for (j, a) in axis.iter().enumerate() {
+            let t = if j == 0 || j >= moving {
+                0.0
+            } else if coordinated {
+                shared
+            } else {
+                rng.range(-amp, amp)
+            };
+            p.rotations
+                .push(bodyport::eval::kernels::rodrigues(a.map(|x| x * t)));
+        }
+    }
+    p
+}
+
+#[test]
+fn the_per_joint_weighting_leaves_out_the_fitting_clips_coordination() {
+    use bodyport::rig::basis::{Factorisation, PoseSet, Weighting};
+    // not a tolerance: joints 1..12 move in the fitting clip, all by one
+    // shared angle (a coordinated clip), in the held-out poses each by its
+    // own; about the same axes both times, so each joint's R − I spans the
+    // same two directions (sin θ·K and (1 − cos θ)·K²): N = 2 per moving joint
+    let (moving, n) = (12, 22);
+    let model = common::synth_model(K, V, 10, 31);
+    let f = model.n_pose_features();
+    let fit = PoseSet::of(&axis_poses(200, moving, 0.8, true, 1), "fit");
+    let held = PoseSet::of(&axis_poses(100, moving, 0.8, false, 2), "held out");
+    let prior = PoseSet::default_for(&model);
+    let coupled = Weighting::with_prior(&fit, &prior);
+    assert!(!coupled.per_joint, "--basis-poses keeps the whole moment");
+    let per_joint_w = Weighting {
+        per_joint: true,
+        ..coupled
+    };
+    let error = |w: Weighting| {
+        Factorisation::new(&model.posedirs, f, Some(w))
+            .unwrap()
+            .measured_error(&model.posedirs, n, &held)
+    };
+    let (per_joint, whole) = (error(per_joint_w), error(coupled));
+    // the whole moment spends its components on the clip's coordinated
+    // motion, which the held-out poses do not share
+    assert!(whole.max_m > tolerance("significant_m"), "whole {whole:?}");
+    assert!(
+        per_joint.max_m < whole.max_m / 2.0,
+        "per joint {per_joint:?}, whole moment {whole:?}"
+    );
+    // full rank stays exact with the per-joint weighting
+    let full = Factorisation::new(&model.posedirs, f, Some(per_joint_w)).unwrap();
+    let e = full.measured_error(&model.posedirs, full.rank, &held);
+    assert!(e.max_m <= tolerance("f32_corrective_m"), "{e:?}");
+}

@@ -22,6 +22,11 @@
 //!   prior keeps joints the clips barely move represented, so the basis
 //!   also holds on other clips (λ was picked by the held-out max error of
 //!   `cargo bench --bench basis`: fitted on one clip, measured on another).
+//!   [`Weighting::per_joint`] (library only, off for `--basis-poses`)
+//!   keeps only each joint's 9 × 9 block of C_clip: how far and about which
+//!   axes each joint turns, without how the clips coordinate the joints —
+//!   lower held-out max error on other clips, higher on the clips
+//!   themselves (README, "Error against target count").
 //!   With P L = U Σ Wᵀ, B = P L W_N and A = W_Nᵀ L⁻¹.
 //!
 //! Both come from the Gram matrix (P L)ᵀ(P L) (F × F ≤ 486 × 486, f64) and
@@ -245,6 +250,14 @@ pub struct Weighting<'a> {
     pub prior: Option<&'a PoseSet>,
     /// λ, the prior's share relative to the clips' (trace-normalised).
     pub lambda: f64,
+    /// Keep only each joint's 9 × 9 block of C_clip (the constructors keep
+    /// the whole moment, `false`): the blocks between two joints describe
+    /// how the clips coordinate them, which other clips need not share.
+    /// Measured (`cargo bench --bench basis`, README): lower held-out max
+    /// error on another clip for the learned synthetic bodies, higher
+    /// error on the fitting clip itself; `tests/basis.rs` shows the
+    /// held-out gain on a coordinated clip.
+    pub per_joint: bool,
 }
 
 impl<'a> Weighting<'a> {
@@ -254,6 +267,7 @@ impl<'a> Weighting<'a> {
             clip,
             prior: None,
             lambda: 0.0,
+            per_joint: false,
         }
     }
 
@@ -263,6 +277,7 @@ impl<'a> Weighting<'a> {
             clip,
             prior: Some(prior),
             lambda: PRIOR_LAMBDA,
+            per_joint: false,
         }
     }
 
@@ -273,6 +288,16 @@ impl<'a> Weighting<'a> {
             fm.transpose() * &fm / p.n.max(1) as f64
         };
         let mut c = m(self.clip);
+        if self.per_joint {
+            // features 9j..9j+9 are joint j's R − I
+            for j in 0..f {
+                for i in 0..f {
+                    if i / 9 != j / 9 {
+                        c[(i, j)] = 0.0;
+                    }
+                }
+            }
+        }
         let tr = c.trace();
         if tr.is_nan() || tr <= 0.0 {
             return Err(Error::setting(
