@@ -147,6 +147,10 @@ enum Command {
         /// breaks --margin and solves it again with them (0: none).
         #[arg(long, default_value_t = 0)]
         search: usize,
+        /// A vertex's search stops when it finds no pose putting it more
+        /// than --margin + this (metres) further from the target than LBS.
+        #[arg(long, default_value_t = 1e-4)]
+        search_tolerance: f64,
         /// After the last search round, scale down the correction of each
         /// vertex the search still finds breaking --margin until it finds
         /// none (meets the margin out of sample, corrects less).
@@ -372,6 +376,7 @@ fn run(cli: Cli) -> Result<()> {
             robust_factor,
             margin,
             search,
+            search_tolerance,
             search_scale,
             leave_out,
             precision,
@@ -395,6 +400,7 @@ fn run(cli: Cli) -> Result<()> {
                     robust_factor,
                     margin,
                     search_rounds: search,
+                    search_tolerance,
                     search_scale,
                     ..Default::default()
                 },
@@ -425,10 +431,11 @@ fn run(cli: Cli) -> Result<()> {
             }
             if r.fit.searched > 0 {
                 eprintln!(
-                    "pose-space search: {} vertices, {} constraint-only poses added, at most {} rounds; largest increase found last {:+.3} mm",
+                    "pose-space search: {} vertices, {} constraint-only poses added, at most {} rounds; {} vertices not converged, largest increase found last {:+.3} mm",
                     r.fit.searched,
                     r.fit.search_poses,
                     r.fit.search_rounds,
+                    r.fit.search_unconverged,
                     r.fit.search_worst * 1e3
                 );
                 if r.fit.search_scaled > 0 {

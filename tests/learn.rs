@@ -311,3 +311,62 @@ fn the_worst_case_aware_fit_stays_within_its_margin_on_every_training_pose() {
         "the bounded fit corrects nothing: {after:?}"
     );
 }
+
+#[test]
+fn the_pose_space_search_finds_poses_that_break_the_bound_and_reduces_the_overshoot() {
+    // DQS-targeted correctives on a small synthetic rig from few random
+    // poses of its joint box: the bounded fit keeps every training pose
+    // within the margin, but other poses of the same box break it badly
+    // (so the comparison can fail); the pose-space search finds such poses
+    // for the unsearched fit (its first round), and with them the overshoot
+    // on a fresh sample of the box drops several times.
+    let mut parts = common::synth_parts(3, 40, 2, 7);
+    parts.posedirs.clear();
+    let model = BodyModel::new(parts, Path::new("synthetic")).unwrap();
+    let train = learn::random_poses(&model, 20, 21);
+    let skin = learn::pose_skinning(&model, &train);
+    let target = learn::DqsTarget::new(&model, &skin);
+    let learned = learn::learned_joints(&model, &[]);
+    let margin = tolerance("learn_worst_increase_m") / 10.0;
+    let plain = LearnOptions {
+        min_offset: 0.0,
+        margin,
+        ..LearnOptions::default()
+    };
+    let searched = LearnOptions {
+        search_rounds: 4,
+        ..plain.clone()
+    };
+    let with = |b: Vec<f64>| {
+        let mut parts = model.parts().clone();
+        parts.posedirs = b;
+        BodyModel::new(parts, Path::new("learned")).unwrap()
+    };
+    // Fresh poses of the same box, never seen by the fit or the search.
+    let check = learn::random_poses(&model, 500, 77);
+    let (b0, r0) = learn::fit(&model, &train, &skin, &learned, &plain, &target).unwrap();
+    assert_eq!(r0.searched, 0);
+    let on_train = learn::held_out(&with(b0.clone()), &train);
+    assert!(
+        on_train.worst_increase <= margin + tolerance("vertex_m"),
+        "bounded fit on its training poses: {on_train:?}"
+    );
+    let before = learn::held_out(&with(b0), &check);
+    assert!(
+        before.worst_increase > margin + tolerance("significant_m"),
+        "the training poses alone already bound the box: {before:?}"
+    );
+    let (b1, r1) = learn::fit(&model, &train, &skin, &learned, &searched, &target).unwrap();
+    let after = learn::held_out(&with(b1), &check);
+    eprintln!("without search: {before:?}\nwith search: {after:?}\n{r1:?}");
+    assert!(r1.searched > 0 && r1.search_poses > 0, "{r1:?}");
+    let reduction = before.worst_increase / after.worst_increase.max(margin);
+    assert!(
+        reduction >= tolerance("learn_search_min_reduction"),
+        "the search reduced the worst overshoot only {reduction:.2}x: {before:?} -> {after:?}"
+    );
+    assert!(
+        after.corrected_rms < after.lbs_rms,
+        "the search removed the correction: {after:?}"
+    );
+}

@@ -82,6 +82,11 @@ pub struct LearnOptions {
     /// vertex breaks the margin, adds them as constraint-only poses and
     /// solves the vertex again (0: training poses only).
     pub search_rounds: usize,
+    /// A vertex's search stops (converged) when it finds no pose putting the
+    /// vertex more than `margin + search_tolerance` further from the
+    /// target than LBS (metres); the poses it adds are all those above
+    /// `margin`.
+    pub search_tolerance: f64,
     /// When the last search round still finds poses breaking the margin,
     /// scale the vertex's correction down until the search finds none
     /// ([`search`], step 4). Off by default: on the sample it meets the
@@ -105,6 +110,7 @@ impl Default for LearnOptions {
             robust_factor: 4.0,
             margin: 7e-4,
             search_rounds: 0,
+            search_tolerance: 1e-4,
             search_scale: false,
         }
     }
@@ -273,6 +279,9 @@ pub struct FitReport {
     /// The largest increase over LBS the last search of any vertex found
     /// (metres; within the margin when the search converged).
     pub search_worst: f64,
+    /// Vertices whose last search round still found poses breaking the
+    /// margin (not converged).
+    pub search_unconverged: usize,
     /// Vertices whose search had not converged after the last round and
     /// whose correction was scaled down until it did.
     pub search_scaled: usize,
@@ -446,7 +455,9 @@ pub fn fit(
                     })
                     .collect();
                 let mut data = data;
-                let (mut xb, mut st) = worst::fit_vertex(&data, &factors[g], &x, opts.margin);
+                let mut bounded = worst::Bounded::new(&factors[g], x.clone(), opts.margin);
+                bounded.solve(&data, worst::MAX_CUTS);
+                let (mut xb, mut st) = bounded.solution(&data);
                 if opts.search_rounds > 0 && search::can_exceed(&xb, &entries, opts.margin) {
                     let mut vs = search::VertexSearch::new(
                         model,
@@ -467,39 +478,44 @@ pub fn fit(
                     for round in 0..=opts.search_rounds {
                         let found = vs.worst_poses(&xb, opts.margin, seed(round));
                         sstats.worst = found.worst;
-                        if found.poses.is_empty() {
-                            break;
-                        }
-                        if round == opts.search_rounds && opts.search_scale {
-                            // Not converged: scale the correction down until
-                            // the search finds no pose breaking the margin.
-                            // Each pose's bound holds on an interval [0, α_p]
-                            // of scales (its error is convex in the scale), so
-                            // a smaller scale keeps every pose already met.
-                            let mut pending = found;
-                            for s in 1..=search::SCALE_ROUNDS {
-                                let a = search::largest_scale_on(&xb, &pending.poses, opts.margin);
-                                xb *= a;
-                                sstats.scale *= a;
-                                pending = vs.worst_poses(&xb, opts.margin, seed(round + s));
-                                sstats.worst = pending.worst;
-                                if pending.poses.is_empty() {
-                                    break;
-                                }
-                            }
+                        if found.poses.is_empty()
+                            || found.worst <= opts.margin + opts.search_tolerance
+                        {
                             break;
                         }
                         if round == opts.search_rounds {
+                            sstats.unconverged = true;
+                            if opts.search_scale {
+                                // Not converged: scale the correction down
+                                // until the search finds no pose breaking the
+                                // margin. Each pose's bound holds on an
+                                // interval [0, α_p] of scales (its error is
+                                // convex in the scale), so a smaller scale
+                                // keeps every pose already met.
+                                let mut pending = found;
+                                for s in 1..=search::SCALE_ROUNDS {
+                                    let a =
+                                        search::largest_scale_on(&xb, &pending.poses, opts.margin);
+                                    xb *= a;
+                                    sstats.scale *= a;
+                                    pending = vs.worst_poses(&xb, opts.margin, seed(round + s));
+                                    sstats.worst = pending.worst;
+                                    if pending.poses.is_empty()
+                                        || pending.worst <= opts.margin + opts.search_tolerance
+                                    {
+                                        break;
+                                    }
+                                }
+                            }
                             break;
                         }
                         sstats.poses += found.poses.len();
                         sstats.rounds = round + 1;
                         data.extend(found.poses);
-                        let (x2, st2) = worst::fit_vertex(&data, &factors[g], &x, opts.margin);
-                        xb = x2;
-                        st.cuts += st2.cuts;
-                        st.rounds = st.rounds.max(st2.rounds);
-                        st.scale = st2.scale;
+                        // Warm started: the cuts so far stay, the new poses
+                        // add theirs.
+                        bounded.solve(&data, search::MAX_CUTS);
+                        (xb, st) = bounded.solution(&data);
                     }
                 }
                 x = xb;
@@ -516,7 +532,7 @@ pub fn fit(
         (0, 0, 0, 0, 1.0f64);
     let (mut searched, mut search_poses, mut search_rounds, mut search_worst) =
         (0, 0, 0, f64::NEG_INFINITY);
-    let (mut search_scaled, mut search_smallest_scale) = (0, 1.0f64);
+    let (mut search_scaled, mut search_smallest_scale, mut search_unconverged) = (0, 1.0f64, 0);
     for (vi, x) in solved.iter().enumerate() {
         let Some((x, st, ss)) = x else { continue };
         vertices += 1;
@@ -525,6 +541,7 @@ pub fn fit(
             search_poses += ss.poses;
             search_rounds = search_rounds.max(ss.rounds);
             search_worst = search_worst.max(ss.worst);
+            search_unconverged += usize::from(ss.unconverged);
             if ss.scale < 1.0 {
                 search_scaled += 1;
                 search_smallest_scale = search_smallest_scale.min(ss.scale);
@@ -570,6 +587,7 @@ pub fn fit(
         search_poses,
         search_rounds,
         search_worst,
+        search_unconverged,
         search_scaled,
         search_smallest_scale,
     };
@@ -583,6 +601,8 @@ type Solved = (DMatrix<f64>, Option<worst::VertexStats>, SearchStats);
 #[derive(Debug, Clone, Copy)]
 struct SearchStats {
     searched: bool,
+    /// The last round still found poses breaking the margin.
+    unconverged: bool,
     poses: usize,
     rounds: usize,
     worst: f64,
@@ -594,6 +614,7 @@ impl Default for SearchStats {
     fn default() -> Self {
         SearchStats {
             searched: false,
+            unconverged: false,
             poses: 0,
             rounds: 0,
             worst: f64::NEG_INFINITY,

@@ -16,12 +16,15 @@
 //! 1. screen [`POOL`] random points of the vertex's sub-box (seeded per
 //!    vertex and round, a stream distinct from the training and held-out
 //!    poses);
-//! 2. from the [`STARTS`] best, local ascent of
-//!    `h = ‖M·(y − c)‖ − ‖M·c‖` (corrected error minus LBS error) by
-//!    forward-difference gradient steps clamped to the box;
+//! 2. from the [`STARTS`] best, and from the poses the previous round
+//!    added (after a re-solve the worst poses usually move only a little),
+//!    local ascent of `h = ‖M·(y − c)‖ − ‖M·c‖` (corrected error minus LBS
+//!    error) by forward-difference gradient steps clamped to the box;
 //! 3. every point found with `h > margin + SLACK` becomes a
 //!    constraint-only pose (no least-squares weight) of the vertex's
-//!    bounded fit, which is solved again;
+//!    bounded fit, which is solved again, warm started
+//!    ([`super::worst::Bounded`]: the cuts so far stay); the search stops
+//!    when the largest `h` it finds is within `margin + search_tolerance`;
 //! 4. optionally (`search_scale`), when the last round still finds such
 //!    poses, the vertex's correction is scaled by the largest `α ≤ 1`
 //!    that meets them and searched again (at most [`SCALE_ROUNDS`]
@@ -57,6 +60,9 @@ const MIN_STEP: f64 = 2e-3;
 const SLACK: f64 = 2e-6;
 /// Poses added per round at most.
 const ADD: usize = 6;
+/// Half-spaces per vertex at most once the search adds poses (the bounded
+/// fit alone stops at [`super::worst::MAX_CUTS`]).
+pub const MAX_CUTS: usize = 2 * super::worst::MAX_CUTS;
 /// Searches after the last round at most, each scaling the correction
 /// down to meet the poses the one before found.
 pub const SCALE_ROUNDS: usize = 8;
@@ -80,6 +86,10 @@ pub struct VertexSearch<'a> {
     rots: Vec<Matrix3<f64>>,
     global: Vec<Rigid>,
     skin: Vec<Rigid>,
+    /// Unit coordinates of the poses the last search returned: the next
+    /// search climbs from them again (after a re-solve the vertex's worst
+    /// poses usually move only a little).
+    last: Vec<Vec<f64>>,
 }
 
 /// What one search found.
@@ -161,6 +171,7 @@ impl<'a> VertexSearch<'a> {
             rots: vec![Matrix3::identity(); k],
             global: vec![Rigid::identity(); k],
             skin: vec![Rigid::identity(); k],
+            last: Vec::new(),
         }
     }
 
@@ -237,26 +248,35 @@ impl<'a> VertexSearch<'a> {
             };
         }
         let mut rng = SplitMix64::new(seed);
-        let mut pool: Vec<(f64, Vec<f64>)> = (0..POOL)
+        let (pool_n, starts, add) = (POOL, STARTS, ADD);
+        let mut pool: Vec<(f64, Vec<f64>)> = (0..pool_n)
             .map(|_| {
                 let u: Vec<f64> = (0..d).map(|_| rng.uniform()).collect();
                 (self.h(x, &u), u)
             })
             .collect();
         pool.sort_by(|a, b| b.0.total_cmp(&a.0));
-        for (h0, u0) in pool.iter().take(STARTS) {
+        for (h0, u0) in pool.iter().take(starts) {
             found.push(self.ascend(x, u0.clone(), *h0));
         }
-        found.extend(pool.into_iter().take(ADD));
+        {
+            for u0 in std::mem::take(&mut self.last) {
+                let h0 = self.h(x, &u0);
+                found.push(self.ascend(x, u0, h0));
+            }
+        }
+        found.extend(pool.into_iter().take(add));
         found.sort_by(|a, b| b.0.total_cmp(&a.0));
         let worst = found.first().map_or(f64::NEG_INFINITY, |f| f.0);
         let mut poses = Vec::new();
+        self.last.clear();
         for (h, u) in found {
-            if h <= margin + SLACK || poses.len() >= ADD {
+            if h <= margin + SLACK || poses.len() >= add {
                 break;
             }
             if let Some(p) = self.eval(&u) {
                 poses.push(p);
+                self.last.push(u);
             }
         }
         Found { worst, poses }

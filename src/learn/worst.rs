@@ -26,6 +26,9 @@
 //! every pose within the bound ([`super::largest_scale`]), so the bound
 //! holds exactly on the training poses whatever the loop reached.
 //!
+//! [`Bounded`] keeps the loop's state, so that poses added later (the
+//! pose-space search's) only add their own cuts.
+//!
 //! Everything runs in a fixed order on one vertex: the result does not
 //! depend on the thread count.
 
@@ -38,7 +41,7 @@ const ROUNDS: usize = 60;
 /// Cuts added per round at most (the most violated poses).
 const CUTS_PER_ROUND: usize = 24;
 /// Half-spaces per vertex at most (then the exact check takes over).
-const MAX_CUTS: usize = 480;
+pub const MAX_CUTS: usize = 480;
 /// Coordinate-descent sweeps of the dual per round at most.
 const SWEEPS: usize = 4000;
 
@@ -85,86 +88,151 @@ pub fn fit_vertex(
     x0: &DMatrix<f64>,
     margin: f64,
 ) -> (DMatrix<f64>, VertexStats) {
-    let m = x0.nrows();
-    let n = data.len();
-    let fm = DMatrix::from_fn(n, m, |i, r| data[i].f[r]);
-    let bound: Vec<f64> = data.iter().map(|d| (d.m * d.c).norm() + margin).collect();
-    let mut stats = VertexStats {
-        scale: 1.0,
-        ..Default::default()
-    };
-    let mut cuts: Vec<Cut> = Vec::new();
-    // Dual variables, the dual Hessian Q (rows grow with the cuts) and the
-    // violations s_i of each cut at x0.
-    let mut lambda: Vec<f64> = Vec::new();
-    let mut q: Vec<Vec<f64>> = Vec::new();
-    let mut s: Vec<f64> = Vec::new();
-    let mut x = x0.clone();
-    for round in 0..ROUNDS {
-        let y = &fm * &x;
-        let mut violated: Vec<(f64, usize, Vector3<f64>)> = (0..n)
-            .filter_map(|i| {
-                let d = &data[i];
-                let e = d.m * (Vector3::new(y[(i, 0)], y[(i, 1)], y[(i, 2)]) - d.c);
-                let v = e.norm() - bound[i];
-                (v > SLACK).then_some((v, i, e))
-            })
+    let mut b = Bounded::new(factor, x0.clone(), margin);
+    b.solve(data, MAX_CUTS);
+    b.solution(data)
+}
+
+/// The cutting-plane state of one vertex's bounded fit, kept between
+/// solves so that poses added later (the pose-space search's
+/// constraint-only poses, [`super::search`]) only add their own cuts: every
+/// earlier half-space stays valid (it contains the cone it was cut from),
+/// and the dual is warm started from the last multipliers.
+pub struct Bounded<'a> {
+    factor: &'a Cholesky<f64, Dyn>,
+    x0: DMatrix<f64>,
+    margin: f64,
+    cuts: Vec<Cut>,
+    /// Dual variables, the dual Hessian Q (rows grow with the cuts) and the
+    /// violations s_i of each cut at x0.
+    lambda: Vec<f64>,
+    q: Vec<Vec<f64>>,
+    s: Vec<f64>,
+    x: DMatrix<f64>,
+    stats: VertexStats,
+    /// Calls of [`Bounded::solve`] so far.
+    solves: usize,
+}
+
+impl<'a> Bounded<'a> {
+    /// No cuts yet: the solution is the least-squares one `x0`.
+    pub fn new(factor: &'a Cholesky<f64, Dyn>, x0: DMatrix<f64>, margin: f64) -> Bounded<'a> {
+        Bounded {
+            factor,
+            x: x0.clone(),
+            x0,
+            margin,
+            cuts: Vec::new(),
+            lambda: Vec::new(),
+            q: Vec::new(),
+            s: Vec::new(),
+            stats: VertexStats {
+                scale: 1.0,
+                ..Default::default()
+            },
+            solves: 0,
+        }
+    }
+
+    /// Half-spaces so far.
+    pub fn n_cuts(&self) -> usize {
+        self.cuts.len()
+    }
+
+    /// Run the cutting-plane loop over every pose of `data` (which may
+    /// have grown since the last solve) until none breaks its bound by more
+    /// than [`SLACK`] or the vertex holds `max_cuts` half-spaces.
+    pub fn solve(&mut self, data: &[PoseData], max_cuts: usize) {
+        let m = self.x0.nrows();
+        let n = data.len();
+        let first = self.solves == 0;
+        self.solves += 1;
+        let fm = DMatrix::from_fn(n, m, |i, r| data[i].f[r]);
+        let bound: Vec<f64> = data
+            .iter()
+            .map(|d| (d.m * d.c).norm() + self.margin)
             .collect();
-        if round == 0 && violated.is_empty() {
-            stats.feasible_at_start = true;
-        }
-        if violated.is_empty() || cuts.len() >= MAX_CUTS {
-            break;
-        }
-        stats.rounds = round + 1;
-        violated.sort_by(|a, b| b.0.total_cmp(&a.0).then(a.1.cmp(&b.1)));
-        for &(_, i, e) in violated.iter().take(CUTS_PER_ROUND) {
-            let d = &data[i];
-            let u = e / e.norm();
-            let w = d.m.transpose() * u;
-            let hf = factor.solve(&DVector::from_column_slice(&d.f));
-            let rhs = bound[i] + u.dot(&(d.m * d.c));
-            // Violation of this half-space at x0: wᵀ(X0ᵀ f) − rhs.
-            let y0: Vector3<f64> = (0..m)
-                .map(|r| Vector3::new(x0[(r, 0)], x0[(r, 1)], x0[(r, 2)]) * d.f[r])
-                .sum();
-            s.push(w.dot(&y0) - rhs);
-            let fi = DVector::from_column_slice(&d.f);
-            let row: Vec<f64> = cuts
-                .iter()
-                .map(|c| fi.dot(&c.hf) * w.dot(&c.w))
-                .chain(std::iter::once(fi.dot(&hf) * w.dot(&w)))
+        for round in 0..ROUNDS {
+            let y = &fm * &self.x;
+            let mut violated: Vec<(f64, usize, Vector3<f64>)> = (0..n)
+                .filter_map(|i| {
+                    let d = &data[i];
+                    let e = d.m * (Vector3::new(y[(i, 0)], y[(i, 1)], y[(i, 2)]) - d.c);
+                    let v = e.norm() - bound[i];
+                    (v > SLACK).then_some((v, i, e))
+                })
                 .collect();
-            for (k, qk) in q.iter_mut().enumerate() {
-                qk.push(row[k]);
+            if first && round == 0 && violated.is_empty() {
+                self.stats.feasible_at_start = true;
             }
-            q.push(row);
-            lambda.push(0.0);
-            cuts.push(Cut {
-                pose: i,
-                w,
-                hf,
-                rhs,
-            });
+            if violated.is_empty() || self.cuts.len() >= max_cuts {
+                break;
+            }
+            self.stats.rounds = self.stats.rounds.max(round + 1);
+            violated.sort_by(|a, b| b.0.total_cmp(&a.0).then(a.1.cmp(&b.1)));
+            for &(_, i, e) in violated.iter().take(CUTS_PER_ROUND) {
+                self.add_cut(&data[i], i, e, bound[i]);
+            }
+            solve_dual(&self.q, &self.s, &mut self.lambda);
+            self.x = primal(&self.x0, &self.cuts, &self.lambda);
         }
-        solve_dual(&q, &s, &mut lambda);
-        x = primal(x0, &cuts, &lambda);
+        self.stats.cuts = self.cuts.len();
+        debug_assert!(self.cuts.iter().all(|c| c.pose < n && c.rhs.is_finite()));
     }
-    stats.cuts = cuts.len();
-    debug_assert!(cuts.iter().all(|c| c.pose < n && c.rhs.is_finite()));
-    // Exact check: the largest α ≤ 1 with every pose within its bound.
-    let y = &fm * &x;
-    let mut alpha = 1.0f64;
-    for (i, d) in data.iter().enumerate() {
-        let a = -(d.m * d.c);
-        let b = d.m * Vector3::new(y[(i, 0)], y[(i, 1)], y[(i, 2)]);
-        alpha = alpha.min(super::largest_scale(&a, &b, margin));
+
+    /// The tangent half-space of pose `i`'s cone at the error `e`.
+    fn add_cut(&mut self, d: &PoseData, i: usize, e: Vector3<f64>, bound: f64) {
+        let m = self.x0.nrows();
+        let x0 = &self.x0;
+        let u = e / e.norm();
+        let w = d.m.transpose() * u;
+        let hf = self.factor.solve(&DVector::from_column_slice(&d.f));
+        let rhs = bound + u.dot(&(d.m * d.c));
+        // Violation of this half-space at x0: wᵀ(X0ᵀ f) − rhs.
+        let y0: Vector3<f64> = (0..m)
+            .map(|r| Vector3::new(x0[(r, 0)], x0[(r, 1)], x0[(r, 2)]) * d.f[r])
+            .sum();
+        self.s.push(w.dot(&y0) - rhs);
+        let fi = DVector::from_column_slice(&d.f);
+        let row: Vec<f64> = self
+            .cuts
+            .iter()
+            .map(|c| fi.dot(&c.hf) * w.dot(&c.w))
+            .chain(std::iter::once(fi.dot(&hf) * w.dot(&w)))
+            .collect();
+        for (k, qk) in self.q.iter_mut().enumerate() {
+            qk.push(row[k]);
+        }
+        self.q.push(row);
+        self.lambda.push(0.0);
+        self.cuts.push(Cut {
+            pose: i,
+            w,
+            hf,
+            rhs,
+        });
     }
-    if alpha < 1.0 {
-        x *= alpha;
-        stats.scale = alpha;
+
+    /// The current solution, scaled by the largest `α ≤ 1` that keeps
+    /// every pose of `data` within its bound (exact check), and the stats.
+    pub fn solution(&self, data: &[PoseData]) -> (DMatrix<f64>, VertexStats) {
+        let mut x = self.x.clone();
+        let mut stats = self.stats;
+        let m = x.nrows();
+        let fm = DMatrix::from_fn(data.len(), m, |i, r| data[i].f[r]);
+        let y = &fm * &x;
+        let mut alpha = 1.0f64;
+        for (i, d) in data.iter().enumerate() {
+            let a = -(d.m * d.c);
+            let b = d.m * Vector3::new(y[(i, 0)], y[(i, 1)], y[(i, 2)]);
+            alpha = alpha.min(super::largest_scale(&a, &b, self.margin));
+        }
+        if alpha < 1.0 {
+            x *= alpha;
+            stats.scale = alpha;
+        }
+        (x, stats)
     }
-    (x, stats)
 }
 
 /// `X = X0 − Σ_i λ_i·(G⁻¹f_i)·w_iᵀ`.
@@ -201,8 +269,10 @@ fn solve_dual(q: &[Vec<f64>], s: &[f64], lambda: &mut [f64]) {
             let delta = new - lambda[i];
             if delta != 0.0 {
                 lambda[i] = new;
-                for (j, g) in grad.iter_mut().enumerate() {
-                    *g += q[j][i] * delta;
+                // Q is symmetric (each new row is also pushed as the new
+                // column): row i is column i, and contiguous.
+                for (g, &qij) in grad.iter_mut().zip(&q[i]) {
+                    *g += qij * delta;
                 }
                 // How far this step moved cut i's value (metres).
                 change = change.max(delta.abs() * qii);
