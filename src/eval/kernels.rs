@@ -233,7 +233,8 @@ pub fn regress_joints(regressor: &SparseRows, verts: &[f64]) -> Vec<Vector3<f64>
 /// component's own (V, 3) row, so the results are bit-identical.
 pub fn regress_band(regressor: &SparseRows, band: &DirsBand<'_>) -> Vec<Vec<Vector3<f64>>> {
     let w = band.components().len();
-    let mut out = vec![Vec::with_capacity(regressor.rows); w];
+    let mut out: Vec<Vec<Vector3<f64>>> =
+        (0..w).map(|_| Vec::with_capacity(regressor.rows)).collect();
     let mut xyz = [[0.0; DirsBand::WIDTH]; 3];
     let mut acc = Vec::with_capacity(w);
     for k in 0..regressor.rows {

@@ -660,7 +660,10 @@ fn build_morphs(model: &BodyModel, opts: &AvatarOptions, source: &[u32]) -> Resu
 fn gather_targets(dirs: &Dirs, comps: &[usize], source: &[u32]) -> Vec<Vec<[f32; 3]>> {
     dirs.bands(comps, |band| {
         let w = band.components().len();
-        let mut out = vec![Vec::with_capacity(source.len()); w];
+        // One allocation per target (`vec![v; w]` would clone `v`, and a
+        // clone does not keep the capacity, so every push would regrow).
+        let mut out: Vec<Vec<[f32; 3]>> =
+            (0..w).map(|_| Vec::with_capacity(source.len())).collect();
         let mut xyz = [[0.0; DirsBand::WIDTH]; 3];
         for &s in source {
             for (axis, row) in xyz.iter_mut().enumerate() {
