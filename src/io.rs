@@ -88,16 +88,8 @@ pub fn open_input(path: &Path, limit: u64) -> Result<(File, u64)> {
 /// (after following symlinks) are opened, so a FIFO, a device such as
 /// `/dev/zero` or a folder is an error naming the path.
 pub fn read_input(path: &Path, limit: u64) -> Result<Vec<u8>> {
-    let meta = std::fs::metadata(path).map_err(|e| Error::io(path, e))?;
-    if !meta.is_file() {
-        return Err(Error::Unsupported {
-            path: path.to_path_buf(),
-            detail: "not a regular file (a folder, FIFO, socket or device is never read)".into(),
-        });
-    }
-    crate::model::limits::Limits::check(path, "the file", meta.len(), limit)?;
-    let file = File::open(path).map_err(|e| Error::io(path, e))?;
-    let mut bytes = Vec::with_capacity(meta.len() as usize);
+    let (file, len) = open_input(path, limit)?;
+    let mut bytes = Vec::with_capacity(len as usize);
     file.take(limit.saturating_add(1))
         .read_to_end(&mut bytes)
         .map_err(|e| Error::io(path, e))?;

@@ -383,23 +383,23 @@ pub fn with_joints_npy<T>(
         per_frame: usize,
         frames_seen: std::cell::Cell<usize>,
     }
+    impl Tee<'_, '_> {
+        /// Encode a chunk's joints (frames `first..first + n`) and write them.
+        fn tee(&self, joints: &[f64], first: usize, n: usize, buf: &mut Vec<f32>) -> Result<()> {
+            encode_chunk(self.path, "a joint", joints, self.per_frame, first, buf)?;
+            self.out
+                .borrow_mut()
+                .write_all(le_bytes(buf))
+                .map_err(werr(self.path))?;
+            self.frames_seen.set(self.frames_seen.get() + n);
+            Ok(())
+        }
+    }
     impl FrameSource for Tee<'_, '_> {
         fn run(&self, normals: bool, sink: &mut Sink) -> Result<()> {
             let mut buf = Vec::new();
             self.inner.run(normals, &mut |c| {
-                encode_chunk(
-                    self.path,
-                    "a joint",
-                    c.joints,
-                    self.per_frame,
-                    c.first,
-                    &mut buf,
-                )?;
-                self.out
-                    .borrow_mut()
-                    .write_all(le_bytes(&buf))
-                    .map_err(werr(self.path))?;
-                self.frames_seen.set(self.frames_seen.get() + c.n);
+                self.tee(c.joints, c.first, c.n, &mut buf)?;
                 sink(c)
             })
         }
@@ -407,19 +407,7 @@ pub fn with_joints_npy<T>(
         fn run_f32(&self, sink: &mut Sink32) -> Result<()> {
             let mut buf = Vec::new();
             self.inner.run_f32(&mut |c| {
-                encode_chunk(
-                    self.path,
-                    "a joint",
-                    c.joints,
-                    self.per_frame,
-                    c.first,
-                    &mut buf,
-                )?;
-                self.out
-                    .borrow_mut()
-                    .write_all(le_bytes(&buf))
-                    .map_err(werr(self.path))?;
-                self.frames_seen.set(self.frames_seen.get() + c.n);
+                self.tee(c.joints, c.first, c.n, &mut buf)?;
                 sink(c)
             })
         }
