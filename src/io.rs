@@ -88,9 +88,13 @@ pub fn open_input(path: &Path, limit: u64) -> Result<(File, u64)> {
 /// (after following symlinks) are opened, so a FIFO, a device such as
 /// `/dev/zero` or a folder is an error naming the path.
 pub fn read_input(path: &Path, limit: u64) -> Result<Vec<u8>> {
-    let (file, len) = open_input(path, limit)?;
-    let mut bytes = Vec::with_capacity(len as usize);
-    file.take(limit.saturating_add(1))
+    let (mut file, len) = open_input(path, limit)?;
+    // One fresh buffer of the file's size (huge pages for a large file),
+    // then whatever a file that grew since holds beyond it, within the limit.
+    let mut bytes = fresh_vec::<u8>(len as usize);
+    file.read_exact(&mut bytes)
+        .map_err(|e| Error::io(path, e))?;
+    file.take(limit.saturating_add(1).saturating_sub(len))
         .read_to_end(&mut bytes)
         .map_err(|e| Error::io(path, e))?;
     crate::model::limits::Limits::check(path, "the file", bytes.len() as u64, limit)?;

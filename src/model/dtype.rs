@@ -182,7 +182,7 @@ pub(crate) fn read_payload<R: Read>(
     let be = dtype.big_endian;
     Ok(match (dtype.kind, dtype.size) {
         (Kind::Float, 8) => {
-            let mut v = vec![0f64; count];
+            let mut v = crate::io::fresh_vec::<f64>(count);
             r.read_exact(bytemuck::cast_slice_mut(&mut v))?;
             // The bytes landed in native order; fix them where the file differs.
             if be != cfg!(target_endian = "big") {
@@ -198,7 +198,7 @@ pub(crate) fn read_payload<R: Read>(
             f16_to_f64(u16::from_le_bytes(order(w, be)))
         })?),
         (Kind::Int, 8) => {
-            let mut v = vec![0i64; count];
+            let mut v = crate::io::fresh_vec::<i64>(count);
             r.read_exact(bytemuck::cast_slice_mut(&mut v))?;
             if be != cfg!(target_endian = "big") {
                 v.iter_mut().for_each(|x| *x = x.swap_bytes());
@@ -213,7 +213,7 @@ pub(crate) fn read_payload<R: Read>(
         })?),
         (Kind::Int, _) => ArrayData::Int(widen::<1, _, _>(r, count, |w| w[0] as i8 as i64)?),
         (Kind::Uint, 8) => {
-            let mut v = vec![0i64; count];
+            let mut v = crate::io::fresh_vec::<i64>(count);
             r.read_exact(bytemuck::cast_slice_mut(&mut v))?;
             for (i, x) in v.iter_mut().enumerate() {
                 let u = if be != cfg!(target_endian = "big") {

@@ -18,11 +18,12 @@ use std::path::Path;
 
 use super::arrays::{Array, ArrayData, ArrayMap, CscMatrix, Entry};
 use super::pickle::{Global, NodeId, Pickle, Value, MAX_DEPTH};
-use crate::error::{Error, Result};
+use crate::error::Result;
 
 /// Read the top-level dict of a model pickle as named arrays.
 pub fn read_pkl(path: &Path) -> Result<ArrayMap> {
-    let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+    let limits = super::limits::Limits::from_env()?;
+    let bytes = crate::io::read_input(path, limits.file)?;
     pkl_from_bytes(path, &bytes)
 }
 
