@@ -917,3 +917,23 @@ fn a_closed_stdout_ends_quietly_with_the_sigpipe_status() {
         assert_eq!(o.status.code(), Some(141), "{args:?}: {e}");
     }
 }
+
+#[cfg(unix)]
+#[test]
+fn a_model_pkl_that_is_a_fifo_or_a_device_is_refused_without_reading_it() {
+    // A .pkl goes through the same input checks as an .npz: a FIFO would
+    // block a plain read forever, /dev/zero would never end.
+    let d = tempfile::tempdir().unwrap();
+    let fifo = d.path().join("SMPL_NEUTRAL.pkl");
+    let made = Command::new("mkfifo").arg(&fifo).status().expect("mkfifo");
+    assert!(made.success());
+    let zero = d.path().join("zero.pkl");
+    std::os::unix::fs::symlink("/dev/zero", &zero).unwrap();
+    for model in [&fifo, &zero] {
+        let out = d.path().join("out.obj");
+        let o = run_timeout(&["pose", s(model), "-o", s(&out)], Duration::from_secs(60));
+        let name = model.file_name().unwrap().to_str().unwrap();
+        assert_fails_with(&o, &[name, "not a regular file"]);
+        assert!(!out.exists(), "no output for a refused model");
+    }
+}
