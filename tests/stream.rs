@@ -320,6 +320,20 @@ impl FrameSource for Poisoned {
     }
 }
 
+/// One triangle, one joint, `source.frames` frames of `source`.
+fn triangle_frames(source: &Poisoned) -> Frames<'_> {
+    const REST: [f64; 9] = [0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0, 0.0];
+    Frames {
+        rest: &REST,
+        faces: &[[0, 1, 2]],
+        uvs: None,
+        n_joints: 1,
+        n_frames: source.frames,
+        fps: Some(30.0),
+        source,
+    }
+}
+
 #[test]
 fn a_nan_at_frame_700_leaves_no_output_file() {
     let tmp = tempfile::tempdir().unwrap();
@@ -329,16 +343,7 @@ fn a_nan_at_frame_700_leaves_no_output_file() {
         bad: 700,
         value: f64::NAN,
     };
-    let rest = [0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0, 0.0];
-    let frames = Frames {
-        rest: &rest,
-        faces: &[[0, 1, 2]],
-        uvs: None,
-        n_joints: 1,
-        n_frames: 1000,
-        fps: Some(30.0),
-        source: &source,
-    };
+    let frames = triangle_frames(&source);
     let d = tmp.path();
     let e = write_npy(&frames, NpyField::Vertices, &d.join("v.npy")).unwrap_err();
     assert!(e.to_string().contains("frame 700"), "{e}");
@@ -365,16 +370,7 @@ fn a_value_beyond_float32_is_named_by_its_f64_value() {
         bad: 700,
         value: -1e300,
     };
-    let rest = [0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0, 0.0];
-    let frames = Frames {
-        rest: &rest,
-        faces: &[[0, 1, 2]],
-        uvs: None,
-        n_joints: 1,
-        n_frames: 1000,
-        fps: Some(30.0),
-        source: &source,
-    };
+    let frames = triangle_frames(&source);
     let path = tmp.path().join("v.npy");
     let e = write_npy(&frames, NpyField::Vertices, &path)
         .unwrap_err()

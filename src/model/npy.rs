@@ -315,28 +315,31 @@ fn inflate_member(
     let fast64 = h.dtype.kind == Kind::Float && h.dtype.size == 8 && native;
     let payload = h.count.saturating_mul(h.dtype.size);
     if (fast32 || fast64) && start.checked_add(payload) == Some(size) {
-        if fast32 {
-            let mut v = crate::io::fresh_vec::<f32>(size.div_ceil(4));
+        // The whole member inflated into one buffer of its element type,
+        // then the header dropped and the order made C.
+        fn typed<T: bytemuck::Pod>(
+            ctx: &Ctx,
+            raw: &[u8],
+            crc: u32,
+            (size, start): (usize, usize),
+            h: &Parsed,
+        ) -> Result<Vec<T>> {
+            let mut v = crate::io::fresh_vec::<T>(size.div_ceil(std::mem::size_of::<T>()));
             inflate_into(ctx, raw, crc, &mut bytemuck::cast_slice_mut(&mut v)[..size])?;
             let v = drop_header(v, start, h.count);
-            let v = if h.fortran_order {
+            Ok(if h.fortran_order {
                 fortran_to_c(&h.shape, v)
             } else {
                 v
-            };
+            })
+        }
+        if fast32 {
+            let v = typed::<f32>(ctx, raw, crc, (size, start), h)?;
             return Ok(Member::F32(h.shape.clone(), v));
         }
-        let mut v = crate::io::fresh_vec::<f64>(size.div_ceil(8));
-        inflate_into(ctx, raw, crc, &mut bytemuck::cast_slice_mut(&mut v)[..size])?;
-        let v = drop_header(v, start, h.count);
-        let v = if h.fortran_order {
-            fortran_to_c(&h.shape, v)
-        } else {
-            v
-        };
         return Ok(Member::Array(Array {
             shape: h.shape.clone(),
-            data: ArrayData::Float(v),
+            data: ArrayData::Float(typed::<f64>(ctx, raw, crc, (size, start), h)?),
         }));
     }
     let mut bytes = crate::io::fresh_vec::<u8>(size);
