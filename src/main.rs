@@ -156,6 +156,15 @@ enum Command {
         /// none (meets the margin out of sample, corrects less).
         #[arg(long)]
         search_scale: bool,
+        /// Seeded random poses within the random poses' joint ranges used
+        /// only as constraints of the worst-case fit: each vertex breaking
+        /// --margin on one is solved again with the worst of them (0: none).
+        #[arg(long, default_value_t = 0)]
+        screen: usize,
+        /// Rounds of that screening at most; a vertex still breaking
+        /// --margin on a screening pose is then scaled down to meet them.
+        #[arg(long, default_value_t = 8)]
+        screen_rounds: usize,
         /// Joint-name prefixes that get no correctives (comma-separated).
         #[arg(long, value_delimiter = ',')]
         leave_out: Vec<String>,
@@ -378,6 +387,8 @@ fn run(cli: Cli) -> Result<()> {
             search,
             search_tolerance,
             search_scale,
+            screen,
+            screen_rounds,
             leave_out,
             precision,
             compress,
@@ -402,6 +413,8 @@ fn run(cli: Cli) -> Result<()> {
                     search_rounds: search,
                     search_tolerance,
                     search_scale,
+                    n_screen: screen,
+                    screen_rounds,
                     ..Default::default()
                 },
                 write: WriteOptions {
@@ -444,6 +457,18 @@ fn run(cli: Cli) -> Result<()> {
                         r.fit.search_scaled, r.fit.search_smallest_scale
                     );
                 }
+            }
+            if r.fit.screen_poses > 0 {
+                eprintln!(
+                    "screening: {} poses, {} vertices screened, {} broke the margin, {} constraint-only poses added, at most {} rounds; {} vertices scaled to meet every screening pose (smallest {:.3})",
+                    r.fit.screen_poses,
+                    r.fit.screened,
+                    r.fit.screen_violating,
+                    r.fit.screen_added,
+                    r.fit.screen_rounds,
+                    r.fit.screen_scaled,
+                    r.fit.screen_smallest_scale
+                );
             }
             eprintln!(
                 "shrunk the correctives of {} vertices ({} removed, smallest scale kept {:.3}) to stay within {:.2} mm of LBS on {} training + validation poses",

@@ -370,3 +370,71 @@ fn the_pose_space_search_finds_poses_that_break_the_bound_and_reduces_the_oversh
         "the search removed the correction: {after:?}"
     );
 }
+
+#[test]
+fn screening_keeps_the_bounded_fit_within_its_margin_on_every_screening_pose() {
+    // DQS-targeted correctives on a small synthetic rig from few random
+    // poses of its joint box: the bounded fit alone keeps its training
+    // poses within the margin but breaks it on the screening poses (so the
+    // check can fail); with those poses as constraints (screening) it meets
+    // the margin on every one of them, still corrects, and overshoots less
+    // on fresh poses of the box it never saw.
+    let mut parts = common::synth_parts(3, 40, 2, 7);
+    parts.posedirs.clear();
+    let model = BodyModel::new(parts, Path::new("synthetic")).unwrap();
+    let train = learn::random_poses(&model, 20, 21);
+    let skin = learn::pose_skinning(&model, &train);
+    let target = learn::DqsTarget::new(&model, &skin);
+    let learned = learn::learned_joints(&model, &[]);
+    let margin = tolerance("learn_worst_increase_m") / 10.0;
+    let plain = LearnOptions {
+        min_offset: 0.0,
+        margin,
+        seed: 21,
+        ..LearnOptions::default()
+    };
+    let screened = LearnOptions {
+        n_screen: 400,
+        ..plain.clone()
+    };
+    let with = |b: Vec<f64>| {
+        let mut parts = model.parts().clone();
+        parts.posedirs = b;
+        BodyModel::new(parts, Path::new("learned")).unwrap()
+    };
+    // The screening poses are seed + 4 of the training seed.
+    let screen = learn::random_poses(&model, screened.n_screen, plain.seed + 4);
+    let fresh = learn::random_poses(&model, 500, 77);
+    let (b0, r0) = learn::fit(&model, &train, &skin, &learned, &plain, &target).unwrap();
+    assert_eq!(r0.screen_poses, 0);
+    let before = learn::held_out(&with(b0.clone()), &screen);
+    assert!(
+        before.worst_increase > margin + tolerance("significant_m"),
+        "the training poses alone already bound the screening poses: {before:?}"
+    );
+    let (b1, r1) = learn::fit(&model, &train, &skin, &learned, &screened, &target).unwrap();
+    eprintln!("{r1:?}");
+    assert!(r1.screen_violating > 0 && r1.screen_added > 0, "{r1:?}");
+    let after = learn::held_out(&with(b1.clone()), &screen);
+    eprintln!("screening poses without screening: {before:?}\nwith: {after:?}");
+    assert!(
+        after.worst_increase <= margin + tolerance("vertex_m"),
+        "screened fit on its screening poses: {after:?}"
+    );
+    let on_train = learn::held_out(&with(b1.clone()), &train);
+    assert!(
+        on_train.worst_increase <= margin + tolerance("vertex_m"),
+        "screened fit on its training poses: {on_train:?}"
+    );
+    let f0 = learn::held_out(&with(b0), &fresh);
+    let f1 = learn::held_out(&with(b1), &fresh);
+    eprintln!("fresh poses without screening: {f0:?}\nwith: {f1:?}");
+    assert!(
+        f1.worst_increase < f0.worst_increase,
+        "screening did not reduce the overshoot on fresh poses: {f0:?} -> {f1:?}"
+    );
+    assert!(
+        f1.corrected_rms < f1.lbs_rms,
+        "screening removed the correction: {f1:?}"
+    );
+}

@@ -19,6 +19,7 @@
 //!   bytes.
 
 pub mod poses;
+pub mod screen;
 pub mod search;
 pub mod worst;
 
@@ -92,6 +93,15 @@ pub struct LearnOptions {
     /// ([`search`], step 4). Off by default: on the sample it meets the
     /// 1 mm goal but loses the 3× one (samples/README.md).
     pub search_scale: bool,
+    /// Seeded random poses of the random poses' box (seed + 4, never
+    /// trained on or measured) used only as constraints of the bounded fit
+    /// ([`screen`]): each vertex whose correction breaks the margin on one
+    /// of them is solved again with the worst as constraint-only poses
+    /// (0: none).
+    pub n_screen: usize,
+    /// Rounds of the screening at most; a vertex still breaking the margin
+    /// on a screening pose after them is scaled down to meet them all.
+    pub screen_rounds: usize,
 }
 
 impl Default for LearnOptions {
@@ -112,6 +122,8 @@ impl Default for LearnOptions {
             search_rounds: 0,
             search_tolerance: 1e-4,
             search_scale: false,
+            n_screen: 0,
+            screen_rounds: 8,
         }
     }
 }
@@ -246,6 +258,28 @@ fn coefficient_entries(symmetric: bool) -> Vec<Vec<usize>> {
     }
 }
 
+/// Fit features of every pose, (N, q·(K−1)) row-major: per joint, the sums
+/// of the R − I entries tied together ([`coefficient_entries`]).
+fn fit_features(poses: &Poses, entries: &[Vec<usize>]) -> Vec<f64> {
+    let n = poses.len();
+    let k = poses.n_joints;
+    let q = entries.len();
+    let full = features(poses);
+    let p = q * (k - 1);
+    let mut feats = vec![0.0; n * p];
+    for i in 0..n {
+        for j in 0..k - 1 {
+            for (e, list) in entries.iter().enumerate() {
+                feats[i * p + q * j + e] = list
+                    .iter()
+                    .map(|&x| full[i * 9 * (k - 1) + 9 * j + x])
+                    .sum();
+            }
+        }
+    }
+    feats
+}
+
 /// What a fit did.
 #[derive(Debug, Clone, Serialize)]
 pub struct FitReport {
@@ -287,6 +321,21 @@ pub struct FitReport {
     pub search_scaled: usize,
     /// The smallest such scale (1: none).
     pub search_smallest_scale: f64,
+    /// Screening poses ([`screen`]).
+    pub screen_poses: usize,
+    /// Vertices screened.
+    pub screened: usize,
+    /// Vertices that broke the margin on a screening pose.
+    pub screen_violating: usize,
+    /// Screening poses added as constraints over all vertices.
+    pub screen_added: usize,
+    /// Most screening rounds that added poses for one vertex.
+    pub screen_rounds: usize,
+    /// Vertices still breaking the margin after the last round, scaled
+    /// down to meet every screening pose.
+    pub screen_scaled: usize,
+    /// The smallest such scale (1: none).
+    pub screen_smallest_scale: f64,
 }
 
 /// Fit the corrective basis (feature-major (9·(K−1), 3V), as
@@ -309,21 +358,8 @@ pub fn fit(
     let shaped = &model.v_template;
     let entries = coefficient_entries(opts.symmetric);
     let q = entries.len();
-    // Fit features: per joint, the sums of the R − I entries tied together.
-    let full = features(poses);
     let p = q * (k - 1);
-    let mut feats = vec![0.0; n * p];
-    for i in 0..n {
-        for j in 0..k - 1 {
-            for (e, list) in entries.iter().enumerate() {
-                feats[i * p + q * j + e] = list
-                    .iter()
-                    .map(|&x| full[i * 9 * (k - 1) + 9 * j + x])
-                    .sum();
-            }
-        }
-    }
-    drop(full);
+    let feats = fit_features(poses, &entries);
     let sup = supports(model, learned);
 
     // Mean Gram matrix of every feature, entries of learned joints only.
@@ -390,6 +426,13 @@ pub fn fit(
     // poses): the random poses' box and the rest joints.
     let space = PoseSpace::new(model);
     let rest_joints = crate::eval::rest_joints(model, &vec![0.0; model.n_shape_total()]);
+    // Screening poses (bounded fit only): their own seed, the same box.
+    let screening =
+        (opts.n_screen > 0 && opts.margin > 0.0 && opts.robust_iterations == 0).then(|| {
+            let sp = random_poses(model, opts.n_screen, opts.seed.wrapping_add(4));
+            let f = fit_features(&sp, &entries);
+            screen::ScreenSet::new(model, &sp, f, p)
+        });
 
     // Per vertex: rest-space target offsets, right-hand side, solve.
     let solved: Vec<Option<Solved>> = (0..v)
@@ -443,6 +486,7 @@ pub fn fit(
             let mut x = factors[g].solve(&rhs);
             let mut stats = None;
             let mut sstats = SearchStats::default();
+            let mut scstats = screen::ScreenStats::default();
             if robust {
                 x = robust_refit(&feats, p, &idx, &kept, n, x, opts);
             } else if bounded {
@@ -518,10 +562,40 @@ pub fn fit(
                         (xb, st) = bounded.solution(&data);
                     }
                 }
+                if let Some(set) = &screening {
+                    if search::can_exceed(&xb, &entries, opts.margin) {
+                        scstats.screened = true;
+                    }
+                    if scstats.screened
+                        && screen::breaks(model, set, target, vi, &idx, &xb, opts.margin)
+                    {
+                        let sd = screen::ScreenData::new(model, set, target, vi, &idx);
+                        for round in 0..=opts.screen_rounds {
+                            let (viol, worst) = sd.violated(&xb, opts.margin);
+                            scstats.worst = worst;
+                            if viol.is_empty() {
+                                break;
+                            }
+                            if round == opts.screen_rounds {
+                                // Still breaking the bound: scale down to
+                                // meet every screening pose.
+                                let a = sd.largest_scale(&xb, opts.margin);
+                                xb *= a;
+                                scstats.scale = a;
+                                break;
+                            }
+                            scstats.rounds = round + 1;
+                            scstats.added += viol.len().min(screen::ADD);
+                            data.extend(viol.iter().take(screen::ADD).map(|&s| sd.pose(s)));
+                            bounded.solve(&data, search::MAX_CUTS);
+                            (xb, st) = bounded.solution(&data);
+                        }
+                    }
+                }
                 x = xb;
                 stats = Some(st);
             }
-            Some((x, stats, sstats))
+            Some((x, stats, sstats, scstats))
         })
         .collect();
 
@@ -533,9 +607,21 @@ pub fn fit(
     let (mut searched, mut search_poses, mut search_rounds, mut search_worst) =
         (0, 0, 0, f64::NEG_INFINITY);
     let (mut search_scaled, mut search_smallest_scale, mut search_unconverged) = (0, 1.0f64, 0);
+    let (mut screened, mut screen_violating, mut screen_added, mut screen_rounds) = (0, 0, 0, 0);
+    let (mut screen_scaled, mut screen_smallest_scale) = (0, 1.0f64);
     for (vi, x) in solved.iter().enumerate() {
-        let Some((x, st, ss)) = x else { continue };
+        let Some((x, st, ss, sc)) = x else { continue };
         vertices += 1;
+        if sc.screened {
+            screened += 1;
+            screen_violating += usize::from(sc.rounds > 0 || sc.scale < 1.0);
+            screen_added += sc.added;
+            screen_rounds = screen_rounds.max(sc.rounds);
+            if sc.scale < 1.0 {
+                screen_scaled += 1;
+                screen_smallest_scale = screen_smallest_scale.min(sc.scale);
+            }
+        }
         if ss.searched {
             searched += 1;
             search_poses += ss.poses;
@@ -590,12 +676,24 @@ pub fn fit(
         search_unconverged,
         search_scaled,
         search_smallest_scale,
+        screen_poses: screening.as_ref().map_or(0, |s| s.n),
+        screened,
+        screen_violating,
+        screen_added,
+        screen_rounds,
+        screen_scaled,
+        screen_smallest_scale,
     };
     Ok((basis, report))
 }
 
 /// One vertex's solution: coefficients, bounded-fit and search statistics.
-type Solved = (DMatrix<f64>, Option<worst::VertexStats>, SearchStats);
+type Solved = (
+    DMatrix<f64>,
+    Option<worst::VertexStats>,
+    SearchStats,
+    screen::ScreenStats,
+);
 
 /// What the pose-space search did for one vertex.
 #[derive(Debug, Clone, Copy)]

@@ -1,0 +1,250 @@
+//! Dense constraint-only screening of the worst-case-aware fit
+//! ([`super::worst`]): many more seeded random poses of the same joint box,
+//! used only to find where a vertex's correction breaks its bound.
+//!
+//! The bounded fit keeps a vertex within `margin` of plain LBS on its
+//! training poses; between them it may still overshoot. The screening set
+//! ([`ScreenSet`]: its own seed, the random poses' box) is shared by every
+//! vertex; per vertex whose correction can break the margin at all
+//! ([`super::search::can_exceed`]) the loop
+//!
+//! 1. evaluates the vertex on every screening pose once (features, target
+//!    offset and blended LBS matrix: [`ScreenData`]); each round is then
+//!    only a product of the coefficients with the features;
+//! 2. takes the screening poses breaking the bound by more than
+//!    [`TOLERANCE`], the [`ADD`] worst of them, as constraint-only poses (no
+//!    least-squares weight) of the vertex's bounded fit and solves it again,
+//!    warm started ([`super::worst::Bounded`]: the cuts so far stay);
+//! 3. stops when none is left or after the round cap; a vertex still
+//!    breaking the bound on a screening pose then has its correction scaled
+//!    by the largest `α ≤ 1` that meets every screening pose (each pose's
+//!    bound holds on an interval `[0, α_p]` of scales).
+//!
+//! Most vertices never bind, so the cost is the one evaluation per vertex
+//! and screening pose. Everything is sequential per vertex over a seeded
+//! set: the result does not depend on the thread count.
+
+use nalgebra::{DMatrix, Matrix3, Vector3};
+
+use super::worst::PoseData;
+use super::{Poses, Target};
+use crate::eval::kernels::Rigid;
+use crate::model::BodyModel;
+
+/// Violations of the bound on a screening pose smaller than this (metres)
+/// are not added as constraints and end a vertex's screening.
+pub const TOLERANCE: f64 = 1e-5;
+/// Screening poses added per round at most (the most violated).
+pub const ADD: usize = 24;
+
+/// The shared screening poses: their skinning transforms (β = 0) and fit
+/// features (as the training poses').
+pub struct ScreenSet {
+    /// Poses.
+    pub n: usize,
+    /// Per pose the skinning transforms A_k.
+    pub skinning: Vec<Vec<Rigid>>,
+    /// Fit features, (n, p) row-major.
+    pub feats: Vec<f64>,
+    /// Features per pose p.
+    pub p: usize,
+}
+
+impl ScreenSet {
+    /// The screening set of `poses`; `feats` maps poses to fit features.
+    pub fn new(model: &BodyModel, poses: &Poses, feats: Vec<f64>, p: usize) -> ScreenSet {
+        ScreenSet {
+            n: poses.len(),
+            skinning: super::pose_skinning(model, poses),
+            feats,
+            p,
+        }
+    }
+}
+
+/// One vertex on every screening pose, flat: features (n × m), target
+/// offsets, blended LBS matrices and plain LBS's error `‖M·c‖`.
+pub struct ScreenData {
+    m: usize,
+    f: Vec<f64>,
+    c: Vec<Vector3<f64>>,
+    mm: Vec<Matrix3<f64>>,
+    lbs: Vec<f64>,
+}
+
+/// Whether the correction `x` of vertex `v` (feature columns `idx`) breaks
+/// `margin + TOLERANCE` on any pose of `set`: the same evaluation as
+/// [`ScreenData::new`], stopping at the first such pose and storing
+/// nothing (most vertices never break it).
+pub fn breaks(
+    model: &BodyModel,
+    set: &ScreenSet,
+    target: &dyn Target,
+    v: usize,
+    idx: &[usize],
+    x: &DMatrix<f64>,
+    margin: f64,
+) -> bool {
+    let shaped = &model.v_template;
+    let rest = Vector3::new(shaped[3 * v], shaped[3 * v + 1], shaped[3 * v + 2]);
+    set.skinning.iter().enumerate().any(|(s, skin)| {
+        let mut mv = Matrix3::zeros();
+        let mut t = Vector3::zeros();
+        for (j, w) in model.weights.row(v) {
+            mv += skin[j].rot * w;
+            t += skin[j].trans * w;
+        }
+        let Some(posed) = target.posed_free(v, skin, shaped) else {
+            return false;
+        };
+        let Some(inv) = mv.try_inverse() else {
+            return false;
+        };
+        let c = inv * (posed - t) - rest;
+        let row = &set.feats[s * set.p..(s + 1) * set.p];
+        let mut y = Vector3::zeros();
+        for (r, &col) in idx.iter().enumerate() {
+            let a = row[col];
+            y[0] += a * x[(r, 0)];
+            y[1] += a * x[(r, 1)];
+            y[2] += a * x[(r, 2)];
+        }
+        (mv * (y - c)).norm() - (mv * c).norm() > margin + TOLERANCE
+    })
+}
+
+impl ScreenData {
+    /// Evaluate vertex `v` (feature columns `idx`) on every pose of `set`;
+    /// poses where the blended matrix is singular or the target unknown
+    /// are skipped.
+    pub fn new(
+        model: &BodyModel,
+        set: &ScreenSet,
+        target: &dyn Target,
+        v: usize,
+        idx: &[usize],
+    ) -> ScreenData {
+        let m = idx.len();
+        let shaped = &model.v_template;
+        let rest = Vector3::new(shaped[3 * v], shaped[3 * v + 1], shaped[3 * v + 2]);
+        let mut d = ScreenData {
+            m,
+            f: Vec::with_capacity(set.n * m),
+            c: Vec::with_capacity(set.n),
+            mm: Vec::with_capacity(set.n),
+            lbs: Vec::with_capacity(set.n),
+        };
+        for (s, skin) in set.skinning.iter().enumerate() {
+            let mut mv = Matrix3::zeros();
+            let mut t = Vector3::zeros();
+            for (j, w) in model.weights.row(v) {
+                mv += skin[j].rot * w;
+                t += skin[j].trans * w;
+            }
+            let Some(posed) = target.posed_free(v, skin, shaped) else {
+                continue;
+            };
+            let Some(inv) = mv.try_inverse() else {
+                continue;
+            };
+            let c = inv * (posed - t) - rest;
+            let row = &set.feats[s * set.p..(s + 1) * set.p];
+            d.f.extend(idx.iter().map(|&col| row[col]));
+            d.lbs.push((mv * c).norm());
+            d.c.push(c);
+            d.mm.push(mv);
+        }
+        d
+    }
+
+    /// Poses held.
+    pub fn len(&self) -> usize {
+        self.c.len()
+    }
+
+    /// Whether no pose is held.
+    pub fn is_empty(&self) -> bool {
+        self.c.is_empty()
+    }
+
+    /// Pose `s` as a constraint of the bounded fit.
+    pub fn pose(&self, s: usize) -> PoseData {
+        PoseData {
+            f: self.f[s * self.m..(s + 1) * self.m].to_vec(),
+            c: self.c[s],
+            m: self.mm[s],
+        }
+    }
+
+    /// The corrected posed error minus LBS's on pose `s` under `x`.
+    pub fn excess(&self, x: &DMatrix<f64>, s: usize) -> f64 {
+        let f = &self.f[s * self.m..(s + 1) * self.m];
+        let mut y = Vector3::zeros();
+        for (r, &a) in f.iter().enumerate() {
+            y[0] += a * x[(r, 0)];
+            y[1] += a * x[(r, 1)];
+            y[2] += a * x[(r, 2)];
+        }
+        (self.mm[s] * (y - self.c[s])).norm() - self.lbs[s]
+    }
+
+    /// The screening poses breaking `margin + TOLERANCE` under `x`, worst
+    /// first (ties by index), and the largest excess seen.
+    pub fn violated(&self, x: &DMatrix<f64>, margin: f64) -> (Vec<usize>, f64) {
+        let mut worst = f64::NEG_INFINITY;
+        let mut v: Vec<(f64, usize)> = (0..self.len())
+            .filter_map(|s| {
+                let h = self.excess(x, s);
+                worst = worst.max(h);
+                (h > margin + TOLERANCE).then_some((h, s))
+            })
+            .collect();
+        v.sort_by(|a, b| b.0.total_cmp(&a.0).then(a.1.cmp(&b.1)));
+        (v.into_iter().map(|(_, s)| s).collect(), worst)
+    }
+
+    /// The largest `α ≤ 1` for which `α·x` keeps every screening pose
+    /// within `margin` of plain LBS.
+    pub fn largest_scale(&self, x: &DMatrix<f64>, margin: f64) -> f64 {
+        let mut alpha = 1.0f64;
+        for s in 0..self.len() {
+            let f = &self.f[s * self.m..(s + 1) * self.m];
+            let mut y = Vector3::zeros();
+            for (r, &a) in f.iter().enumerate() {
+                y[0] += a * x[(r, 0)];
+                y[1] += a * x[(r, 1)];
+                y[2] += a * x[(r, 2)];
+            }
+            let mv = self.mm[s];
+            alpha = alpha.min(super::largest_scale(&-(mv * self.c[s]), &(mv * y), margin));
+        }
+        alpha
+    }
+}
+
+/// What screening did for one vertex.
+#[derive(Debug, Clone, Copy)]
+pub struct ScreenStats {
+    /// The vertex was screened.
+    pub screened: bool,
+    /// Screening poses added as constraints.
+    pub added: usize,
+    /// Rounds that added poses.
+    pub rounds: usize,
+    /// Scale applied after the last round (1: none).
+    pub scale: f64,
+    /// Largest excess over LBS on the screening set at the end (metres).
+    pub worst: f64,
+}
+
+impl Default for ScreenStats {
+    fn default() -> Self {
+        ScreenStats {
+            screened: false,
+            added: 0,
+            rounds: 0,
+            scale: 1.0,
+            worst: f64::NEG_INFINITY,
+        }
+    }
+}
