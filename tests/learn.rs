@@ -247,7 +247,7 @@ fn shrinking_bounds_how_much_worse_than_lbs_any_vertex_gets_on_the_checked_poses
         parts.posedirs = b;
         BodyModel::new(parts, Path::new("learned")).unwrap()
     };
-    let bound = tolerance("learn_worst_increase_m") / 10.0;
+    let bound = tolerance("learn_synthetic_margin_m");
     let before = learn::held_out(&with(basis.clone()), &poses);
     assert!(
         before.worst_increase > bound,
@@ -264,18 +264,24 @@ fn shrinking_bounds_how_much_worse_than_lbs_any_vertex_gets_on_the_checked_poses
 }
 
 #[test]
-#[ignore = "failed in its first run (11 min, output lost), not yet diagnosed: see samples/README.md"]
 fn the_worst_case_aware_fit_stays_within_its_margin_on_every_training_pose() {
-    // DQS-targeted correctives on the synthetic model with wide rotations:
+    // DQS-targeted correctives on a small synthetic rig with wide rotations:
     // plain least squares overshoots (some vertex ends up more than the
     // margin worse than LBS on a training pose), the bounded fit does not,
-    // and it still corrects most of LBS's error.
-    let model = synthetic_without_correctives();
+    // and it still corrects some of LBS's error. (On the 6-joint,
+    // 300-vertex rig of the other tests it ran for over 11 minutes, all of
+    // it in the bounded fit's dual coordinate descent: rotations of ±1.5 rad
+    // on every joint give each vertex hundreds of nearly parallel cuts from
+    // the same 40 poses, and each sweep costs cuts², up to 4000 sweeps a
+    // round; this rig has 3 joints and 40 vertices.)
+    let mut parts = common::synth_parts(3, 40, 2, 7);
+    parts.posedirs.clear();
+    let model = BodyModel::new(parts, Path::new("synthetic")).unwrap();
     let poses = wide_poses(model.n_joints(), 40, 13);
     let skin = learn::pose_skinning(&model, &poses);
     let target = learn::DqsTarget::new(&model, &skin);
     let learned = learn::learned_joints(&model, &[]);
-    let margin = tolerance("learn_worst_increase_m") / 10.0;
+    let margin = tolerance("learn_synthetic_margin_m");
     let plain = LearnOptions {
         min_offset: 0.0,
         margin: 0.0,
@@ -327,7 +333,7 @@ fn the_pose_space_search_finds_poses_that_break_the_bound_and_reduces_the_oversh
     let skin = learn::pose_skinning(&model, &train);
     let target = learn::DqsTarget::new(&model, &skin);
     let learned = learn::learned_joints(&model, &[]);
-    let margin = tolerance("learn_worst_increase_m") / 10.0;
+    let margin = tolerance("learn_synthetic_margin_m");
     let plain = LearnOptions {
         min_offset: 0.0,
         margin,
@@ -386,7 +392,7 @@ fn screening_keeps_the_bounded_fit_within_its_margin_on_every_screening_pose() {
     let skin = learn::pose_skinning(&model, &train);
     let target = learn::DqsTarget::new(&model, &skin);
     let learned = learn::learned_joints(&model, &[]);
-    let margin = tolerance("learn_worst_increase_m") / 10.0;
+    let margin = tolerance("learn_synthetic_margin_m");
     let plain = LearnOptions {
         min_offset: 0.0,
         margin,

@@ -364,6 +364,10 @@ fn learn_args(base: &Path, out: &Path) -> Vec<std::ffi::OsString> {
         "--precision",
         "f32",
         "--compress",
+        "--screen",
+        "20000",
+        "--margin",
+        "0.0006",
         "-o",
     ] {
         a.push(x.into());
