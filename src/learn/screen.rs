@@ -88,6 +88,21 @@ pub fn breaks(
     let shaped = &model.v_template;
     let rest = Vector3::new(shaped[3 * v], shaped[3 * v + 1], shaped[3 * v + 2]);
     set.skinning.iter().enumerate().any(|(s, skin)| {
+        let row = &set.feats[s * set.p..(s + 1) * set.p];
+        let mut y = Vector3::zeros();
+        for (r, &col) in idx.iter().enumerate() {
+            let a = row[col];
+            y[0] += a * x[(r, 0)];
+            y[1] += a * x[(r, 1)];
+            y[2] += a * x[(r, 2)];
+        }
+        // The increase is at most ‖M·y‖ ≤ ‖y‖ (triangle inequality; M is a
+        // convex blend of rotations): a small correction cannot break the
+        // bound, and needs no target (`margin`, not `margin + TOLERANCE`,
+        // leaves the rounding a 10 µm berth).
+        if y.norm() <= margin {
+            return false;
+        }
         let mut mv = Matrix3::zeros();
         let mut t = Vector3::zeros();
         for (j, w) in model.weights.row(v) {
@@ -101,14 +116,6 @@ pub fn breaks(
             return false;
         };
         let c = inv * (posed - t) - rest;
-        let row = &set.feats[s * set.p..(s + 1) * set.p];
-        let mut y = Vector3::zeros();
-        for (r, &col) in idx.iter().enumerate() {
-            let a = row[col];
-            y[0] += a * x[(r, 0)];
-            y[1] += a * x[(r, 1)];
-            y[2] += a * x[(r, 2)];
-        }
         (mv * (y - c)).norm() - (mv * c).norm() > margin + TOLERANCE
     })
 }
