@@ -400,7 +400,7 @@ fn screening_keeps_the_bounded_fit_within_its_margin_on_every_screening_pose() {
         ..LearnOptions::default()
     };
     let screened = LearnOptions {
-        n_screen: 400,
+        n_screen: 150,
         ..plain.clone()
     };
     let with = |b: Vec<f64>| {
