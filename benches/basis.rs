@@ -333,16 +333,88 @@ fn skin_weights(sk: &Skeleton, xyz: &[f64], owner: &[usize]) -> Vec<f64> {
 /// learn-correctives` runs) fits to dual-quaternion skinning of the same
 /// mesh and skin, from the fitting clip's frames plus the learner's
 /// default 1500 random poses — the way the bundled sample's were made.
-fn learned(family: Family, v: usize, train: &Poses) -> (BodyModel, f64) {
+///
+/// With `cache` (`--cache`), the learned correctives are read from
+/// `target/bench-cache/basis-learned-<family>.bin` when that file's key
+/// (a hash of the base body, the clip and the learner's options) matches,
+/// and written there after learning otherwise. The key cannot see changes
+/// to the learner's code: delete the directory after editing `src/learn/`.
+/// Without `--cache` the learner always runs (the README's figures).
+fn learned(family: Family, v: usize, train: &Poses, cache: bool) -> (BodyModel, f64) {
     let base = structured(family, v, 11);
     let opts = bodyport::learn::LearnOptions {
         n_test: 16,
         ..Default::default()
     };
+    let key = cache_key(&base, train, &opts);
+    let file = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("target/bench-cache")
+        .join(format!("basis-learned-{family:?}.bin").to_lowercase());
+    if cache {
+        if let Some((posedirs, secs)) = read_cache(&file, key, base.posedirs.len()) {
+            let mut parts = base.parts();
+            parts.posedirs = posedirs;
+            let model = BodyModel::new(parts, Path::new("structured synthetic")).expect("valid");
+            eprintln!("learned correctives from {}", file.display());
+            return (model, secs);
+        }
+    }
     let t0 = Instant::now();
     let (model, _) = bodyport::learn::learn(&base, std::slice::from_ref(train), &[], &opts)
         .expect("learned correctives");
-    (model, t0.elapsed().as_secs_f64())
+    let secs = t0.elapsed().as_secs_f64();
+    if cache {
+        write_cache(&file, key, &model.posedirs, secs);
+    }
+    (model, secs)
+}
+
+/// FNV-1a over the bytes the learner's result depends on (besides its code).
+fn cache_key(base: &BodyModel, train: &Poses, opts: &bodyport::learn::LearnOptions) -> u64 {
+    let mut h = 0xcbf2_9ce4_8422_2325u64;
+    let mut eat = |bytes: &[u8]| {
+        for &b in bytes {
+            h = (h ^ b as u64).wrapping_mul(0x0100_0000_01b3);
+        }
+    };
+    let p = base.parts();
+    for x in p.v_template.iter().chain(&p.posedirs) {
+        eat(&x.to_le_bytes());
+    }
+    for r in &train.rotations {
+        for x in r.iter() {
+            eat(&x.to_le_bytes());
+        }
+    }
+    eat(format!("{:?} {:?}", p.weights, opts).as_bytes());
+    h
+}
+
+/// The cache file: key, learner seconds, then the posedirs (f64 LE).
+fn read_cache(file: &Path, key: u64, len: usize) -> Option<(Vec<f64>, f64)> {
+    let bytes = std::fs::read(file).ok()?;
+    if bytes.len() != 16 + 8 * len || bytes[..8] != key.to_le_bytes() {
+        return None;
+    }
+    let f = |c: &[u8]| f64::from_le_bytes(c.try_into().unwrap());
+    let secs = f(&bytes[8..16]);
+    Some((bytes[16..].chunks_exact(8).map(f).collect(), secs))
+}
+
+fn write_cache(file: &Path, key: u64, posedirs: &[f64], secs: f64) {
+    let mut out = Vec::with_capacity(16 + 8 * posedirs.len());
+    out.extend_from_slice(&key.to_le_bytes());
+    out.extend_from_slice(&secs.to_le_bytes());
+    for x in posedirs {
+        out.extend_from_slice(&x.to_le_bytes());
+    }
+    let tmp = file.with_extension("tmp");
+    let ok = std::fs::create_dir_all(file.parent().unwrap()).is_ok()
+        && std::fs::write(&tmp, &out).is_ok()
+        && std::fs::rename(&tmp, file).is_ok();
+    if !ok {
+        eprintln!("could not write the cache {}", file.display());
+    }
 }
 
 fn dist(a: [f64; 3], b: [f64; 3]) -> f64 {
@@ -388,7 +460,7 @@ const LAMBDAS: [f64; 6] = [0.0, 0.1, 0.25, 0.5, 1.0, 2.0];
 /// `--basis-poses` does (clip + λ·prior, λ = [`PRIOR_LAMBDA`]), per-joint
 /// (the same with the clip's per-joint blocks), strongest, drop; then the
 /// held-out max error of the weighted basis against λ.
-fn table(name: &str, model: &BodyModel, train: &Poses, test: &Poses) {
+fn table(name: &str, model: &BodyModel, train: &Poses, test: &Poses, many: Option<&Poses>) {
     let f = model.n_pose_features();
     let fit = PoseSet::of(train, "fit");
     let held = PoseSet::of(test, "held out");
@@ -483,6 +555,8 @@ fn table(name: &str, model: &BodyModel, train: &Poses, test: &Poses) {
             ratios(j)
         );
     }
+    let many = many.map(|p| PoseSet::of(p, "many clips"));
+    minimax_table(model, &fit, &held, &prior, many.as_ref(), &ns, drop);
     // the choice of λ: held-out max error (mm) at each N
     let cols: Vec<usize> = ns.iter().copied().filter(|&n| n < f).collect();
     println!(
@@ -505,10 +579,83 @@ fn table(name: &str, model: &BodyModel, train: &Poses, test: &Poses) {
     }
 }
 
+/// The minimax-leaning bases ([`Factorisation::minimax`], fitted on the
+/// fitting clip: its max error before → after the reweighting, then the
+/// held-out error) and the oracle: the basis fitted on the held-out clip
+/// itself (λ = 0, same N; with the minimax reweighting on that clip too),
+/// what a rank-N basis linear in R − I reaches on those poses when it
+/// knows them.
+fn minimax_table(
+    model: &BodyModel,
+    fit: &PoseSet,
+    held: &PoseSet,
+    prior: &PoseSet,
+    many: Option<&PoseSet>,
+    ns: &[usize],
+    drop: ErrorFigures,
+) {
+    let f = model.n_pose_features();
+    let pd = &model.posedirs;
+    let w = |per_joint: bool| Weighting {
+        clip: fit,
+        prior: Some(prior),
+        lambda: PRIOR_LAMBDA,
+        per_joint,
+    };
+    let oracle = Factorisation::new(pd, f, Some(Weighting::clip(held))).unwrap();
+    let co = oracle.error_curve(held);
+    // the clips' distribution: many clips of the same generator
+    let dist = many.map(|m| {
+        let fac = Factorisation::new(pd, f, Some(Weighting::clip(m))).unwrap();
+        (fac.error_curve(held), fac.rank)
+    });
+    let mm = |e: ErrorFigures| format!("{:.2} / {:.3}", e.max_m * 1e3, e.rms_m * 1e3);
+    println!("\n| N | weighted minimax: fit max before → after (mm) | held out max / rms | per-joint minimax: fit before → after | held out | oracle (fitted on the held-out clip) | oracle minimax | distribution ({}) | ÷ drop (max): weighted minimax / per-joint minimax / oracle / oracle minimax / distribution |", many.map_or("—".to_string(), |m| format!("{} poses of 10 more clips", m.n)));
+    println!("|---|---|---|---|---|---|---|---|---|");
+    let t0 = Instant::now();
+    for &n in ns.iter().filter(|&&n| n < f) {
+        let run = |w: Weighting, on: &PoseSet| {
+            let (fac, maxes) = Factorisation::minimax(pd, f, Some(w), n, on).unwrap();
+            (fac.measured_error(pd, n, held), maxes)
+        };
+        let (wm, wmx) = run(w(false), fit);
+        let (jm, jmx) = run(w(true), fit);
+        let (om, _) = run(Weighting::clip(held), held);
+        let o = co[n.min(oracle.rank)];
+        let di = dist.as_ref().map(|(c, r)| c[n.min(*r)]);
+        let best = |m: &[f64]| m.iter().copied().fold(f64::INFINITY, f64::min);
+        let r = |e: ErrorFigures| format!("{:.4}", e.max_m / drop.max_m.max(1e-300));
+        println!(
+            "| {n} | {:.2} → {:.2} | {} | {:.2} → {:.2} | {} | {} | {} | {} | {} / {} / {} / {} / {} |",
+            wmx[0] * 1e3,
+            best(&wmx) * 1e3,
+            mm(wm),
+            jmx[0] * 1e3,
+            best(&jmx) * 1e3,
+            mm(jm),
+            mm(o),
+            mm(om),
+            di.map_or("—".to_string(), mm),
+            r(wm),
+            r(jm),
+            r(o),
+            r(om),
+            di.map_or("—".to_string(), r)
+        );
+    }
+    println!(
+        "  (minimax rounds {}, γ = {}; {:.1} s)",
+        bodyport::rig::basis::MINIMAX_ROUNDS,
+        bodyport::rig::basis::MINIMAX_GAMMA,
+        t0.elapsed().as_secs_f64()
+    );
+}
+
 fn main() {
     let quick = std::env::args().any(|a| a == "--quick");
     let random_fields = std::env::args().any(|a| a == "--random-fields");
     let no_learned = std::env::args().any(|a| a == "--no-learned");
+    let cache = std::env::args().any(|a| a == "--cache");
     println!("eigen-corrective basis, held-out error (fit on one clip, measured on another)");
     let mut smplx = None;
     for (name, family, v) in [
@@ -518,13 +665,20 @@ fn main() {
     ] {
         let amp = skeleton(family).amp;
         let (train, test) = (clip(&amp, 300, 1), clip(&amp, 200, 2));
-        let learned = (!no_learned).then(|| learned(family, v, &train));
+        // ten more clips of the same generator (other seeds): the clips' distribution
+        let mut many = Poses::new(amp.len());
+        for seed in 3..13 {
+            many.rotations
+                .extend_from_slice(&clip(&amp, 300, seed).rotations);
+        }
+        let learned = (!no_learned).then(|| learned(family, v, &train, cache));
         if let Some((model, secs)) = &learned {
             table(
                 &format!("{name} (structured synthetic, learned correctives; learner {secs:.0} s)"),
                 model,
                 &train,
                 &test,
+                Some(&many),
             );
         }
         if random_fields {
@@ -533,6 +687,7 @@ fn main() {
                 &structured(family, v, 11),
                 &train,
                 &test,
+                Some(&many),
             );
         }
         if family == Family::SmplX {
@@ -550,6 +705,7 @@ fn main() {
         &mh,
         &read("makehuman_walk.npz"),
         &read("makehuman_reach.npz"),
+        None,
     );
     if let (false, Some(m)) = (quick, smplx) {
         smplx_within_256(&m);

@@ -581,3 +581,66 @@ fn the_per_joint_weighting_leaves_out_the_fitting_clips_coordination() {
     let e = full.measured_error(&model.posedirs, full.rank, &held);
     assert!(e.max_m <= tolerance("f32_corrective_m"), "{e:?}");
 }
+
+#[test]
+fn basis_weighting_per_joint_is_used_recorded_and_reported() {
+    let fx = Fixture::new();
+    let train = fx.p("train.npz");
+    let weighted = ["--corrective-basis", "8", "--basis-poses", &train];
+    let (_, _, whole) = posed_case(&fx, "other.npz", 20, &weighted, "whole");
+    let mut per = weighted.to_vec();
+    per.extend(["--basis-weighting", "per-joint"]);
+    let (d, reported, map) = posed_case(&fx, "other.npz", 20, &per, "per_joint");
+    let basis = &map["correctives"]["basis"];
+    assert_eq!(basis["weighting"], "per-joint", "{basis}");
+    assert_eq!(whole["correctives"]["basis"]["weighting"], "clip");
+    // the option changes the factorisation (fails if it is ignored)
+    let (a, b) = (&basis["matrix"], &whole["correctives"]["basis"]["matrix"]);
+    let diff = a
+        .as_array()
+        .unwrap()
+        .iter()
+        .zip(b.as_array().unwrap())
+        .map(|(x, y)| (x.as_f64().unwrap() - y.as_f64().unwrap()).abs())
+        .fold(0.0, f64::max);
+    assert!(
+        diff > tolerance("significant_m"),
+        "matrices differ by {diff}"
+    );
+    // and the per-joint basis still reproduces pose within what it reports
+    assert!(d <= reported + vertex_tolerance(), "{d} > {reported}");
+    // the export report names the weighting; the plain basis has none
+    let (m, glb) = (fx.p("m.npz"), fx.p("report.glb"));
+    let mut args = vec!["export", m.as_str(), "-o", glb.as_str()];
+    args.extend(per.iter().copied());
+    assert!(run(&args).contains("(per-joint)"));
+    let (_, _, plain) = posed_case(&fx, "other.npz", 20, &["--corrective-basis", "8"], "plain");
+    assert!(plain["correctives"]["basis"]["weighting"].is_null());
+}
+
+#[test]
+fn basis_weighting_errors_name_the_option() {
+    let fx = Fixture::new();
+    let (m, glb, train) = (fx.p("m.npz"), fx.p("bad.glb"), fx.p("train.npz"));
+    for (args, expect) in [
+        (
+            vec![
+                "--basis-poses",
+                train.as_str(),
+                "--basis-weighting",
+                "joints",
+            ],
+            "--basis-weighting",
+        ),
+        (
+            vec!["--corrective-basis", "4", "--basis-weighting", "per-joint"],
+            "--basis-weighting per-joint weights the factorisation by the --basis-poses clips",
+        ),
+    ] {
+        let mut a = vec!["export", m.as_str(), "-o", glb.as_str()];
+        a.extend(args.iter().copied());
+        let err = run_fails(&a);
+        assert!(err.contains(expect), "{args:?}: {err}");
+        assert!(!Path::new(&glb).exists(), "{args:?} left an output");
+    }
+}

@@ -71,6 +71,12 @@ pub const POSE_RIDGE: f64 = 1e-3;
 /// (random poses over every joint's plausible range, trace-normalised)
 /// mixed into the clips' ([`Weighting`]).
 pub const PRIOR_LAMBDA: f64 = 0.5;
+/// Rounds of the minimax reweighting ([`Factorisation::minimax`]).
+pub const MINIMAX_ROUNDS: usize = 6;
+/// Exponent γ of the minimax update d_v ← d_v · (e_v / mean e)^γ.
+pub const MINIMAX_GAMMA: f64 = 1.0;
+/// Smallest factor (e_v / mean e) of one minimax update.
+pub const MINIMAX_FLOOR: f64 = 0.05;
 /// Poses of the default error set.
 pub const DEFAULT_POSES: usize = 256;
 /// Seed of the default error set.
@@ -108,6 +114,29 @@ impl std::str::FromStr for Length {
     }
 }
 
+/// `--basis-weighting`: which part of the clips' pose second moment
+/// weights the factorisation ([`Weighting::per_joint`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, clap::ValueEnum)]
+#[serde(rename_all = "kebab-case")]
+pub enum BasisWeighting {
+    /// The whole moment: the clips' joints and how they move together.
+    #[default]
+    Clip,
+    /// Each joint's 9 × 9 block only: how far and about which axes each
+    /// joint turns, not how the clips coordinate the joints.
+    PerJoint,
+}
+
+impl BasisWeighting {
+    /// The command-line (and map) name.
+    pub fn name(self) -> &'static str {
+        match self {
+            BasisWeighting::Clip => "clip",
+            BasisWeighting::PerJoint => "per-joint",
+        }
+    }
+}
+
 /// The basis options of `export` (one struct so presets can set a budget).
 #[derive(Debug, Clone, Default, PartialEq, clap::Args)]
 pub struct BasisRequest {
@@ -124,6 +153,12 @@ pub struct BasisRequest {
     /// equally; the error is then measured on them.
     #[arg(long, value_name = "CLIP")]
     pub basis_poses: Vec<PathBuf>,
+    /// How the --basis-poses clips weight the factorisation: `clip` (their
+    /// whole pose second moment, the default) or `per-joint` (only each
+    /// joint's own block of it: lower error on other clips, higher on
+    /// these).
+    #[arg(long, value_name = "WEIGHTING", value_enum)]
+    pub basis_weighting: Option<BasisWeighting>,
     /// At most N morph targets in total: the correctives get what shape,
     /// expression and DMPL targets leave (a basis when the per-joint
     /// targets do not fit).
@@ -137,6 +172,7 @@ impl BasisRequest {
         self.corrective_basis.is_some()
             || self.corrective_tolerance.is_some()
             || !self.basis_poses.is_empty()
+            || self.basis_weighting.is_some()
             || self.morph_budget.is_some()
     }
 }
@@ -327,6 +363,21 @@ impl Factorisation {
         n_features: usize,
         weight: Option<Weighting>,
     ) -> Result<Factorisation> {
+        Factorisation::with_rows(posedirs, n_features, weight, None)
+    }
+
+    /// [`Factorisation::new`] with vertex weights `rows` (length V, positive):
+    /// the best rank-N approximation in ‖D^½ (P − B A) L‖_F, D = diag of
+    /// `rows` (each vertex's three coordinates alike). For any A the best B
+    /// is D-independent (each vertex's row is its own least squares), so D
+    /// only steers which feature directions W_N are kept: the eigenvectors
+    /// of Lᵀ Pᵀ D P L; B = P L W_N and A = W_Nᵀ L⁻¹ as before.
+    pub fn with_rows(
+        posedirs: &[f64],
+        n_features: usize,
+        weight: Option<Weighting>,
+        rows: Option<&[f64]>,
+    ) -> Result<Factorisation> {
         let moment = weight.map(|w| w.moment(n_features)).transpose()?;
         // Features whose corrective is all zero (joints without learned
         // correctives) take no part: factor the others, give A zero columns.
@@ -335,7 +386,7 @@ impl Factorisation {
             .filter(|&c| posedirs[c * n3..(c + 1) * n3].iter().any(|&x| x != 0.0))
             .collect();
         if active.len() == n_features || active.is_empty() {
-            return Factorisation::dense(posedirs, n_features, moment);
+            return Factorisation::dense(posedirs, n_features, moment, rows);
         }
         let na = active.len();
         let mut pd = Vec::with_capacity(na * n3);
@@ -343,7 +394,7 @@ impl Factorisation {
             pd.extend_from_slice(&posedirs[c * n3..(c + 1) * n3]);
         }
         let m = moment.map(|c| DMatrix::from_fn(na, na, |i, j| c[(active[i], active[j])]));
-        let mut fac = Factorisation::dense(&pd, na, m)?;
+        let mut fac = Factorisation::dense(&pd, na, m, rows)?;
         let mut a = vec![0.0; fac.rank * n_features];
         for i in 0..fac.rank {
             for (k, &c) in active.iter().enumerate() {
@@ -360,11 +411,24 @@ impl Factorisation {
         posedirs: &[f64],
         n_features: usize,
         moment: Option<DMatrix<f64>>,
+        rows: Option<&[f64]>,
     ) -> Result<Factorisation> {
         let f = n_features;
         let n3 = posedirs.len().checked_div(f).unwrap_or(0);
-        // Gram G0 = PᵀP (F × F).
-        let g0 = gemm(f, n3, f, posedirs, n3 as isize, 1, posedirs, 1, n3 as isize);
+        // Gram G0 = PᵀP (F × F), or Pᵀ D P with vertex weights.
+        let g0 = match rows {
+            None => gemm(f, n3, f, posedirs, n3 as isize, 1, posedirs, 1, n3 as isize),
+            Some(d) => {
+                let sq: Vec<f64> = d.iter().map(|x| x.max(0.0).sqrt()).collect();
+                let mut ps = posedirs.to_vec();
+                for row in ps.chunks_exact_mut(n3.max(1)) {
+                    for (x, s) in row.iter_mut().zip(sq.iter().flat_map(|&s| [s; 3])) {
+                        *x *= s;
+                    }
+                }
+                gemm(f, n3, f, &ps, n3 as isize, 1, &ps, 1, n3 as isize)
+            }
+        };
         let g0 = DMatrix::from_row_slice(f, f, &g0);
         // L: identity, or the Cholesky factor of the pose second moment.
         let l = match moment {
@@ -503,6 +567,97 @@ impl Factorisation {
         }
     }
 
+    /// Each vertex's largest error over `poses` with the first `n`
+    /// components (metres, length V), measured against P f as
+    /// [`Factorisation::measured_error`].
+    pub fn vertex_errors(&self, posedirs: &[f64], n: usize, poses: &PoseSet) -> Vec<f64> {
+        let (f, n3) = (self.n_features, self.n3);
+        let n = n.min(self.rank);
+        let blocks: Vec<Vec<f64>> = (0..poses.n)
+            .step_by(64)
+            .collect::<Vec<_>>()
+            .par_iter()
+            .map(|&s0| {
+                let b = 64.min(poses.n - s0);
+                let feats = &poses.features[s0 * f..(s0 + b) * f];
+                let mut res = gemm(b, f, n3, feats, f as isize, 1, posedirs, n3 as isize, 1);
+                if n > 0 {
+                    let coeff = gemm(b, f, n, feats, f as isize, 1, &self.a, 1, f as isize);
+                    let approx = gemm(
+                        b,
+                        n,
+                        n3,
+                        &coeff,
+                        n as isize,
+                        1,
+                        &self.targets,
+                        n3 as isize,
+                        1,
+                    );
+                    res.iter_mut().zip(&approx).for_each(|(x, y)| *x -= y);
+                }
+                let mut max = vec![0.0f64; n3 / 3];
+                for p in res.chunks_exact(n3.max(1)) {
+                    for (m, v) in max.iter_mut().zip(p.chunks_exact(3)) {
+                        *m = m.max(v[0] * v[0] + v[1] * v[1] + v[2] * v[2]);
+                    }
+                }
+                max
+            })
+            .collect();
+        let mut out = vec![0.0f64; n3 / 3];
+        for b in &blocks {
+            out.iter_mut().zip(b).for_each(|(o, &x)| *o = o.max(x));
+        }
+        out.iter().map(|x| x.sqrt()).collect()
+    }
+
+    /// A basis of `n` components leaning towards the max error on `fit`
+    /// (minimax, Lawson-style): factor with vertex weights D (all 1 at
+    /// first), measure each vertex's largest error e_v over `fit`, set
+    /// d_v ← d_v · (e_v / mean e)^γ (γ = [`MINIMAX_GAMMA`]) and factor
+    /// again, [`MINIMAX_ROUNDS`] times; the round with the lowest max error
+    /// on `fit` is returned (round 0 is the unreweighted basis, so the max
+    /// on `fit` is never higher than it), with the max error of every round.
+    pub fn minimax(
+        posedirs: &[f64],
+        n_features: usize,
+        weight: Option<Weighting>,
+        n: usize,
+        fit: &PoseSet,
+    ) -> Result<(Factorisation, Vec<f64>)> {
+        let mut fac = Factorisation::with_rows(posedirs, n_features, weight, None)?;
+        let mut e = fac.vertex_errors(posedirs, n, fit);
+        let max = |e: &[f64]| e.iter().copied().fold(0.0, f64::max);
+        let mut maxes = vec![max(&e)];
+        let mut best = (maxes[0], 0usize);
+        let mut d = vec![1.0; e.len()];
+        let mut kept = None;
+        for round in 1..=MINIMAX_ROUNDS {
+            let mean = e.iter().sum::<f64>() / e.len().max(1) as f64;
+            if mean <= 0.0 || !mean.is_finite() {
+                break;
+            }
+            for (dv, &ev) in d.iter_mut().zip(&e) {
+                // a floor keeps every vertex in the fit (and D positive)
+                *dv *= (ev / mean).max(MINIMAX_FLOOR).powf(MINIMAX_GAMMA);
+            }
+            let dm = d.iter().sum::<f64>() / d.len() as f64;
+            d.iter_mut().for_each(|x| *x /= dm);
+            let next = Factorisation::with_rows(posedirs, n_features, weight, Some(&d))?;
+            e = next.vertex_errors(posedirs, n, fit);
+            maxes.push(max(&e));
+            if maxes[round] < best.0 {
+                best = (maxes[round], round);
+                kept = Some(next);
+            }
+        }
+        if let Some(k) = kept {
+            fac = k;
+        }
+        Ok((fac, maxes))
+    }
+
     /// The error of every truncation on `poses`: entry N (0 ≤ N ≤ r) is
     /// the error of the first N components (N = 0: no correctives).
     pub fn error_curve(&self, poses: &PoseSet) -> Vec<ErrorFigures> {
@@ -638,6 +793,8 @@ pub struct CorrectiveBasis {
     pub rank: usize,
     /// Clips the factorisation was weighted by (empty: plain).
     pub weighted_by: Vec<String>,
+    /// How they weighted it (`None`: plain).
+    pub weighting: Option<BasisWeighting>,
     /// How N was chosen, for the report.
     pub chosen_by: String,
 }
@@ -669,7 +826,14 @@ impl CorrectiveBasis {
             self.n_features,
             self.chosen_by,
             self.rank,
-            if self.weighted_by.is_empty() { ", plain".to_string() } else { format!(", weighted by {}", self.weighted_by.join(", ")) },
+            match (self.weighted_by.is_empty(), self.weighting) {
+                (true, _) => ", plain".to_string(),
+                (false, w) => format!(
+                    ", weighted by {} ({})",
+                    self.weighted_by.join(", "),
+                    w.unwrap_or_default().name()
+                ),
+            },
             self.error.max_m * 1e3,
             self.error.rms_m * 1e3,
             self.pose_set,
@@ -725,6 +889,15 @@ pub fn resolve(
             "give --corrective-basis N or --corrective-tolerance, not both",
         ));
     }
+    if let (Some(w), true) = (req.basis_weighting, req.basis_poses.is_empty()) {
+        return Err(Error::setting(
+            Setting::BasisPoses,
+            format!(
+                "--basis-weighting {} weights the factorisation by the --basis-poses clips: give --basis-poses CLIP",
+                w.name()
+            ),
+        ));
+    }
     let no_correctives = f == 0 || model.posedirs.all_zero();
     if wants_basis && no_correctives {
         return Err(Error::setting(
@@ -768,12 +941,14 @@ pub fn resolve(
     }
     let weight = plan.weight.as_ref();
     let prior = weight.map(|w| (w, PoseSet::default_for(model)));
+    let weighting = req.basis_weighting.unwrap_or_default();
     let fac = Factorisation::new(
         &model.posedirs,
         f,
-        prior
-            .as_ref()
-            .map(|(w, p)| Weighting::with_prior(&w.poses, p)),
+        prior.as_ref().map(|(w, p)| Weighting {
+            per_joint: weighting == BasisWeighting::PerJoint,
+            ..Weighting::with_prior(&w.poses, p)
+        }),
     )?;
     let poses = match weight {
         Some(w) => w.poses.thinned(MAX_ERROR_POSES),
@@ -834,6 +1009,7 @@ pub fn resolve(
         pose_count: poses.n,
         rank: fac.rank,
         weighted_by: weight.map(|w| w.clips.clone()).unwrap_or_default(),
+        weighting: weight.map(|_| weighting),
         chosen_by,
     })))
 }

@@ -62,6 +62,8 @@ fn correctives(avatar: &Avatar) -> Value {
             "matrix": b.matrix.iter().map(|&x| x as f32).collect::<Vec<f32>>(),
             "rank": b.rank,
             "weightedBy": b.weighted_by,
+            // --basis-weighting; null for the plain basis (absent before 2026-12-22)
+            "weighting": b.weighting.map(|w| w.name()),
             "error": {
                 "maxMetres": b.error.max_m,
                 "rmsMetres": b.error.rms_m,

@@ -226,6 +226,12 @@ fn custom_data(t: &mut Text, avatar: &Avatar) {
             "string correctiveBasisPoseSet = {}",
             quote(&b.pose_set)
         ));
+        if let Some(w) = b.weighting {
+            t.line(&format!(
+                "string correctiveBasisWeighting = {}",
+                quote(w.name())
+            ));
+        }
     }
     t.line(&format!(
         "int version = {}",
