@@ -14,6 +14,14 @@
 //!   that caps the correctives does, e.g. Unity's SMPL package);
 //! - drop: no correctives (what MHR's exporter does).
 //!
+//! A second table per model: the weighted and per-joint bases with the
+//! minimax reweighting (`Factorisation::minimax`, on the fitting clip:
+//! its max error before → after, then held out); the oracle, a basis fitted
+//! on the held-out clip itself (λ = 0, same N; plain and minimax); and the
+//! distribution, a basis fitted on 3000 poses of ten more clips of the same
+//! generator (λ = 0), what a basis reaches when it must hold for any clip
+//! of that kind rather than for the frames it was fitted on.
+//!
 //! Errors are max and RMS vertex distance of the corrective offset from the
 //! full correctives' (`rig::basis`: it bounds the posed vertex error).
 //!
@@ -36,7 +44,9 @@
 //! `cargo bench --bench basis` (add `--quick` to skip the SMPL-X export,
 //! `--random-fields` for the random-field tables, `--no-learned` to skip
 //! the learner's bodies and the SMPL-X export: the smallest run, the
-//! sample's table and, with `--random-fields`, the random-field ones).
+//! sample's table and, with `--random-fields`, the random-field ones;
+//! `--cache` keeps the learned correctives in `target/bench-cache/` and
+//! reads them back on the next run instead of learning again — [`learned`]).
 
 #![allow(clippy::needless_range_loop)] // index loops over parallel arrays read best here
 

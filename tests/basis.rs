@@ -644,3 +644,46 @@ fn basis_weighting_errors_name_the_option() {
         assert!(!Path::new(&glb).exists(), "{args:?} left an output");
     }
 }
+
+#[test]
+fn the_minimax_reweighting_lowers_the_max_error_on_its_fitting_poses() {
+    use bodyport::rig::basis::{Factorisation, PoseSet, Weighting, MINIMAX_ROUNDS};
+    // not a tolerance: N well below the 207 features of the fixture
+    let n = 24;
+    let model = common::synth_model(K, V, 10, 31);
+    let f = model.n_pose_features();
+    let fit = PoseSet::of(&poses(150, K, 0.5, 3), "fit");
+    let prior = PoseSet::default_for(&model);
+    let w = Weighting::with_prior(&fit, &prior);
+    let plain = Factorisation::new(&model.posedirs, f, Some(w)).unwrap();
+    let (fac, maxes) = Factorisation::minimax(&model.posedirs, f, Some(w), n, &fit).unwrap();
+    assert_eq!(maxes.len(), MINIMAX_ROUNDS + 1, "{maxes:?}");
+    let (before, after) = (
+        plain.measured_error(&model.posedirs, n, &fit),
+        fac.measured_error(&model.posedirs, n, &fit),
+    );
+    // round 0 is the unreweighted basis
+    assert!(
+        (maxes[0] - before.max_m).abs() <= tolerance("f32_corrective_m"),
+        "{maxes:?} vs {before:?}"
+    );
+    // the reweighting lowers the max (a no-op reweighting keeps it equal)
+    assert!(
+        after.max_m < before.max_m - tolerance("f32_corrective_m"),
+        "reweighted {after:?}, unreweighted {before:?}, rounds {maxes:?}"
+    );
+    // deterministic: the same inputs give the same basis
+    let (again, _) = Factorisation::minimax(&model.posedirs, f, Some(w), n, &fit).unwrap();
+    assert_eq!(again.matrix(n), fac.matrix(n));
+    for i in 0..n {
+        assert_eq!(again.target(i), fac.target(i));
+    }
+    // vertex weights of 1 are the plain factorisation
+    let ones = vec![1.0; model.n_verts()];
+    let same = Factorisation::with_rows(&model.posedirs, f, Some(w), Some(&ones)).unwrap();
+    let e = same.measured_error(&model.posedirs, n, &fit);
+    assert!(
+        (e.max_m - before.max_m).abs() <= tolerance("f32_corrective_m"),
+        "{e:?} vs {before:?}"
+    );
+}

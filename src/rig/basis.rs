@@ -22,12 +22,16 @@
 //!   prior keeps joints the clips barely move represented, so the basis
 //!   also holds on other clips (λ was picked by the held-out max error of
 //!   `cargo bench --bench basis`: fitted on one clip, measured on another).
-//!   [`Weighting::per_joint`] (library only, off for `--basis-poses`)
-//!   keeps only each joint's 9 × 9 block of C_clip: how far and about which
-//!   axes each joint turns, without how the clips coordinate the joints —
-//!   lower held-out max error on other clips, higher on the clips
-//!   themselves (README, "Error against target count").
+//!   [`Weighting::per_joint`] (`--basis-weighting per-joint`; the default
+//!   `clip` keeps the whole moment) keeps only each joint's 9 × 9 block of
+//!   C_clip: how far and about which axes each joint turns, without how the
+//!   clips coordinate the joints — lower held-out max error on other clips,
+//!   higher on the clips themselves (README, "Error against target count").
 //!   With P L = U Σ Wᵀ, B = P L W_N and A = W_Nᵀ L⁻¹.
+//! - minimax-leaning (library and bench only, [`Factorisation::minimax`]):
+//!   vertex weights D in ‖D^½ (P − B A) L‖_F, reweighted from each
+//!   vertex's max error over the fitting poses (Lawson-style), so the
+//!   factorisation leans from the mean square towards the max error.
 //!
 //! Both come from the Gram matrix (P L)ᵀ(P L) (F × F ≤ 486 × 486, f64) and
 //! nalgebra's symmetric eigendecomposition. Each row of A is then scaled to
