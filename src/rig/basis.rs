@@ -383,9 +383,18 @@ impl Factorisation {
         rows: Option<&[f64]>,
     ) -> Result<Factorisation> {
         let moment = weight.map(|w| w.moment(n_features)).transpose()?;
+        let n3 = posedirs.len().checked_div(n_features).unwrap_or(0);
+        if let Some(d) = rows {
+            if 3 * d.len() != n3 || d.iter().any(|x| !x.is_finite() || *x < 0.0) {
+                return Err(Error::Usage(format!(
+                    "internal: {} vertex weights (finite, non-negative) for {} vertices",
+                    d.len(),
+                    n3 / 3
+                )));
+            }
+        }
         // Features whose corrective is all zero (joints without learned
         // correctives) take no part: factor the others, give A zero columns.
-        let n3 = posedirs.len().checked_div(n_features).unwrap_or(0);
         let active: Vec<usize> = (0..n_features)
             .filter(|&c| posedirs[c * n3..(c + 1) * n3].iter().any(|&x| x != 0.0))
             .collect();
