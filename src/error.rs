@@ -153,6 +153,8 @@ pub enum Setting {
     CorrectiveBasis,
     /// Clips that weight the basis.
     BasisPoses,
+    /// How those clips weight it.
+    BasisWeighting,
     /// Total morph-target budget.
     MorphBudget,
     // --- end basis ---
@@ -187,6 +189,7 @@ impl std::fmt::Display for Setting {
             Setting::Uv => "--uv",
             Setting::CorrectiveBasis => "--corrective-basis/--corrective-tolerance",
             Setting::BasisPoses => "--basis-poses",
+            Setting::BasisWeighting => "--basis-weighting",
             Setting::MorphBudget => "--morph-budget",
         })
     }

@@ -634,7 +634,7 @@ fn basis_weighting_errors_name_the_option() {
         ),
         (
             vec!["--corrective-basis", "4", "--basis-weighting", "per-joint"],
-            "--basis-weighting per-joint weights the factorisation by the --basis-poses clips",
+            "--basis-weighting: per-joint weights the factorisation by the --basis-poses clips",
         ),
     ] {
         let mut a = vec!["export", m.as_str(), "-o", glb.as_str()];

@@ -904,9 +904,9 @@ pub fn resolve(
     }
     if let (Some(w), true) = (req.basis_weighting, req.basis_poses.is_empty()) {
         return Err(Error::setting(
-            Setting::BasisPoses,
+            Setting::BasisWeighting,
             format!(
-                "--basis-weighting {} weights the factorisation by the --basis-poses clips: give --basis-poses CLIP",
+                "{} weights the factorisation by the --basis-poses clips: give --basis-poses CLIP (or drop --basis-weighting)",
                 w.name()
             ),
         ));
