@@ -581,3 +581,109 @@ fn the_per_joint_weighting_leaves_out_the_fitting_clips_coordination() {
     let e = full.measured_error(&model.posedirs, full.rank, &held);
     assert!(e.max_m <= tolerance("f32_corrective_m"), "{e:?}");
 }
+
+#[test]
+fn basis_weighting_per_joint_is_used_recorded_and_reported() {
+    let fx = Fixture::new();
+    let train = fx.p("train.npz");
+    let weighted = ["--corrective-basis", "8", "--basis-poses", &train];
+    let (_, _, whole) = posed_case(&fx, "other.npz", 20, &weighted, "whole");
+    let mut per = weighted.to_vec();
+    per.extend(["--basis-weighting", "per-joint"]);
+    let (d, reported, map) = posed_case(&fx, "other.npz", 20, &per, "per_joint");
+    let basis = &map["correctives"]["basis"];
+    assert_eq!(basis["weighting"], "per-joint", "{basis}");
+    assert_eq!(whole["correctives"]["basis"]["weighting"], "clip");
+    // the option changes the factorisation (fails if it is ignored)
+    let (a, b) = (&basis["matrix"], &whole["correctives"]["basis"]["matrix"]);
+    let diff = a
+        .as_array()
+        .unwrap()
+        .iter()
+        .zip(b.as_array().unwrap())
+        .map(|(x, y)| (x.as_f64().unwrap() - y.as_f64().unwrap()).abs())
+        .fold(0.0, f64::max);
+    assert!(
+        diff > tolerance("significant_m"),
+        "matrices differ by {diff}"
+    );
+    // and the per-joint basis still reproduces pose within what it reports
+    assert!(d <= reported + vertex_tolerance(), "{d} > {reported}");
+    // the export report names the weighting; the plain basis has none
+    let (m, glb) = (fx.p("m.npz"), fx.p("report.glb"));
+    let mut args = vec!["export", m.as_str(), "-o", glb.as_str()];
+    args.extend(per.iter().copied());
+    assert!(run(&args).contains("(per-joint)"));
+    let (_, _, plain) = posed_case(&fx, "other.npz", 20, &["--corrective-basis", "8"], "plain");
+    assert!(plain["correctives"]["basis"]["weighting"].is_null());
+}
+
+#[test]
+fn basis_weighting_errors_name_the_option() {
+    let fx = Fixture::new();
+    let (m, glb, train) = (fx.p("m.npz"), fx.p("bad.glb"), fx.p("train.npz"));
+    for (args, expect) in [
+        (
+            vec![
+                "--basis-poses",
+                train.as_str(),
+                "--basis-weighting",
+                "joints",
+            ],
+            "--basis-weighting",
+        ),
+        (
+            vec!["--corrective-basis", "4", "--basis-weighting", "per-joint"],
+            "--basis-weighting: per-joint weights the factorisation by the --basis-poses clips",
+        ),
+    ] {
+        let mut a = vec!["export", m.as_str(), "-o", glb.as_str()];
+        a.extend(args.iter().copied());
+        let err = run_fails(&a);
+        assert!(err.contains(expect), "{args:?}: {err}");
+        assert!(!Path::new(&glb).exists(), "{args:?} left an output");
+    }
+}
+
+#[test]
+fn the_minimax_reweighting_lowers_the_max_error_on_its_fitting_poses() {
+    use bodyport::rig::basis::{Factorisation, PoseSet, Weighting, MINIMAX_ROUNDS};
+    // not a tolerance: N well below the 207 features of the fixture
+    let n = 24;
+    let model = common::synth_model(K, V, 10, 31);
+    let f = model.n_pose_features();
+    let fit = PoseSet::of(&poses(150, K, 0.5, 3), "fit");
+    let prior = PoseSet::default_for(&model);
+    let w = Weighting::with_prior(&fit, &prior);
+    let plain = Factorisation::new(&model.posedirs, f, Some(w)).unwrap();
+    let (fac, maxes) = Factorisation::minimax(&model.posedirs, f, Some(w), n, &fit).unwrap();
+    assert_eq!(maxes.len(), MINIMAX_ROUNDS + 1, "{maxes:?}");
+    let (before, after) = (
+        plain.measured_error(&model.posedirs, n, &fit),
+        fac.measured_error(&model.posedirs, n, &fit),
+    );
+    // round 0 is the unreweighted basis
+    assert!(
+        (maxes[0] - before.max_m).abs() <= tolerance("f32_corrective_m"),
+        "{maxes:?} vs {before:?}"
+    );
+    // the reweighting lowers the max (a no-op reweighting keeps it equal)
+    assert!(
+        after.max_m < before.max_m - tolerance("f32_corrective_m"),
+        "reweighted {after:?}, unreweighted {before:?}, rounds {maxes:?}"
+    );
+    // deterministic: the same inputs give the same basis
+    let (again, _) = Factorisation::minimax(&model.posedirs, f, Some(w), n, &fit).unwrap();
+    assert_eq!(again.matrix(n), fac.matrix(n));
+    for i in 0..n {
+        assert_eq!(again.target(i), fac.target(i));
+    }
+    // vertex weights of 1 are the plain factorisation
+    let ones = vec![1.0; model.n_verts()];
+    let same = Factorisation::with_rows(&model.posedirs, f, Some(w), Some(&ones)).unwrap();
+    let e = same.measured_error(&model.posedirs, n, &fit);
+    assert!(
+        (e.max_m - before.max_m).abs() <= tolerance("f32_corrective_m"),
+        "{e:?} vs {before:?}"
+    );
+}
