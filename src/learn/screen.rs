@@ -103,21 +103,32 @@ pub fn breaks(
         if y.norm() <= margin {
             return false;
         }
-        let mut mv = Matrix3::zeros();
-        let mut t = Vector3::zeros();
-        for (j, w) in model.weights.row(v) {
-            mv += skin[j].rot * w;
-            t += skin[j].trans * w;
-        }
-        let Some(posed) = target.posed_free(v, skin, shaped) else {
+        let Some((mv, c)) = lbs_offset(model, skin, target, v, &rest) else {
             return false;
         };
-        let Some(inv) = mv.try_inverse() else {
-            return false;
-        };
-        let c = inv * (posed - t) - rest;
         (mv * (y - c)).norm() - (mv * c).norm() > margin + TOLERANCE
     })
+}
+
+/// Vertex `v`'s blended LBS matrix M on one pose and the rest-space target
+/// offset c = M⁻¹·(target − t) − rest (LBS of rest + c is the target), or
+/// `None` where M is singular or the target unknown.
+fn lbs_offset(
+    model: &BodyModel,
+    skin: &[Rigid],
+    target: &dyn Target,
+    v: usize,
+    rest: &Vector3<f64>,
+) -> Option<(Matrix3<f64>, Vector3<f64>)> {
+    let mut mv = Matrix3::zeros();
+    let mut t = Vector3::zeros();
+    for (j, w) in model.weights.row(v) {
+        mv += skin[j].rot * w;
+        t += skin[j].trans * w;
+    }
+    let posed = target.posed_free(v, skin, &model.v_template)?;
+    let inv = mv.try_inverse()?;
+    Some((mv, inv * (posed - t) - rest))
 }
 
 impl ScreenData {
@@ -142,19 +153,9 @@ impl ScreenData {
             lbs: Vec::with_capacity(set.n),
         };
         for (s, skin) in set.skinning.iter().enumerate() {
-            let mut mv = Matrix3::zeros();
-            let mut t = Vector3::zeros();
-            for (j, w) in model.weights.row(v) {
-                mv += skin[j].rot * w;
-                t += skin[j].trans * w;
-            }
-            let Some(posed) = target.posed_free(v, skin, shaped) else {
+            let Some((mv, c)) = lbs_offset(model, skin, target, v, &rest) else {
                 continue;
             };
-            let Some(inv) = mv.try_inverse() else {
-                continue;
-            };
-            let c = inv * (posed - t) - rest;
             let row = &set.feats[s * set.p..(s + 1) * set.p];
             d.f.extend(idx.iter().map(|&col| row[col]));
             d.lbs.push((mv * c).norm());

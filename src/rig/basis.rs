@@ -548,14 +548,31 @@ impl Factorisation {
     /// against P f (so it includes the components beyond the rank), in
     /// blocks of 64 poses.
     pub fn measured_error(&self, posedirs: &[f64], n: usize, poses: &PoseSet) -> ErrorFigures {
-        let (f, n3) = (self.n_features, self.n3);
-        let n = n.min(self.rank);
-        let nv = n3 / 3;
+        let f = self.n_features;
+        let nv = self.n3 / 3;
         let (mut max, mut sq) = (0.0f64, 0.0f64);
         for s0 in (0..poses.n).step_by(64) {
             let b = 64.min(poses.n - s0);
-            let feats = &poses.features[s0 * f..(s0 + b) * f];
-            let full = gemm(b, f, n3, feats, f as isize, 1, posedirs, n3 as isize, 1);
+            let res = self.residual(posedirs, n, &poses.features[s0 * f..(s0 + b) * f], b);
+            for r in res.chunks_exact(3) {
+                let d = r[0].powi(2) + r[1].powi(2) + r[2].powi(2);
+                sq += d;
+                max = max.max(d);
+            }
+        }
+        ErrorFigures {
+            max_m: max.sqrt(),
+            rms_m: (sq / (poses.n * nv).max(1) as f64).sqrt(),
+        }
+    }
+
+    /// P·f − B·A·f for the `b` poses of `feats` (b × F, pose-major) with
+    /// the first `n` components: b × 3V, pose-major.
+    fn residual(&self, posedirs: &[f64], n: usize, feats: &[f64], b: usize) -> Vec<f64> {
+        let (f, n3) = (self.n_features, self.n3);
+        let n = n.min(self.rank);
+        let mut res = gemm(b, f, n3, feats, f as isize, 1, posedirs, n3 as isize, 1);
+        if n > 0 {
             let coeff = gemm(b, f, n, feats, f as isize, 1, &self.a, 1, f as isize);
             let approx = gemm(
                 b,
@@ -568,16 +585,9 @@ impl Factorisation {
                 n3 as isize,
                 1,
             );
-            for (x, y) in full.chunks_exact(3).zip(approx.chunks_exact(3)) {
-                let d = (x[0] - y[0]).powi(2) + (x[1] - y[1]).powi(2) + (x[2] - y[2]).powi(2);
-                sq += d;
-                max = max.max(d);
-            }
+            res.iter_mut().zip(&approx).for_each(|(x, y)| *x -= y);
         }
-        ErrorFigures {
-            max_m: max.sqrt(),
-            rms_m: (sq / (poses.n * nv).max(1) as f64).sqrt(),
-        }
+        res
     }
 
     /// Each vertex's largest error over `poses` with the first `n`
@@ -585,30 +595,13 @@ impl Factorisation {
     /// [`Factorisation::measured_error`].
     pub fn vertex_errors(&self, posedirs: &[f64], n: usize, poses: &PoseSet) -> Vec<f64> {
         let (f, n3) = (self.n_features, self.n3);
-        let n = n.min(self.rank);
         let blocks: Vec<Vec<f64>> = (0..poses.n)
             .step_by(64)
             .collect::<Vec<_>>()
             .par_iter()
             .map(|&s0| {
                 let b = 64.min(poses.n - s0);
-                let feats = &poses.features[s0 * f..(s0 + b) * f];
-                let mut res = gemm(b, f, n3, feats, f as isize, 1, posedirs, n3 as isize, 1);
-                if n > 0 {
-                    let coeff = gemm(b, f, n, feats, f as isize, 1, &self.a, 1, f as isize);
-                    let approx = gemm(
-                        b,
-                        n,
-                        n3,
-                        &coeff,
-                        n as isize,
-                        1,
-                        &self.targets,
-                        n3 as isize,
-                        1,
-                    );
-                    res.iter_mut().zip(&approx).for_each(|(x, y)| *x -= y);
-                }
+                let res = self.residual(posedirs, n, &poses.features[s0 * f..(s0 + b) * f], b);
                 let mut max = vec![0.0f64; n3 / 3];
                 for p in res.chunks_exact(n3.max(1)) {
                     for (m, v) in max.iter_mut().zip(p.chunks_exact(3)) {
