@@ -357,3 +357,168 @@ fn a_basis_evaluates_identically_in_every_stored_layout() {
         assert_eq!(m.n_pose_features(), built.n_pose_features());
     }
 }
+
+/// The unfused forward pass, frame by frame, from the public kernels: the
+/// shaped rest vertices and joints as the evaluation computes them, the
+/// float32 corrective product of one frame by matrixmultiply's GEMM (the
+/// product the evaluation ran before its correctives were fused with the
+/// skinning), then [`kernels::skin_lbs`] on the whole frame.
+fn unfused(model: &BodyModel, batch: &Batch) -> Vec<f64> {
+    let (v, k, s, p) = (
+        model.n_verts(),
+        model.n_joints(),
+        model.n_shape_total(),
+        model.n_pose_features(),
+    );
+    let n3 = 3 * v;
+    let mut out = vec![0.0; batch.n_frames * n3];
+    for i in 0..batch.n_frames {
+        let mut shaped = vec![0.0; n3];
+        match &batch.coeffs {
+            Coeffs::Constant(c) => model.shapedirs.blend(&model.v_template, c, &mut shaped),
+            Coeffs::PerFrame(c) => {
+                shaped.copy_from_slice(&model.v_template);
+                kernels::gemm(
+                    1,
+                    s,
+                    n3,
+                    &c[i * s..(i + 1) * s],
+                    &model.shapedirs,
+                    1.0,
+                    &mut shaped,
+                );
+            }
+        }
+        let joints = kernels::regress_joints(&model.joint_regressor, &shaped);
+        let rots = &batch.rotations[i * k..(i + 1) * k];
+        let (_, skinning) = kernels::kinematic_chain(&model.parents, rots, &joints);
+        let mut feats = vec![0.0; p];
+        kernels::pose_features(rots, &mut feats);
+        let feats: Vec<f32> = feats.iter().map(|&x| x as f32).collect();
+        let (basis, rs, cs) = model.posedirs.f32_view();
+        let mut corr = vec![0.0f32; n3];
+        // SAFETY: feats is (1, p), corr (1, n3), and the (p, n3) view of the
+        // basis by its strides lies within it (f32_view's contract).
+        unsafe {
+            matrixmultiply::sgemm(
+                1,
+                p,
+                n3,
+                1.0,
+                feats.as_ptr(),
+                p as isize,
+                1,
+                basis.as_ptr(),
+                rs as isize,
+                cs as isize,
+                0.0,
+                corr.as_mut_ptr(),
+                n3 as isize,
+                1,
+            );
+        }
+        kernels::skin_lbs(
+            &model.weights,
+            &skinning,
+            &shaped,
+            &corr,
+            batch.trans[i],
+            &mut out[i * n3..(i + 1) * n3],
+        );
+    }
+    out
+}
+
+/// The fused pass (correctives per block of vertices and group of frames,
+/// skinning four frames at a time in vector lanes) gives the unfused
+/// per-frame pass's values bit for bit: vertex counts below, at and off
+/// the block size (remainders), frame counts off the group (16) and lane
+/// (4) sizes, shared and per-frame shapes, and the float32 store.
+#[test]
+fn fused_correctives_and_skinning_match_the_unfused_pass_bit_for_bit() {
+    let mut rng = Rng(31);
+    for (v, frames) in [(7, 1), (64, 3), (165, 21), (301, 37)] {
+        let model = synth_model(24, v, 10, v as u64);
+        let poses: Vec<_> = (0..frames)
+            .map(|_| random_pose(&mut rng, 24, 1.0))
+            .collect();
+        let trans: Vec<_> = (0..frames)
+            .map(|i| [0.1 * i as f64, -0.2, rng.range(-1.0, 1.0)])
+            .collect();
+        let constant: Vec<f64> = (0..10).map(|_| rng.range(-2.0, 2.0)).collect();
+        let per_frame: Vec<f64> = (0..frames * 10).map(|_| rng.range(-2.0, 2.0)).collect();
+        for coeffs in [Coeffs::Constant(constant), Coeffs::PerFrame(per_frame)] {
+            let batch = batch_of(&poses, &trans, coeffs);
+            let want = unfused(&model, &batch);
+            let got = evaluate(&model, &batch);
+            let first = got
+                .vertices
+                .iter()
+                .zip(&want)
+                .position(|(a, b)| a.to_bits() != b.to_bits());
+            assert_eq!(
+                first, None,
+                "{v} vertices, {frames} frames: first differing value"
+            );
+            let mut f32s = Vec::new();
+            bodyport::eval::evaluate_chunks_f32(&model, &batch, 5, |first, vs, _| {
+                assert_eq!(first, f32s.len() / (3 * v));
+                f32s.extend_from_slice(vs);
+                Ok(())
+            })
+            .unwrap();
+            let rounded: Vec<f32> = want.iter().map(|&x| x as f32).collect();
+            assert!(
+                f32s == rounded,
+                "{v} vertices, {frames} frames: float32 store"
+            );
+        }
+    }
+}
+
+/// The portable skinning of four frames gives the AVX kernel's values bit
+/// for bit (the same operations in the same order), with and without
+/// correctives, shared and per-lane rest positions, fewer rows than lanes.
+#[test]
+fn portable_and_vector_skinning_of_four_frames_agree_bit_for_bit() {
+    let model = synth_model(24, 50, 0, 4);
+    let mut rng = Rng(9);
+    let (k, nv) = (24, 50);
+    let tq: Vec<kernels::Quad> = (0..k)
+        .map(|_| [[0.0; 4]; 12].map(|e| e.map(|_| rng.range(-1.5, 1.5))))
+        .collect();
+    let trans = [[0.0; 4]; 3].map(|t| t.map(|_| rng.range(-1.0, 1.0)));
+    let rests: Vec<Vec<f64>> = (0..4)
+        .map(|_| (0..3 * nv).map(|_| rng.range(-1.0, 1.0)).collect())
+        .collect();
+    let corr: Vec<f32> = (0..3 * nv * kernels::GROUP)
+        .map(|_| rng.range(-0.05, 0.05) as f32)
+        .collect();
+    for shared in [true, false] {
+        let shaped: [&[f64]; 4] = if shared {
+            [&rests[0]; 4]
+        } else {
+            [&rests[0], &rests[1], &rests[2], &rests[3]]
+        };
+        for c in [None, Some((&corr[..], 8))] {
+            for rows in [4, 3, 1] {
+                let mut a = vec![vec![0.0f64; 3 * nv]; rows];
+                let mut b = a.clone();
+                let mut ra: Vec<&mut [f64]> = a.iter_mut().map(|r| &mut r[..]).collect();
+                let mut rb: Vec<&mut [f64]> = b.iter_mut().map(|r| &mut r[..]).collect();
+                kernels::skin_quad(&model.weights, 0, &tq, trans, shaped, c, &mut ra);
+                kernels::skin_quad_portable(&model.weights, 0, &tq, trans, shaped, c, &mut rb);
+                let same = a
+                    .iter()
+                    .flatten()
+                    .zip(b.iter().flatten())
+                    .all(|(x, y)| x.to_bits() == y.to_bits());
+                assert!(
+                    same,
+                    "shared {shared}, correctives {}, {rows} rows",
+                    c.is_some()
+                );
+            }
+        }
+    }
+}

@@ -172,48 +172,6 @@ pub fn gemm(m: usize, k: usize, n: usize, a: &[f64], b: &[f64], beta: f64, c: &m
     }
 }
 
-/// Single-precision [`gemm`] with `beta = 0`: `C = A·B`, with A (m, k)
-/// and C (m, n) dense row-major and B (k, n) given by its row and column
-/// strides (so a file's (n, k) layout is read in place, no transposed copy).
-pub fn sgemm(
-    m: usize,
-    k: usize,
-    n: usize,
-    a: &[f32],
-    b: &[f32],
-    (rsb, csb): (usize, usize),
-    c: &mut [f32],
-) {
-    assert!(a.len() >= m * k && c.len() >= m * n);
-    if m == 0 || n == 0 {
-        return;
-    }
-    assert!(
-        k == 0 || (k - 1) * rsb + (n - 1) * csb < b.len(),
-        "sgemm: view of b"
-    );
-    // SAFETY: A and C hold m·k and m·n elements (asserted above) with dense
-    // row-major strides; the last element of B's view lies within `b`.
-    unsafe {
-        matrixmultiply::sgemm(
-            m,
-            k,
-            n,
-            1.0,
-            a.as_ptr(),
-            k as isize,
-            1,
-            b.as_ptr(),
-            rsb as isize,
-            csb as isize,
-            0.0,
-            c.as_mut_ptr(),
-            n as isize,
-            1,
-        );
-    }
-}
-
 /// Joints J = 𝒥 · v, with `verts` (V, 3) in model space; returns (K, 3).
 pub fn regress_joints(regressor: &SparseRows, verts: &[f64]) -> Vec<Vector3<f64>> {
     (0..regressor.rows)
@@ -291,13 +249,72 @@ pub fn kinematic_chain(
     (global, skinning)
 }
 
+/// A skinning transform flattened for [`skin_lbs`] and [`quads`]:
+/// column-major with a zero fourth row (`[4c + r]` is row r of column c,
+/// column 3 the translation), so the blend and the product run on whole
+/// columns of four lanes (vector registers).
+pub type Flat = [f64; 16];
+
+/// The [`Flat`] form of each transform of `skinning`, into `out` (same length).
+pub fn flatten(skinning: &[Rigid], out: &mut [Flat]) {
+    for (o, a) in out.iter_mut().zip(skinning) {
+        let (r, t) = (&a.rot, &a.trans);
+        *o = [
+            r[(0, 0)],
+            r[(1, 0)],
+            r[(2, 0)],
+            0.0,
+            r[(0, 1)],
+            r[(1, 1)],
+            r[(2, 1)],
+            0.0,
+            r[(0, 2)],
+            r[(1, 2)],
+            r[(2, 2)],
+            0.0,
+            t.x,
+            t.y,
+            t.z,
+            0.0,
+        ];
+    }
+}
+
+/// The skinned position of vertex `v` (rest position `p`): every lane
+/// computes what the row-by-row form computes, in the same order:
+/// m[4c + r] = Σ_j w_j·A_j[r][c] (from 0, in stored order), then
+/// ((m[r]·p0 + m[4 + r]·p1) + m[8 + r]·p2) + m[12 + r] + trans[r].
+#[inline(always)]
+fn skin_vertex(
+    weights: &SparseRows,
+    v: usize,
+    flat: &[Flat],
+    p: [f64; 3],
+    tr: [f64; 4],
+) -> [f64; 4] {
+    let mut m = [0.0f64; 16];
+    let (a, b) = (weights.indptr[v], weights.indptr[v + 1]);
+    for (&k, &w) in weights.indices[a..b].iter().zip(&weights.values[a..b]) {
+        let t = &flat[k as usize];
+        for e in 0..16 {
+            m[e] += w * t[e];
+        }
+    }
+    let mut o = [0.0f64; 4];
+    for r in 0..4 {
+        o[r] = m[r] * p[0] + m[4 + r] * p[1] + m[8 + r] * p[2] + m[12 + r] + tr[r];
+    }
+    o
+}
+
 /// Linear blend skinning: `out_v = Σ_k W[v,k]·A_k·(shaped_v + corr_v) +
 /// trans`, with `shaped` (V, 3) the shaped rest vertices, `corr` (V, 3) the
 /// pose-corrective offsets (empty: none), both in rest model space, and
 /// `out` (V, 3) in posed model space. Compiled plain and for AVX
 /// (`multiversion`, chosen at run time): the same multiplications and
 /// additions in the same order (Rust never fuses them), so the result is
-/// bit for bit the same on every x86-64 CPU.
+/// bit for bit the same on every x86-64 CPU, and the same as
+/// [`skin_quad`]'s.
 #[multiversion::multiversion(targets("x86_64+avx"))]
 pub fn skin_lbs<T: Store>(
     weights: &SparseRows,
@@ -307,35 +324,8 @@ pub fn skin_lbs<T: Store>(
     trans: [f64; 3],
     out: &mut [T],
 ) {
-    // Each transform column-major with a zero fourth row, so the blend and
-    // the product run on whole columns of four lanes (vector registers);
-    // every lane computes what the row-by-row form computes, in the same
-    // order: m[4c + r] = Σ_j w_j·A_j[r][c], then
-    // ((m[r]·p0 + m[4 + r]·p1) + m[8 + r]·p2) + m[12 + r] + trans[r].
-    let flat: Vec<[f64; 16]> = skinning
-        .iter()
-        .map(|a| {
-            let (r, t) = (&a.rot, &a.trans);
-            [
-                r[(0, 0)],
-                r[(1, 0)],
-                r[(2, 0)],
-                0.0,
-                r[(0, 1)],
-                r[(1, 1)],
-                r[(2, 1)],
-                0.0,
-                r[(0, 2)],
-                r[(1, 2)],
-                r[(2, 2)],
-                0.0,
-                t.x,
-                t.y,
-                t.z,
-                0.0,
-            ]
-        })
-        .collect();
+    let mut flat = vec![[0.0; 16]; skinning.len()];
+    flatten(skinning, &mut flat);
     let tr = [trans[0], trans[1], trans[2], 0.0];
     for v in 0..weights.rows {
         let mut p = [shaped[3 * v], shaped[3 * v + 1], shaped[3 * v + 2]];
@@ -344,20 +334,379 @@ pub fn skin_lbs<T: Store>(
                 p[c] += corr[3 * v + c] as f64;
             }
         }
-        let mut m = [0.0f64; 16];
-        let (a, b) = (weights.indptr[v], weights.indptr[v + 1]);
-        for (&k, &w) in weights.indices[a..b].iter().zip(&weights.values[a..b]) {
-            let t = &flat[k as usize];
-            for e in 0..16 {
-                m[e] += w * t[e];
-            }
-        }
-        let mut o = [0.0f64; 4];
-        for r in 0..4 {
-            o[r] = m[r] * p[0] + m[4 + r] * p[1] + m[8 + r] * p[2] + m[12 + r] + tr[r];
-        }
+        let o = skin_vertex(weights, v, &flat, p, tr);
         for r in 0..3 {
             out[3 * v + r] = T::from_f64(o[r]);
+        }
+    }
+}
+
+/// Frames per group of [`corrective_group`]: two vector registers of
+/// float32 lanes.
+pub const GROUP: usize = 16;
+
+/// Frames skinned together by [`skin_quad`], one per vector lane.
+pub const LANES: usize = 4;
+
+/// A joint's skinning transform for [`LANES`] frames: entry `3c + r` (row
+/// r of column c, column 3 the translation) of each frame, frames in
+/// lanes.
+pub type Quad = [[f64; LANES]; 12];
+
+/// The [`Quad`] of frames `flats[0..]` (up to [`LANES`] of them, each with
+/// the [`Flat`] transforms of its K joints) for each joint, into `out` (K).
+/// Missing frames' lanes are zero.
+pub fn quads(flats: &[&[Flat]], out: &mut [Quad]) {
+    for (j, q) in out.iter_mut().enumerate() {
+        *q = [[0.0; LANES]; 12];
+        for (lane, f) in flats.iter().enumerate().take(LANES) {
+            for c in 0..4 {
+                for r in 0..3 {
+                    q[3 * c + r][lane] = f[j][4 * c + r];
+                }
+            }
+        }
+    }
+}
+
+/// [`skin_lbs`] of up to [`LANES`] frames at once on the vertices `v0..v0 +
+/// nv` (nv = `out[0].len() / 3`), one frame per lane: `tq` the frames'
+/// transforms ([`quads`]), `trans[r][lane]` their translations, `shaped[lane]`
+/// the block's rest positions of each frame (the same slice for every
+/// lane when the shape is shared), and their corrective offsets, when given
+/// as `(c, i0)`, at `c[(3·(v − v0) + axis)·GROUP + i0 + lane]` (a
+/// [`corrective_group`] block). `out[lane]` gets frame `lane`'s vertices
+/// (fewer rows than lanes: the last lanes are computed and dropped). Every
+/// lane computes what [`skin_lbs`] computes, with the same operations in
+/// the same order, so the values are bit for bit the same; AVX where the
+/// CPU has it.
+#[allow(clippy::too_many_arguments)]
+pub fn skin_quad<T: Store>(
+    weights: &SparseRows,
+    v0: usize,
+    tq: &[Quad],
+    trans: [[f64; LANES]; 3],
+    shaped: [&[f64]; LANES],
+    corr: Option<(&[f32], usize)>,
+    out: &mut [&mut [T]],
+) {
+    let nv = out.first().map_or(0, |o| o.len() / 3);
+    assert!(out.len() <= LANES && out.iter().all(|o| o.len() == 3 * nv));
+    assert!(shaped.iter().all(|s| s.len() >= 3 * nv) && v0 + nv <= weights.rows);
+    let (a, b) = (weights.indptr[v0], weights.indptr[v0 + nv]);
+    assert!(
+        weights.indices[a..b]
+            .iter()
+            .all(|&j| (j as usize) < tq.len()),
+        "skin_quad: a weight's joint has no transform"
+    );
+    if let Some((c, i0)) = corr {
+        assert!(
+            i0 + LANES <= GROUP && c.len() >= 3 * nv * GROUP,
+            "skin_quad: correctives"
+        );
+    }
+    let shared = shaped.iter().all(|s| std::ptr::eq(*s, shaped[0]));
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::arch::is_x86_feature_detected!("avx") {
+            // SAFETY: the CPU has AVX; the joints, vertices and corrective
+            // reads are in bounds (asserted above).
+            unsafe {
+                if shared {
+                    avx::quad::<T, true>(weights, v0, tq, trans, shaped, corr, out)
+                } else {
+                    avx::quad::<T, false>(weights, v0, tq, trans, shaped, corr, out)
+                }
+            }
+            return;
+        }
+    }
+    skin_quad_portable(weights, v0, tq, trans, shaped, corr, out);
+}
+
+/// [`skin_quad`] in portable code (the same operations in the same order).
+#[doc(hidden)]
+pub fn skin_quad_portable<T: Store>(
+    weights: &SparseRows,
+    v0: usize,
+    tq: &[Quad],
+    trans: [[f64; LANES]; 3],
+    shaped: [&[f64]; LANES],
+    corr: Option<(&[f32], usize)>,
+    out: &mut [&mut [T]],
+) {
+    let nv = out.first().map_or(0, |o| o.len() / 3);
+    for l in 0..nv {
+        let v = v0 + l;
+        let mut m = [[0.0f64; LANES]; 12];
+        let (a, b) = (weights.indptr[v], weights.indptr[v + 1]);
+        for (&j, &w) in weights.indices[a..b].iter().zip(&weights.values[a..b]) {
+            let t = &tq[j as usize];
+            for e in 0..12 {
+                for lane in 0..LANES {
+                    m[e][lane] += w * t[e][lane];
+                }
+            }
+        }
+        let mut p = [[0.0f64; LANES]; 3];
+        for (axis, pa) in p.iter_mut().enumerate() {
+            for lane in 0..LANES {
+                pa[lane] = shaped[lane][3 * l + axis];
+                if let Some((c, i0)) = corr {
+                    pa[lane] += c[(3 * l + axis) * GROUP + i0 + lane] as f64;
+                }
+            }
+        }
+        for r in 0..3 {
+            for (lane, o) in out.iter_mut().enumerate() {
+                let x = m[r][lane] * p[0][lane]
+                    + m[3 + r][lane] * p[1][lane]
+                    + m[6 + r][lane] * p[2][lane]
+                    + m[9 + r][lane]
+                    + trans[r][lane];
+                o[3 * l + r] = T::from_f64(x);
+            }
+        }
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+mod avx {
+    use super::{Quad, SparseRows, Store, GROUP, LANES};
+    use std::arch::x86_64::*;
+
+    /// [`super::skin_quad`] with AVX: one frame per lane of a 4 × f64
+    /// register; `SHARED` when every lane has the same rest positions.
+    ///
+    /// # Safety
+    /// The CPU must have AVX, and the caller has checked the bounds that
+    /// [`super::skin_quad`] asserts.
+    #[target_feature(enable = "avx")]
+    pub(super) unsafe fn quad<T: Store, const SHARED: bool>(
+        weights: &SparseRows,
+        v0: usize,
+        tq: &[Quad],
+        trans: [[f64; LANES]; 3],
+        shaped: [&[f64]; LANES],
+        corr: Option<(&[f32], usize)>,
+        out: &mut [&mut [T]],
+    ) {
+        let nv = out.first().map_or(0, |o| o.len() / 3);
+        let tr = trans.map(|t| _mm256_loadu_pd(t.as_ptr()));
+        let (idx, val, ptr) = (
+            weights.indices.as_ptr(),
+            weights.values.as_ptr(),
+            weights.indptr.as_ptr(),
+        );
+        let tqp = tq.as_ptr().cast::<f64>();
+        let mut lanes = [0.0f64; LANES];
+        for l in 0..nv {
+            let v = v0 + l;
+            let mut m = [_mm256_setzero_pd(); 12];
+            for e in *ptr.add(v)..*ptr.add(v + 1) {
+                let t = tqp.add(*idx.add(e) as usize * 12 * LANES);
+                let w = _mm256_set1_pd(*val.add(e));
+                for (i, me) in m.iter_mut().enumerate() {
+                    *me = _mm256_add_pd(*me, _mm256_mul_pd(w, _mm256_loadu_pd(t.add(i * LANES))));
+                }
+            }
+            let mut p = [_mm256_setzero_pd(); 3];
+            for (axis, pa) in p.iter_mut().enumerate() {
+                let i = 3 * l + axis;
+                let s = if SHARED {
+                    _mm256_set1_pd(*shaped[0].get_unchecked(i))
+                } else {
+                    _mm256_setr_pd(
+                        *shaped[0].get_unchecked(i),
+                        *shaped[1].get_unchecked(i),
+                        *shaped[2].get_unchecked(i),
+                        *shaped[3].get_unchecked(i),
+                    )
+                };
+                *pa = match corr {
+                    Some((c, i0)) => _mm256_add_pd(
+                        s,
+                        _mm256_cvtps_pd(_mm_loadu_ps(c.as_ptr().add(i * GROUP + i0))),
+                    ),
+                    None => s,
+                };
+            }
+            for r in 0..3 {
+                let o = _mm256_add_pd(
+                    _mm256_add_pd(
+                        _mm256_add_pd(
+                            _mm256_add_pd(_mm256_mul_pd(m[r], p[0]), _mm256_mul_pd(m[3 + r], p[1])),
+                            _mm256_mul_pd(m[6 + r], p[2]),
+                        ),
+                        m[9 + r],
+                    ),
+                    tr[r],
+                );
+                _mm256_storeu_pd(lanes.as_mut_ptr(), o);
+                for (lane, row) in out.iter_mut().enumerate() {
+                    *row.get_unchecked_mut(3 * l + r) = T::from_f64(lanes[lane]);
+                }
+            }
+        }
+    }
+}
+
+/// Pose features of `n` frames, (n, P) row-major, packed for
+/// [`corrective_group`]: feature k of frame i at `out[k·stride + i]`, with
+/// `stride` = n rounded up to [`GROUP`] (the padding frames are zero).
+/// Returns the stride.
+pub fn pack_features(feats: &[f64], n: usize, p: usize, out: &mut Vec<f32>) -> usize {
+    let stride = n.next_multiple_of(GROUP);
+    out.clear();
+    out.resize(p * stride, 0.0);
+    for (i, row) in feats.chunks_exact(p).take(n).enumerate() {
+        for (k, &x) in row.iter().enumerate() {
+            out[k * stride + i] = x as f32;
+        }
+    }
+    stride
+}
+
+/// The pose-corrective offsets of the frames `i0..i0 + GROUP` on the
+/// coordinates `j0..j0 + out.len() / GROUP`: `out[(j − j0)·GROUP + ii] =
+/// Σ_k feats[k·stride + i0 + ii]·B[k][j]`, with the packed features of
+/// [`pack_features`] (P = `p` of them) and the basis `B[k][j] =
+/// basis[k·rs + j·cs]`. Each sum runs over k in order from zero, one
+/// fused multiply-add per term where the CPU has FMA (AVX2 + FMA: the
+/// operations of matrixmultiply's float32 kernel, so the values are the
+/// ones its GEMM gives), otherwise a multiplication then an addition.
+#[allow(clippy::too_many_arguments)]
+pub fn corrective_group(
+    feats: &[f32],
+    stride: usize,
+    i0: usize,
+    p: usize,
+    basis: &[f32],
+    (rs, cs): (usize, usize),
+    j0: usize,
+    out: &mut [f32],
+) {
+    let w = out.len() / GROUP;
+    if w == 0 {
+        return;
+    }
+    assert!(
+        i0 + GROUP <= stride && p * stride <= feats.len(),
+        "corrective_group: features"
+    );
+    assert!(
+        p == 0 || (p - 1) * rs + (j0 + w - 1) * cs < basis.len(),
+        "corrective_group: view of the basis"
+    );
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
+        {
+            // SAFETY: the CPU has AVX2 and FMA (checked above); every
+            // feature read lies below p·stride and every basis read at or
+            // below (p − 1)·rs + (j0 + w − 1)·cs (asserted above); `out`
+            // holds w·GROUP values.
+            unsafe { fma::group(feats, stride, i0, p, basis, (rs, cs), j0, out) };
+            return;
+        }
+    }
+    for (jl, o) in out.chunks_exact_mut(GROUP).enumerate() {
+        let j = j0 + jl;
+        o.fill(0.0);
+        for k in 0..p {
+            let b = basis[k * rs + j * cs];
+            let f = &feats[k * stride + i0..k * stride + i0 + GROUP];
+            for (acc, &x) in o.iter_mut().zip(f) {
+                *acc += x * b;
+            }
+        }
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+mod fma {
+    use super::GROUP;
+    use std::arch::x86_64::*;
+
+    /// Coordinates per register tile: 6 × 2 accumulators, enough to hide
+    /// the FMA latency.
+    const TILE: usize = 6;
+
+    /// [`super::corrective_group`] with AVX2 and FMA.
+    ///
+    /// # Safety
+    /// The CPU must have AVX2 and FMA, and the reads described by the
+    /// arguments must lie within the slices (the caller asserts it).
+    #[target_feature(enable = "avx2,fma")]
+    #[allow(clippy::too_many_arguments)]
+    pub(super) unsafe fn group(
+        feats: &[f32],
+        stride: usize,
+        i0: usize,
+        p: usize,
+        basis: &[f32],
+        (rs, cs): (usize, usize),
+        j0: usize,
+        out: &mut [f32],
+    ) {
+        let w = out.len() / GROUP;
+        let f = feats.as_ptr().add(i0);
+        let o = out.as_mut_ptr();
+        let mut jl = 0;
+        while jl + TILE <= w {
+            tile::<TILE>(
+                f,
+                stride,
+                p,
+                basis.as_ptr().add((j0 + jl) * cs),
+                rs,
+                cs,
+                o.add(jl * GROUP),
+            );
+            jl += TILE;
+        }
+        while jl < w {
+            tile::<1>(
+                f,
+                stride,
+                p,
+                basis.as_ptr().add((j0 + jl) * cs),
+                rs,
+                cs,
+                o.add(jl * GROUP),
+            );
+            jl += 1;
+        }
+    }
+
+    /// `W` coordinates × [`GROUP`] frames: `o[c·GROUP + ii] = Σ_k
+    /// f[k·stride + ii]·b[k·rs + c·cs]`, one FMA per term from zero.
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn tile<const W: usize>(
+        f: *const f32,
+        stride: usize,
+        p: usize,
+        b: *const f32,
+        rs: usize,
+        cs: usize,
+        o: *mut f32,
+    ) {
+        let mut lo = [_mm256_setzero_ps(); W];
+        let mut hi = [_mm256_setzero_ps(); W];
+        for k in 0..p {
+            let fk = f.add(k * stride);
+            let (f0, f1) = (_mm256_loadu_ps(fk), _mm256_loadu_ps(fk.add(8)));
+            let bk = b.add(k * rs);
+            for c in 0..W {
+                let bb = _mm256_broadcast_ss(&*bk.add(c * cs));
+                lo[c] = _mm256_fmadd_ps(f0, bb, lo[c]);
+                hi[c] = _mm256_fmadd_ps(f1, bb, hi[c]);
+            }
+        }
+        for c in 0..W {
+            _mm256_storeu_ps(o.add(c * GROUP), lo[c]);
+            _mm256_storeu_ps(o.add(c * GROUP + 8), hi[c]);
         }
     }
 }

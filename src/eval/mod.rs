@@ -135,8 +135,9 @@ pub fn evaluate_chunks_f32(
 #[derive(Default)]
 struct Workspace {
     feats: Vec<f64>,
-    feats32: Vec<f32>,
-    corr: Vec<f32>,
+    packed: Vec<f32>,
+    flat: Vec<kernels::Flat>,
+    quads: Vec<kernels::Quad>,
 }
 
 /// Evaluate `batch` on `model`. The batch must match the model (K
@@ -239,58 +240,122 @@ fn evaluate_raw<T: kernels::Store>(
                 (None, Coeffs::Constant(_)) => unreachable!("constant coefficients handled above"),
             };
         let rots = &batch.rotations[c0 * k..(c0 + n) * k];
-        // Pose correctives: features (n, P) times basis (P, 3V), one GEMM.
-        let corr: &[f32] = if p > 0 {
-            ws.feats.resize(n * p, 0.0);
-            for (i, fr) in ws.feats.chunks_exact_mut(p).enumerate() {
-                kernels::pose_features(&rots[i * k..(i + 1) * k], fr);
-            }
-            ws.feats32.clear();
-            ws.feats32.extend(ws.feats.iter().map(|&x| x as f32));
-            // sgemm overwrites (beta 0): the old contents do not matter.
-            resize_fresh(&mut ws.corr, n * n3);
-            let (basis, rs, cs) = model.posedirs.f32_view();
-            kernels::sgemm(n, p, n3, &ws.feats32, basis, (rs, cs), &mut ws.corr);
-            &ws.corr
-        } else {
-            &[]
-        };
-        // Chain and skinning per frame, in parallel.
         let out_v = &mut vertices[c0 * n3..(c0 + n) * n3];
         let out_j = &mut joints[c0 * k * 3..(c0 + n) * k * 3];
-        out_v
-            .par_chunks_exact_mut(n3)
-            .zip(out_j.par_chunks_exact_mut(3 * k))
+        // The chain per frame, in parallel: posed joints, and the skinning
+        // transforms flattened for the skinning kernel.
+        ws.flat.clear();
+        ws.flat.resize(n * k, [0.0; 16]);
+        ws.flat
+            .par_chunks_exact_mut(k.max(1))
+            .zip(out_j.par_chunks_exact_mut(3 * k.max(1)))
             .enumerate()
-            .for_each(|(i, (ov, oj))| {
+            .for_each(|(i, (fl, oj))| {
                 let row = if shared { 0 } else { i };
                 let (global, skinning) = kernels::kinematic_chain(
                     &model.parents,
                     &rots[i * k..(i + 1) * k],
                     fixed.unwrap_or(&chunk_joints[row]),
                 );
+                kernels::flatten(&skinning, fl);
                 let t = batch.trans[c0 + i];
-                let corr_i = if corr.is_empty() {
-                    &[][..]
-                } else {
-                    &corr[i * n3..(i + 1) * n3]
-                };
-                kernels::skin_lbs(
-                    &model.weights,
-                    &skinning,
-                    &shaped[row * n3..(row + 1) * n3],
-                    corr_i,
-                    t,
-                    ov,
-                );
                 for (jk, g) in global.iter().enumerate() {
                     for c in 0..3 {
                         oj[3 * jk + c] = g.trans[c] + t[c];
                     }
                 }
             });
+        // Pose features (n, P), packed for the corrective kernel.
+        let stride = if p > 0 {
+            ws.feats.resize(n * p, 0.0);
+            for (i, fr) in ws.feats.chunks_exact_mut(p).enumerate() {
+                kernels::pose_features(&rots[i * k..(i + 1) * k], fr);
+            }
+            kernels::pack_features(&ws.feats, n, p, &mut ws.packed)
+        } else {
+            0
+        };
+        let basis = (p > 0).then(|| model.posedirs.f32_view());
+        // Correctives and skinning fused per block of vertices: a block's
+        // offsets for a group of frames are computed into a small buffer
+        // (cache-resident) and skinned straight into the output, so the
+        // (n, 3V) corrective matrix never goes through memory. Blocks run
+        // in parallel; each output row splits into the blocks' parts.
+        let n_blocks = v.div_ceil(BLOCK);
+        let mut parts: Vec<Vec<&mut [T]>> = (0..n_blocks).map(|_| Vec::with_capacity(n)).collect();
+        for row in out_v.chunks_exact_mut(n3) {
+            for (part, piece) in parts.iter_mut().zip(row.chunks_mut(3 * BLOCK)) {
+                part.push(piece);
+            }
+        }
+        // The transforms of each quad of frames, frames in lanes.
+        let n_quads = n.div_ceil(kernels::LANES);
+        ws.quads.clear();
+        ws.quads.resize(n_quads * k, [[0.0; kernels::LANES]; 12]);
+        let flat = &ws.flat;
+        ws.quads
+            .par_chunks_exact_mut(k.max(1))
+            .enumerate()
+            .for_each(|(q, out)| {
+                let i0 = q * kernels::LANES;
+                let frames: Vec<&[kernels::Flat]> = (i0..n.min(i0 + kernels::LANES))
+                    .map(|i| &flat[i * k..(i + 1) * k])
+                    .collect();
+                kernels::quads(&frames, out);
+            });
+        let (tq, packed) = (&ws.quads, &ws.packed);
+        parts.into_par_iter().enumerate().for_each_init(
+            || vec![0.0f32; 3 * BLOCK * kernels::GROUP],
+            |buf, (b, mut rows)| {
+                let v0 = b * BLOCK;
+                let nv = BLOCK.min(v - v0);
+                let buf = &mut buf[..3 * nv * kernels::GROUP];
+                for g in (0..n).step_by(kernels::GROUP) {
+                    if let Some((data, rs, cs)) = basis {
+                        kernels::corrective_group(
+                            packed,
+                            stride,
+                            g,
+                            p,
+                            data,
+                            (rs, cs),
+                            3 * v0,
+                            buf,
+                        );
+                    }
+                    for i in (g..n.min(g + kernels::GROUP)).step_by(kernels::LANES) {
+                        let q = i / kernels::LANES;
+                        let end = n.min(i + kernels::LANES);
+                        let mut trans = [[0.0; kernels::LANES]; 3];
+                        let mut rest = [&shaped[3 * v0..3 * (v0 + nv)]; kernels::LANES];
+                        for (lane, f) in (i..end).enumerate() {
+                            for (r, t) in trans.iter_mut().enumerate() {
+                                t[lane] = batch.trans[c0 + f][r];
+                            }
+                            if !shared {
+                                rest[lane] = &shaped[f * n3 + 3 * v0..f * n3 + 3 * (v0 + nv)];
+                            }
+                        }
+                        kernels::skin_quad(
+                            &model.weights,
+                            v0,
+                            &tq[q * k..(q + 1) * k],
+                            trans,
+                            rest,
+                            basis.map(|_| (&buf[..], i - g)),
+                            &mut rows[i..end],
+                        );
+                    }
+                }
+            },
+        );
     }
 }
+
+/// Vertices per block of the fused corrective and skinning pass: a block's
+/// slice of the float32 basis (3·64·P values, 159 KB for SMPL) stays in the
+/// L2 cache while every frame group of the chunk is computed on it.
+const BLOCK: usize = 64;
 
 /// Resize `v` to `n` values; when it must grow, into fresh memory
 /// ([`crate::io::fresh_vec`]: huge pages where the system has them) rather
