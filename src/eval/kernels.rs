@@ -553,34 +553,31 @@ mod avx {
 }
 
 /// Pose features of `n` frames, (n, P) row-major, packed for
-/// [`corrective_group`]: feature k of frame i at `out[k·stride + i]`, with
-/// `stride` = n rounded up to [`GROUP`] (the padding frames are zero).
-/// Returns the stride.
-pub fn pack_features(feats: &[f64], n: usize, p: usize, out: &mut Vec<f32>) -> usize {
-    let stride = n.next_multiple_of(GROUP);
+/// [`corrective_group`] in groups of [`GROUP`] frames: feature k of frame
+/// `g·GROUP + ii` at `out[(g·P + k)·GROUP + ii]`, so each group's (P,
+/// GROUP) block is contiguous (frames past `n` are zero).
+pub fn pack_features(feats: &[f64], n: usize, p: usize, out: &mut Vec<f32>) {
     out.clear();
-    out.resize(p * stride, 0.0);
+    out.resize(n.div_ceil(GROUP) * p * GROUP, 0.0);
     for (i, row) in feats.chunks_exact(p).take(n).enumerate() {
+        let (g, ii) = (i / GROUP, i % GROUP);
         for (k, &x) in row.iter().enumerate() {
-            out[k * stride + i] = x as f32;
+            out[(g * p + k) * GROUP + ii] = x as f32;
         }
     }
-    stride
 }
 
-/// The pose-corrective offsets of the frames `i0..i0 + GROUP` on the
+/// The pose-corrective offsets of one group of [`GROUP`] frames on the
 /// coordinates `j0..j0 + out.len() / GROUP`: `out[(j − j0)·GROUP + ii] =
-/// Σ_k feats[k·stride + i0 + ii]·B[k][j]`, with the packed features of
-/// [`pack_features`] (P = `p` of them) and the basis `B[k][j] =
+/// Σ_k feats[k·GROUP + ii]·B[k][j]`, with `feats` the group's (P, GROUP)
+/// block of [`pack_features`] (P = `p`) and the basis `B[k][j] =
 /// basis[k·rs + j·cs]`. Each sum runs over k in order from zero, one
 /// fused multiply-add per term where the CPU has FMA (AVX2 + FMA: the
 /// operations of matrixmultiply's float32 kernel, so the values are the
-/// ones its GEMM gives), otherwise a multiplication then an addition.
-#[allow(clippy::too_many_arguments)]
+/// ones its GEMM gives), otherwise a multiplication then an addition
+/// ([`corrective_group_portable`]).
 pub fn corrective_group(
     feats: &[f32],
-    stride: usize,
-    i0: usize,
     p: usize,
     basis: &[f32],
     (rs, cs): (usize, usize),
@@ -591,10 +588,7 @@ pub fn corrective_group(
     if w == 0 {
         return;
     }
-    assert!(
-        i0 + GROUP <= stride && p * stride <= feats.len(),
-        "corrective_group: features"
-    );
+    assert!(p * GROUP <= feats.len(), "corrective_group: features");
     assert!(
         p == 0 || (p - 1) * rs + (j0 + w - 1) * cs < basis.len(),
         "corrective_group: view of the basis"
@@ -604,19 +598,33 @@ pub fn corrective_group(
         if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
         {
             // SAFETY: the CPU has AVX2 and FMA (checked above); every
-            // feature read lies below p·stride and every basis read at or
+            // feature read lies below p·GROUP and every basis read at or
             // below (p − 1)·rs + (j0 + w − 1)·cs (asserted above); `out`
             // holds w·GROUP values.
-            unsafe { fma::group(feats, stride, i0, p, basis, (rs, cs), j0, out) };
+            unsafe { fma::group(feats, p, basis, (rs, cs), j0, out) };
             return;
         }
     }
+    corrective_group_portable(feats, p, basis, (rs, cs), j0, out);
+}
+
+/// [`corrective_group`] without FMA: each term a float32 multiplication,
+/// then an addition.
+#[doc(hidden)]
+pub fn corrective_group_portable(
+    feats: &[f32],
+    p: usize,
+    basis: &[f32],
+    (rs, cs): (usize, usize),
+    j0: usize,
+    out: &mut [f32],
+) {
     for (jl, o) in out.chunks_exact_mut(GROUP).enumerate() {
         let j = j0 + jl;
         o.fill(0.0);
         for k in 0..p {
             let b = basis[k * rs + j * cs];
-            let f = &feats[k * stride + i0..k * stride + i0 + GROUP];
+            let f = &feats[k * GROUP..(k + 1) * GROUP];
             for (acc, &x) in o.iter_mut().zip(f) {
                 *acc += x * b;
             }
@@ -639,11 +647,8 @@ mod fma {
     /// The CPU must have AVX2 and FMA, and the reads described by the
     /// arguments must lie within the slices (the caller asserts it).
     #[target_feature(enable = "avx2,fma")]
-    #[allow(clippy::too_many_arguments)]
     pub(super) unsafe fn group(
         feats: &[f32],
-        stride: usize,
-        i0: usize,
         p: usize,
         basis: &[f32],
         (rs, cs): (usize, usize),
@@ -651,41 +656,25 @@ mod fma {
         out: &mut [f32],
     ) {
         let w = out.len() / GROUP;
-        let f = feats.as_ptr().add(i0);
+        let f = feats.as_ptr();
         let o = out.as_mut_ptr();
+        let b = |jl: usize| basis.as_ptr().add((j0 + jl) * cs);
         let mut jl = 0;
         while jl + TILE <= w {
-            tile::<TILE>(
-                f,
-                stride,
-                p,
-                basis.as_ptr().add((j0 + jl) * cs),
-                rs,
-                cs,
-                o.add(jl * GROUP),
-            );
+            tile::<TILE>(f, p, b(jl), rs, cs, o.add(jl * GROUP));
             jl += TILE;
         }
         while jl < w {
-            tile::<1>(
-                f,
-                stride,
-                p,
-                basis.as_ptr().add((j0 + jl) * cs),
-                rs,
-                cs,
-                o.add(jl * GROUP),
-            );
+            tile::<1>(f, p, b(jl), rs, cs, o.add(jl * GROUP));
             jl += 1;
         }
     }
 
     /// `W` coordinates × [`GROUP`] frames: `o[c·GROUP + ii] = Σ_k
-    /// f[k·stride + ii]·b[k·rs + c·cs]`, one FMA per term from zero.
+    /// f[k·GROUP + ii]·b[k·rs + c·cs]`, one FMA per term from zero.
     #[target_feature(enable = "avx2,fma")]
     unsafe fn tile<const W: usize>(
         f: *const f32,
-        stride: usize,
         p: usize,
         b: *const f32,
         rs: usize,
@@ -695,7 +684,7 @@ mod fma {
         let mut lo = [_mm256_setzero_ps(); W];
         let mut hi = [_mm256_setzero_ps(); W];
         for k in 0..p {
-            let fk = f.add(k * stride);
+            let fk = f.add(k * GROUP);
             let (f0, f1) = (_mm256_loadu_ps(fk), _mm256_loadu_ps(fk.add(8)));
             let bk = b.add(k * rs);
             for c in 0..W {

@@ -266,15 +266,13 @@ fn evaluate_raw<T: kernels::Store>(
                 }
             });
         // Pose features (n, P), packed for the corrective kernel.
-        let stride = if p > 0 {
+        if p > 0 {
             ws.feats.resize(n * p, 0.0);
             for (i, fr) in ws.feats.chunks_exact_mut(p).enumerate() {
                 kernels::pose_features(&rots[i * k..(i + 1) * k], fr);
             }
-            kernels::pack_features(&ws.feats, n, p, &mut ws.packed)
-        } else {
-            0
-        };
+            kernels::pack_features(&ws.feats, n, p, &mut ws.packed);
+        }
         let basis = (p > 0).then(|| model.posedirs.f32_view());
         // Correctives and skinning fused per block of vertices: a block's
         // offsets for a group of frames are computed into a small buffer
@@ -312,16 +310,8 @@ fn evaluate_raw<T: kernels::Store>(
                 let buf = &mut buf[..3 * nv * kernels::GROUP];
                 for g in (0..n).step_by(kernels::GROUP) {
                     if let Some((data, rs, cs)) = basis {
-                        kernels::corrective_group(
-                            packed,
-                            stride,
-                            g,
-                            p,
-                            data,
-                            (rs, cs),
-                            3 * v0,
-                            buf,
-                        );
+                        let fg = &packed[g * p..(g + kernels::GROUP) * p];
+                        kernels::corrective_group(fg, p, data, (rs, cs), 3 * v0, buf);
                     }
                     for i in (g..n.min(g + kernels::GROUP)).step_by(kernels::LANES) {
                         let q = i / kernels::LANES;

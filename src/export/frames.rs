@@ -229,9 +229,10 @@ fn check_f32(
     use rayon::prelude::*;
     // not a tolerance: values per parallel task.
     const BLOCK: usize = 1 << 15;
+    // Each block without an early exit, so the test vectorises.
     if values
         .par_chunks(BLOCK)
-        .all(|b| b.iter().all(|y| y.is_finite()))
+        .all(|b| b.iter().fold(true, |ok, y| ok & y.is_finite()))
     {
         return Ok(());
     }
