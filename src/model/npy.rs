@@ -401,7 +401,6 @@ fn parse_npz_keeping<R: Read + Seek>(
     limits: Limits,
     keep_f32: &[&str],
 ) -> Result<ArrayMap> {
-    use rayon::prelude::*;
     let zip_err = |what: &str, e: ZipError| zip_error(path, what, e);
     refuse_duplicate_names(path, src, &archive)?;
     let mut budget = Budget::new(path, limits);
@@ -463,51 +462,73 @@ fn parse_npz_keeping<R: Read + Seek>(
         members.push((placed, key.to_string(), h));
     }
     // Phase 2: payloads, in parallel across members, each read by offset
-    // straight into its final buffer.
-    let arrays: Vec<Result<Member>> = members
-        .par_iter()
-        .map(|(at, key, h)| {
-            let ctx = Ctx {
-                path,
-                format: "npz",
-                member: Some(key),
-            };
-            let keep = keep_f32.contains(&key.as_str());
-            if at.deflated {
-                let start = at.data_start;
-                if start.saturating_add(at.compressed) > src.len() {
-                    return Err(ctx.corrupt("the compressed data ends early".into()));
-                }
-                let mut raw = crate::io::fresh_vec::<u8>(at.compressed as usize);
-                src.read_at(start, &mut raw)
-                    .map_err(|e| ctx.corrupt(format!("cannot extract: {e}")))?;
-                return inflate_member(&ctx, &raw, (at.crc, at.size), h, keep);
+    // straight into its final buffer. Largest first, each thread taking the
+    // next member when it is free (a split of the list could leave the
+    // largest, the corrective basis, to inflate alone at the end); each
+    // result goes to its member's slot, so the order of work changes nothing.
+    let mut order: Vec<usize> = (0..members.len()).collect();
+    order.sort_by_key(|&i| std::cmp::Reverse(members[i].2.decoded_bytes()));
+    let next = std::sync::atomic::AtomicUsize::new(0);
+    let slots: Vec<std::sync::Mutex<Option<Result<Member>>>> = members
+        .iter()
+        .map(|_| std::sync::Mutex::new(None))
+        .collect();
+    let read_one = |(at, key, h): &(Placed, String, Parsed)| -> Result<Member> {
+        let ctx = Ctx {
+            path,
+            format: "npz",
+            member: Some(key),
+        };
+        let keep = keep_f32.contains(&key.as_str());
+        if at.deflated {
+            let start = at.data_start;
+            if start.saturating_add(at.compressed) > src.len() {
+                return Err(ctx.corrupt("the compressed data ends early".into()));
             }
-            let mut r = StoredReader {
-                src,
-                pos: at.data_start,
-                end: at.data_start.saturating_add(at.size),
-                crc: libdeflater::Crc::new(),
-            };
-            if r.end > src.len() {
-                return Err(ctx.corrupt("truncated: the data ends early".into()));
-            }
-            std::io::copy(&mut (&mut r).take(h.data_start), &mut std::io::sink())
+            let mut raw = crate::io::fresh_vec::<u8>(at.compressed as usize);
+            src.read_at(start, &mut raw)
                 .map_err(|e| ctx.corrupt(format!("cannot extract: {e}")))?;
-            let member = match read_split(&mut r, h, keep) {
-                Some(read) => read.map_err(|e| body_error(&ctx, h, PayloadError::Io(e)))?,
-                None => read_member(&ctx, &mut r, h, keep)?,
-            };
-            let (made, got) = (r.pos - at.data_start, r.crc.sum());
-            if made != at.size || got != at.crc {
-                return Err(ctx.corrupt(format!(
+            return inflate_member(&ctx, &raw, (at.crc, at.size), h, keep);
+        }
+        let mut r = StoredReader {
+            src,
+            pos: at.data_start,
+            end: at.data_start.saturating_add(at.size),
+            crc: libdeflater::Crc::new(),
+        };
+        if r.end > src.len() {
+            return Err(ctx.corrupt("truncated: the data ends early".into()));
+        }
+        std::io::copy(&mut (&mut r).take(h.data_start), &mut std::io::sink())
+            .map_err(|e| ctx.corrupt(format!("cannot extract: {e}")))?;
+        let member = match read_split(&mut r, h, keep) {
+            Some(read) => read.map_err(|e| body_error(&ctx, h, PayloadError::Io(e)))?,
+            None => read_member(&ctx, &mut r, h, keep)?,
+        };
+        let (made, got) = (r.pos - at.data_start, r.crc.sum());
+        if made != at.size || got != at.crc {
+            return Err(ctx.corrupt(format!(
                     "cannot extract: {made} bytes with CRC-32 {got:08x}, the archive declares {} with {:08x}",
                     at.size, at.crc
                 )));
-            }
-            Ok(member)
-        })
-        .collect();
+        }
+        Ok(member)
+    };
+    rayon::scope(|scope| {
+        for _ in 0..rayon::current_num_threads().min(members.len()) {
+            scope.spawn(|_| loop {
+                let i = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                let Some(&m) = order.get(i) else { break };
+                let got = read_one(&members[m]);
+                *slots[m].lock().expect("a reader does not panic") = Some(got);
+            });
+        }
+    });
+    let arrays = slots.into_iter().map(|s| {
+        s.into_inner()
+            .expect("a reader does not panic")
+            .expect("every member is read")
+    });
     let mut map = ArrayMap::new(path);
     for ((_, key, _), array) in members.into_iter().zip(arrays) {
         match array? {

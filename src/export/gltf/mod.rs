@@ -22,7 +22,7 @@ use gltf_json::validation::{Checked, USize64};
 use gltf_json::{Index, Node, Root};
 
 use crate::error::{Error, Result};
-use crate::rig::{Avatar, FrameState, Units};
+use crate::rig::{Avatar, FrameState, Morph, Units};
 use buffer::{accessor, bounds3, flat3, le_bytes, Bin, Codec, Elem};
 pub use compact::{Compress, CompressionReport, GltfOptions};
 
@@ -431,23 +431,62 @@ pub fn build_with(avatar: &Avatar, opts: GltfOptions) -> Result<(Root, Vec<u8>, 
             });
         }
     }
-    for m in avatar.morphs.iter().filter(|_| !cmode.meshopt()) {
-        let q16: Vec<[i16; 3]> = if cmode.quantized() {
-            m.offsets
-                .iter()
-                .map(|&d| compact::quantize_delta_i16(d, &grid))
-                .collect::<Option<Vec<_>>>()
-                .ok_or_else(|| {
-                    Error::Usage(format!(
-                        "--compress quantize: morph target {} moves a vertex by more than 32767 \
-                         position steps ({:.3} m): use --compress none or meshopt",
-                        m.name,
-                        32767.0 * grid.step
-                    ))
-                })?
-        } else {
-            Vec::new()
-        };
+    // Each target's scans (quantising, its moved vertices, its bounds) in
+    // parallel; the buffer views are then added in target order.
+    struct Scanned {
+        q16: Vec<[i16; 3]>,
+        nz: Vec<u32>,
+        lo: Vec<f32>,
+        hi: Vec<f32>,
+    }
+    let scanned: Vec<Result<Scanned>> = {
+        use rayon::prelude::*;
+        let morphs: &[Morph] = if cmode.meshopt() { &[] } else { &avatar.morphs };
+        morphs
+            .par_iter()
+            .map(|m| {
+                let q16: Vec<[i16; 3]> = if cmode.quantized() {
+                    m.offsets
+                        .iter()
+                        .map(|&d| compact::quantize_delta_i16(d, &grid))
+                        .collect::<Option<Vec<_>>>()
+                        .ok_or_else(|| {
+                            Error::Usage(format!(
+                                "--compress quantize: morph target {} moves a vertex by more than 32767 \
+                                 position steps ({:.3} m): use --compress none or meshopt",
+                                m.name,
+                                32767.0 * grid.step
+                            ))
+                        })?
+                } else {
+                    Vec::new()
+                };
+                let nz: Vec<u32> = m
+                    .offsets
+                    .iter()
+                    .enumerate()
+                    .filter(|(_, o)| o.iter().any(|&x| x != 0.0))
+                    .map(|(i, _)| i as u32)
+                    .collect();
+                let (lo, hi) = if cmode.quantized() {
+                    let (mut lo, mut hi) = ([i16::MAX; 3], [i16::MIN; 3]);
+                    for q in &q16 {
+                        for c in 0..3 {
+                            lo[c] = lo[c].min(q[c]);
+                            hi[c] = hi[c].max(q[c]);
+                        }
+                    }
+                    (lo.map(f32::from).to_vec(), hi.map(f32::from).to_vec())
+                } else {
+                    bounds3(&m.offsets)
+                };
+                Ok(Scanned { q16, nz, lo, hi })
+            })
+            .collect()
+    };
+    let morphs: &[Morph] = if cmode.meshopt() { &[] } else { &avatar.morphs };
+    for (m, scan) in morphs.iter().zip(scanned) {
+        let Scanned { q16, nz, lo, hi } = scan?;
         if cmode.quantized() {
             decoded_deltas.push(
                 q16.iter()
@@ -455,26 +494,7 @@ pub fn build_with(avatar: &Avatar, opts: GltfOptions) -> Result<(Root, Vec<u8>, 
                     .collect(),
             );
         }
-        let nz: Vec<u32> = m
-            .offsets
-            .iter()
-            .enumerate()
-            .filter(|(_, o)| o.iter().any(|&x| x != 0.0))
-            .map(|(i, _)| i as u32)
-            .collect();
         let idx_size = if nv <= 65536 { 2 } else { 4 };
-        let (lo, hi) = if cmode.quantized() {
-            let (mut lo, mut hi) = ([i16::MAX; 3], [i16::MIN; 3]);
-            for q in &q16 {
-                for c in 0..3 {
-                    lo[c] = lo[c].min(q[c]);
-                    hi[c] = hi[c].max(q[c]);
-                }
-            }
-            (lo.map(f32::from).to_vec(), hi.map(f32::from).to_vec())
-        } else {
-            bounds3(&m.offsets)
-        };
         let (value_size, elem) = if cmode.quantized() {
             (6, Elem::I16)
         } else {
