@@ -522,3 +522,34 @@ fn portable_and_vector_skinning_of_four_frames_agree_bit_for_bit() {
         }
     }
 }
+
+/// The corrective kernel without FMA (CPUs without it) computes each sum
+/// as float32 multiplications then additions, in feature order from zero,
+/// on every coordinate of the block (7 of them: a remainder past the
+/// vector tile of 6); with FMA its values are matrixmultiply's (the fused
+/// pass test above).
+#[test]
+fn the_portable_corrective_kernel_multiplies_then_adds_in_feature_order() {
+    let mut rng = Rng(17);
+    let (p, w, j0) = (23, 7, 2);
+    let (rs, cs) = (1, p); // a (V·3, P) layout as a file stores it
+    let basis: Vec<f32> = (0..(j0 + w) * p)
+        .map(|_| rng.range(-0.01, 0.01) as f32)
+        .collect();
+    let feats: Vec<f32> = (0..p * kernels::GROUP)
+        .map(|_| rng.range(-1.0, 1.0) as f32)
+        .collect();
+    let mut got = vec![f32::NAN; w * kernels::GROUP];
+    kernels::corrective_group_portable(&feats, p, &basis, (rs, cs), j0, &mut got);
+    for jl in 0..w {
+        for ii in 0..kernels::GROUP {
+            let mut acc = 0.0f32;
+            for k in 0..p {
+                let term = feats[k * kernels::GROUP + ii] * basis[k * rs + (j0 + jl) * cs];
+                acc += term;
+            }
+            let g = got[jl * kernels::GROUP + ii];
+            assert_eq!(g.to_bits(), acc.to_bits(), "coordinate {jl}, frame {ii}");
+        }
+    }
+}
