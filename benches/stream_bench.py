@@ -89,12 +89,17 @@ def main():
     # 1000 frames: bodyport whole process vs body-models' forward alone.
     clip1k = tmp / "clip1000.npz"
     pose, trans, betas = clip(clip1k, 1000, rng)
-    out = tmp / "v.npy"
-    run(["pose", model_path, "--motion", clip1k, "-o", out])  # warm the page cache
+    run(["pose", model_path, "--motion", clip1k, "-o", tmp / "warm.npy"])  # warm the page cache
+    # Each timed run writes a new file, as a user's first run does: replacing
+    # an 82 MB file makes the rename wait for its old blocks to be discarded
+    # on a filesystem mounted with `discard` (20-76 ms here), a cost of the
+    # filesystem, not of the run. The files are removed after the timing.
     bp, bp_cpu = [], []
-    for _ in range(RUNS):
-        bp.append(run(["pose", model_path, "--motion", clip1k, "-o", out]))
+    for i in range(RUNS):
+        bp.append(run(["pose", model_path, "--motion", clip1k, "-o", tmp / f"v{i}.npy"]))
         bp_cpu.append(run.cpu)
+    for p in tmp.glob("*.npy"):
+        p.unlink()
     bp_wall = median([w for w, _ in bp])
     model = bm_model("smpl", str(model_path), True)
     shape = np.tile(betas, (1000, 1))
