@@ -131,6 +131,18 @@ fn lbs_offset(
     Some((mv, inv * (posed - t) - rest))
 }
 
+/// The correction y = Σ_r f_r·x_r of one pose's features `f` under the
+/// coefficients `x` (one row per feature, xyz columns).
+fn correction(f: &[f64], x: &DMatrix<f64>) -> Vector3<f64> {
+    let mut y = Vector3::zeros();
+    for (r, &a) in f.iter().enumerate() {
+        y[0] += a * x[(r, 0)];
+        y[1] += a * x[(r, 1)];
+        y[2] += a * x[(r, 2)];
+    }
+    y
+}
+
 impl ScreenData {
     /// Evaluate vertex `v` (feature columns `idx`) on every pose of `set`;
     /// poses where the blended matrix is singular or the target unknown
@@ -187,13 +199,7 @@ impl ScreenData {
     /// The corrected posed error minus LBS's on pose `s` under `x`.
     pub fn excess(&self, x: &DMatrix<f64>, s: usize) -> f64 {
         let f = &self.f[s * self.m..(s + 1) * self.m];
-        let mut y = Vector3::zeros();
-        for (r, &a) in f.iter().enumerate() {
-            y[0] += a * x[(r, 0)];
-            y[1] += a * x[(r, 1)];
-            y[2] += a * x[(r, 2)];
-        }
-        (self.mm[s] * (y - self.c[s])).norm() - self.lbs[s]
+        (self.mm[s] * (correction(f, x) - self.c[s])).norm() - self.lbs[s]
     }
 
     /// The screening poses breaking `margin + TOLERANCE` under `x`, worst
@@ -217,12 +223,7 @@ impl ScreenData {
         let mut alpha = 1.0f64;
         for s in 0..self.len() {
             let f = &self.f[s * self.m..(s + 1) * self.m];
-            let mut y = Vector3::zeros();
-            for (r, &a) in f.iter().enumerate() {
-                y[0] += a * x[(r, 0)];
-                y[1] += a * x[(r, 1)];
-                y[2] += a * x[(r, 2)];
-            }
+            let y = correction(f, x);
             let mv = self.mm[s];
             alpha = alpha.min(super::largest_scale(&-(mv * self.c[s]), &(mv * y), margin));
         }
