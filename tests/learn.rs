@@ -242,11 +242,7 @@ fn shrinking_bounds_how_much_worse_than_lbs_any_vertex_gets_on_the_checked_poses
         ..LearnOptions::default()
     };
     let (basis, _) = learn::fit(&model, &poses, &skin, &learned, &opts, &target).unwrap();
-    let with = |b: Vec<f64>| {
-        let mut parts = model.parts().clone();
-        parts.posedirs = b;
-        BodyModel::new(parts, Path::new("learned")).unwrap()
-    };
+    let with = |b: Vec<f64>| with_correctives(&model, b);
     let bound = tolerance("learn_synthetic_margin_m");
     let before = learn::held_out(&with(basis.clone()), &poses);
     assert!(
@@ -263,6 +259,21 @@ fn shrinking_bounds_how_much_worse_than_lbs_any_vertex_gets_on_the_checked_poses
     );
 }
 
+/// The small synthetic rig of the bounded-fit, search and screening tests:
+/// 3 joints, 40 vertices, no correctives (the learner makes them).
+fn small_rig() -> BodyModel {
+    let mut parts = common::synth_parts(3, 40, 2, 7);
+    parts.posedirs.clear();
+    BodyModel::new(parts, Path::new("synthetic")).unwrap()
+}
+
+/// `model` with the learned correctives `posedirs`.
+fn with_correctives(model: &BodyModel, posedirs: Vec<f64>) -> BodyModel {
+    let mut parts = model.parts().clone();
+    parts.posedirs = posedirs;
+    BodyModel::new(parts, Path::new("learned")).unwrap()
+}
+
 #[test]
 fn the_worst_case_aware_fit_stays_within_its_margin_on_every_training_pose() {
     // DQS-targeted correctives on a small synthetic rig with wide rotations:
@@ -274,9 +285,7 @@ fn the_worst_case_aware_fit_stays_within_its_margin_on_every_training_pose() {
     // on every joint give each vertex hundreds of nearly parallel cuts from
     // the same 40 poses, and each sweep costs cuts², up to 4000 sweeps a
     // round; this rig has 3 joints and 40 vertices.)
-    let mut parts = common::synth_parts(3, 40, 2, 7);
-    parts.posedirs.clear();
-    let model = BodyModel::new(parts, Path::new("synthetic")).unwrap();
+    let model = small_rig();
     let poses = wide_poses(model.n_joints(), 40, 13);
     let skin = learn::pose_skinning(&model, &poses);
     let target = learn::DqsTarget::new(&model, &skin);
@@ -291,11 +300,7 @@ fn the_worst_case_aware_fit_stays_within_its_margin_on_every_training_pose() {
         margin,
         ..plain.clone()
     };
-    let with = |b: Vec<f64>| {
-        let mut parts = model.parts().clone();
-        parts.posedirs = b;
-        BodyModel::new(parts, Path::new("learned")).unwrap()
-    };
+    let with = |b: Vec<f64>| with_correctives(&model, b);
     let (ls, _) = learn::fit(&model, &poses, &skin, &learned, &plain, &target).unwrap();
     let before = learn::held_out(&with(ls), &poses);
     assert!(
@@ -326,9 +331,7 @@ fn the_pose_space_search_finds_poses_that_break_the_bound_and_reduces_the_oversh
     // (so the comparison can fail); the pose-space search finds such poses
     // for the unsearched fit (its first round), and with them the overshoot
     // on a fresh sample of the box drops several times.
-    let mut parts = common::synth_parts(3, 40, 2, 7);
-    parts.posedirs.clear();
-    let model = BodyModel::new(parts, Path::new("synthetic")).unwrap();
+    let model = small_rig();
     let train = learn::random_poses(&model, 20, 21);
     let skin = learn::pose_skinning(&model, &train);
     let target = learn::DqsTarget::new(&model, &skin);
@@ -343,11 +346,7 @@ fn the_pose_space_search_finds_poses_that_break_the_bound_and_reduces_the_oversh
         search_rounds: 4,
         ..plain.clone()
     };
-    let with = |b: Vec<f64>| {
-        let mut parts = model.parts().clone();
-        parts.posedirs = b;
-        BodyModel::new(parts, Path::new("learned")).unwrap()
-    };
+    let with = |b: Vec<f64>| with_correctives(&model, b);
     // Fresh poses of the same box, never seen by the fit or the search.
     let check = learn::random_poses(&model, 500, 77);
     let (b0, r0) = learn::fit(&model, &train, &skin, &learned, &plain, &target).unwrap();
@@ -385,9 +384,7 @@ fn screening_keeps_the_bounded_fit_within_its_margin_on_every_screening_pose() {
     // check can fail); with those poses as constraints (screening) it meets
     // the margin on every one of them, still corrects, and overshoots less
     // on fresh poses of the box it never saw.
-    let mut parts = common::synth_parts(3, 40, 2, 7);
-    parts.posedirs.clear();
-    let model = BodyModel::new(parts, Path::new("synthetic")).unwrap();
+    let model = small_rig();
     let train = learn::random_poses(&model, 20, 21);
     let skin = learn::pose_skinning(&model, &train);
     let target = learn::DqsTarget::new(&model, &skin);
@@ -403,11 +400,7 @@ fn screening_keeps_the_bounded_fit_within_its_margin_on_every_screening_pose() {
         n_screen: 150,
         ..plain.clone()
     };
-    let with = |b: Vec<f64>| {
-        let mut parts = model.parts().clone();
-        parts.posedirs = b;
-        BodyModel::new(parts, Path::new("learned")).unwrap()
-    };
+    let with = |b: Vec<f64>| with_correctives(&model, b);
     // The screening poses are seed + 4 of the training seed.
     let screen = learn::random_poses(&model, screened.n_screen, plain.seed + 4);
     let fresh = learn::random_poses(&model, 500, 77);
