@@ -390,6 +390,8 @@ pub struct Dirs {
     components: OnceLock<Vec<f64>>,
     /// A float32 copy for the corrective GEMM, when `data` is not float32.
     f32_copy: OnceLock<Vec<f32>>,
+    /// Which components hold a non-zero value, found on first use.
+    nonzero: OnceLock<Vec<bool>>,
 }
 
 impl PartialEq for Dirs {
@@ -433,6 +435,7 @@ impl Dirs {
             data: DirsData::Components(data),
             components: OnceLock::new(),
             f32_copy: OnceLock::new(),
+            nonzero: OnceLock::new(),
         }
     }
 
@@ -448,6 +451,7 @@ impl Dirs {
             data,
             components: OnceLock::new(),
             f32_copy: OnceLock::new(),
+            nonzero: OnceLock::new(),
         }
     }
 
@@ -657,26 +661,28 @@ impl Dirs {
     }
 
     /// For each component, whether any of its values is non-zero: one
-    /// pass over the stored copy (no view is built).
-    pub fn nonzero_components(&self) -> Vec<bool> {
-        let mut nz = vec![false; self.n];
-        fn mark<T: Copy + Into<f64>>(d: &[T], n: usize, nz: &mut [bool]) {
-            for row in d.chunks_exact(n.max(1)) {
-                for (z, &x) in nz.iter_mut().zip(row) {
-                    *z |= x.into() != 0.0;
+    /// pass over the stored copy (no view is built), on the first call.
+    pub fn nonzero_components(&self) -> &[bool] {
+        self.nonzero.get_or_init(|| {
+            let mut nz = vec![false; self.n];
+            fn mark<T: Copy + Into<f64>>(d: &[T], n: usize, nz: &mut [bool]) {
+                for row in d.chunks_exact(n.max(1)) {
+                    for (z, &x) in nz.iter_mut().zip(row) {
+                        *z |= x.into() != 0.0;
+                    }
                 }
             }
-        }
-        match &self.data {
-            DirsData::Components(d) => {
-                for (z, comp) in nz.iter_mut().zip(d.chunks_exact(self.n3.max(1))) {
-                    *z = comp.iter().any(|&x| x != 0.0);
+            match &self.data {
+                DirsData::Components(d) => {
+                    for (z, comp) in nz.iter_mut().zip(d.chunks_exact(self.n3.max(1))) {
+                        *z = comp.iter().any(|&x| x != 0.0);
+                    }
                 }
+                DirsData::Vertices64(d) => mark(d, self.n, &mut nz),
+                DirsData::Vertices32(d) => mark(d, self.n, &mut nz),
             }
-            DirsData::Vertices64(d) => mark(d, self.n, &mut nz),
-            DirsData::Vertices32(d) => mark(d, self.n, &mut nz),
-        }
-        nz
+            nz
+        })
     }
 
     /// True when every value is exactly zero (no view is built).

@@ -7,7 +7,8 @@ use std::collections::HashMap;
 use nalgebra::{Matrix3, Rotation3, UnitQuaternion, Vector3};
 
 use super::{
-    Avatar, AvatarMesh, Axes, FrameState, JointPose, Morph, MorphKind, Skeleton, SkeletonMode, Skin,
+    Avatar, AvatarMesh, Axes, FrameState, JointPose, Morph, MorphKind, Offsets, Skeleton,
+    SkeletonMode, Skin,
 };
 use crate::error::{Error, Result, Setting};
 use crate::eval::kernels;
@@ -479,20 +480,22 @@ type Morphs = (
 
 /// A shape-basis morph target: offsets at the mesh's vertices, and the
 /// joint offsets (K, 3) per unit weight.
-type ShapeTarget = (Vec<[f32; 3]>, Vec<[f64; 3]>);
+type ShapeTarget = (Offsets, Vec<[f64; 3]>);
 
 fn build_morphs(model: &BodyModel, opts: &AvatarOptions, source: &[u32]) -> Result<Morphs> {
     let v = model.n_verts();
     let n3 = 3 * v;
-    let gather = |basis: &[f64], row: usize| -> Vec<[f32; 3]> {
+    let gather = |basis: &[f64], row: usize| -> Offsets {
         let b = &basis[row * n3..(row + 1) * n3];
-        source
-            .iter()
-            .map(|&s| {
-                let s = s as usize;
-                [b[3 * s] as f32, b[3 * s + 1] as f32, b[3 * s + 2] as f32]
-            })
-            .collect()
+        Offsets::dense(
+            source
+                .iter()
+                .map(|&s| {
+                    let s = s as usize;
+                    [b[3 * s] as f32, b[3 * s + 1] as f32, b[3 * s + 2] as f32]
+                })
+                .collect(),
+        )
     };
     // Shape-basis targets (shape, expression, DMPL components `comps`):
     // offsets and joint offsets, read in bands from the stored basis.
@@ -656,24 +659,33 @@ fn build_morphs(model: &BodyModel, opts: &AvatarOptions, source: &[u32]) -> Resu
 /// The offsets of components `comps` of `dirs` at the mesh's `source`
 /// vertices, as float32, one target per component in order; read in bands
 /// straight from the stored basis (its layout and precision), so no
-/// component-major f64 view is built.
-fn gather_targets(dirs: &Dirs, comps: &[usize], source: &[u32]) -> Vec<Vec<[f32; 3]>> {
+/// component-major f64 view is built. Only the vertices a target moves are
+/// written down ([`Offsets::from_moved`]): correctives supported near
+/// their joint never touch the rest of the mesh.
+fn gather_targets(dirs: &Dirs, comps: &[usize], source: &[u32]) -> Vec<Offsets> {
+    let n = source.len();
     dirs.bands(comps, |band| {
         let w = band.components().len();
-        // One allocation per target (`vec![v; w]` would clone `v`, and a
-        // clone does not keep the capacity, so every push would regrow).
-        let mut out: Vec<Vec<[f32; 3]>> =
-            (0..w).map(|_| Vec::with_capacity(source.len())).collect();
+        let mut vertices: Vec<Vec<u32>> = vec![Vec::new(); w];
+        let mut values: Vec<Vec<[f32; 3]>> = vec![Vec::new(); w];
         let mut xyz = [[0.0; DirsBand::WIDTH]; 3];
-        for &s in source {
+        for (i, &s) in source.iter().enumerate() {
             for (axis, row) in xyz.iter_mut().enumerate() {
                 band.coordinate(3 * s as usize + axis, &mut row[..w]);
             }
-            for (j, o) in out.iter_mut().enumerate() {
-                o.push([xyz[0][j] as f32, xyz[1][j] as f32, xyz[2][j] as f32]);
+            for j in 0..w {
+                let o = [xyz[0][j] as f32, xyz[1][j] as f32, xyz[2][j] as f32];
+                if o.iter().any(|&x| x != 0.0) {
+                    vertices[j].push(i as u32);
+                    values[j].push(o);
+                }
             }
         }
-        out
+        vertices
+            .into_iter()
+            .zip(values)
+            .map(|(v, o)| Offsets::from_moved(n, v, o))
+            .collect()
     })
 }
 

@@ -139,11 +139,139 @@ pub struct Morph {
     pub name: String,
     /// What drives it.
     pub kind: MorphKind,
-    /// Offsets, one per avatar vertex.
-    pub offsets: Vec<[f32; 3]>,
+    /// Offsets over the avatar's vertices.
+    pub offsets: Offsets,
     /// Joint offsets of one unit of the component, 𝒥 · S_c, one per joint
     /// (model space); empty for correctives, which do not move joints.
     pub joint_offsets: Vec<[f64; 3]>,
+}
+
+/// A morph target's offsets over the avatar's `len()` vertices, held the
+/// way the glTF and USD writers store them: one per vertex (dense), or
+/// only the vertices the target moves (sparse) where that is smaller.
+/// A vertex moves when any coordinate of its offset is not zero; a vertex
+/// a sparse target does not list has the offset (0, 0, 0).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Offsets {
+    n: usize,
+    /// The moved vertices, ascending; `None` when dense.
+    vertices: Option<Vec<u32>>,
+    /// One offset per listed vertex (per vertex when dense).
+    values: Vec<[f32; 3]>,
+}
+
+impl Offsets {
+    /// One offset per vertex.
+    pub fn dense(values: Vec<[f32; 3]>) -> Self {
+        Offsets {
+            n: values.len(),
+            vertices: None,
+            values,
+        }
+    }
+
+    /// A target over `n` vertices that moves `vertices` (ascending, each
+    /// below `n`) by `values` and no other vertex. It is kept sparse when
+    /// that is smaller (4 + 12 bytes per listed vertex against 12 per
+    /// vertex), else made dense; rows of `values` that are zero are not
+    /// listed.
+    pub fn from_moved(n: usize, vertices: Vec<u32>, values: Vec<[f32; 3]>) -> Self {
+        assert_eq!(vertices.len(), values.len(), "one offset per listed vertex");
+        assert!(
+            vertices.windows(2).all(|p| p[0] < p[1])
+                && vertices.last().is_none_or(|&v| (v as usize) < n),
+            "listed vertices ascending and within the mesh"
+        );
+        let moved = |o: &[f32; 3]| o.iter().any(|&x| x != 0.0);
+        if 16 * vertices.len() >= 12 * n {
+            let mut dense = vec![[0.0; 3]; n];
+            for (&v, &o) in vertices.iter().zip(&values) {
+                dense[v as usize] = o;
+            }
+            return Offsets::dense(dense);
+        }
+        let (vertices, values) = if values.iter().all(moved) {
+            (vertices, values)
+        } else {
+            vertices
+                .into_iter()
+                .zip(values)
+                .filter(|(_, o)| moved(o))
+                .unzip()
+        };
+        Offsets {
+            n,
+            vertices: Some(vertices),
+            values,
+        }
+    }
+
+    /// Vertices of the mesh the target is over.
+    pub fn len(&self) -> usize {
+        self.n
+    }
+
+    /// Whether the mesh has no vertices.
+    pub fn is_empty(&self) -> bool {
+        self.n == 0
+    }
+
+    /// The listed vertices of a sparse target (`None`: dense, every vertex).
+    pub fn vertices(&self) -> Option<&[u32]> {
+        self.vertices.as_deref()
+    }
+
+    /// The stored offsets: of the listed vertices, or of every vertex.
+    pub fn values(&self) -> &[[f32; 3]] {
+        &self.values
+    }
+
+    /// The offset of vertex `i`.
+    pub fn get(&self, i: usize) -> [f32; 3] {
+        match &self.vertices {
+            None => self.values[i],
+            Some(v) => v
+                .binary_search(&(i as u32))
+                .map_or([0.0; 3], |k| self.values[k]),
+        }
+    }
+
+    /// One offset per vertex (a copy for a sparse target).
+    pub fn to_dense(&self) -> std::borrow::Cow<'_, [[f32; 3]]> {
+        match &self.vertices {
+            None => std::borrow::Cow::Borrowed(&self.values),
+            Some(v) => {
+                let mut dense = vec![[0.0; 3]; self.n];
+                for (&i, &o) in v.iter().zip(&self.values) {
+                    dense[i as usize] = o;
+                }
+                std::borrow::Cow::Owned(dense)
+            }
+        }
+    }
+
+    /// The vertices the target moves, ascending, and their offsets.
+    pub fn moved(
+        &self,
+    ) -> (
+        std::borrow::Cow<'_, [u32]>,
+        std::borrow::Cow<'_, [[f32; 3]]>,
+    ) {
+        use std::borrow::Cow;
+        match &self.vertices {
+            Some(v) => (Cow::Borrowed(v), Cow::Borrowed(&self.values)),
+            None => {
+                let (v, o): (Vec<u32>, Vec<[f32; 3]>) = self
+                    .values
+                    .iter()
+                    .enumerate()
+                    .filter(|(_, o)| o.iter().any(|&x| x != 0.0))
+                    .map(|(i, &o)| (i as u32, o))
+                    .unzip();
+                (Cow::Owned(v), Cow::Owned(o))
+            }
+        }
+    }
 }
 
 /// The render mesh in the bind pose.
@@ -284,4 +412,42 @@ pub struct AnimClip {
     pub frames: Vec<FrameState>,
     /// Joint translation tracks.
     pub skeleton: SkeletonMode,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::Offsets;
+
+    #[test]
+    fn a_target_that_moves_few_vertices_is_held_sparse_and_reads_back_whole() {
+        let o = Offsets::from_moved(8, vec![1, 5], vec![[1.0, 0.0, 0.0], [0.0, -2.0, 0.5]]);
+        assert_eq!(o.len(), 8);
+        assert_eq!(o.vertices(), Some(&[1u32, 5][..]));
+        assert_eq!(o.get(5), [0.0, -2.0, 0.5]);
+        assert_eq!(o.get(4), [0.0; 3]);
+        let dense = o.to_dense();
+        assert_eq!(dense.len(), 8);
+        assert_eq!(dense[1], [1.0, 0.0, 0.0]);
+        assert_eq!(dense[0], [0.0; 3]);
+        let back = Offsets::dense(dense.into_owned());
+        let (v, x) = back.moved();
+        assert_eq!((&v[..], &x[..]), (&[1u32, 5][..], o.values()));
+    }
+
+    #[test]
+    fn a_target_that_moves_most_vertices_is_held_dense_and_zero_rows_are_not_listed() {
+        // 16 bytes per listed vertex reach 12 per vertex at 3 of 4 listed.
+        let o = Offsets::from_moved(4, vec![0, 1, 3], vec![[1.0; 3], [2.0; 3], [3.0; 3]]);
+        assert_eq!(o.vertices(), None);
+        assert_eq!(o.values(), &[[1.0; 3], [2.0; 3], [0.0; 3], [3.0; 3]]);
+        let o = Offsets::from_moved(8, vec![2, 6], vec![[0.0, -0.0, 0.0], [0.0, 1.0, 0.0]]);
+        assert_eq!(o.vertices(), Some(&[6u32][..]));
+        assert_eq!(o.values(), &[[0.0, 1.0, 0.0]]);
+    }
+
+    #[test]
+    #[should_panic(expected = "ascending")]
+    fn listed_vertices_out_of_order_are_a_bug() {
+        Offsets::from_moved(8, vec![5, 1], vec![[1.0; 3], [1.0; 3]]);
+    }
 }

@@ -329,9 +329,10 @@ pub fn build_with(avatar: &Avatar, opts: GltfOptions) -> Result<(Root, Vec<u8>, 
         let (mut idx, mut vals, mut dense) = (Vec::new(), Vec::new(), Vec::new());
         let mut pending = Vec::with_capacity(avatar.morphs.len());
         for (m, &exp_k) in avatar.morphs.iter().zip(&delta_ks) {
-            decoded_deltas.push(compact::exp_decoded(&m.offsets, &grid, exp_k));
+            let offsets = m.offsets.to_dense();
+            decoded_deltas.push(compact::exp_decoded(&offsets, &grid, exp_k));
             let nz: Vec<u32> = (0..nv as u32)
-                .filter(|&i| m.offsets[i as usize] != [0.0; 3])
+                .filter(|&i| offsets[i as usize] != [0.0; 3])
                 .collect();
             let sparse = nz.len() * 16 < nv * 12;
             let rows: Vec<u32> = match (sparse, nz.is_empty()) {
@@ -349,7 +350,7 @@ pub fn build_with(avatar: &Avatar, opts: GltfOptions) -> Result<(Root, Vec<u8>, 
             for &r in &rows {
                 for c in 0..3 {
                     let (st, v) =
-                        compact::exp_encode(m.offsets[r as usize][c] as f64 / grid.step, exp_k);
+                        compact::exp_encode(offsets[r as usize][c] as f64 / grid.step, exp_k);
                     out.push(st);
                     lo[c] = lo[c].min(v);
                     hi[c] = hi[c].max(v);
@@ -433,9 +434,10 @@ pub fn build_with(avatar: &Avatar, opts: GltfOptions) -> Result<(Root, Vec<u8>, 
     }
     // Each target's scans (quantising, its moved vertices, its bounds) in
     // parallel; the buffer views are then added in target order.
-    struct Scanned {
+    struct Scanned<'m> {
         q16: Vec<[i16; 3]>,
-        nz: Vec<u32>,
+        nz: std::borrow::Cow<'m, [u32]>,
+        moved: std::borrow::Cow<'m, [[f32; 3]]>,
         lo: Vec<f32>,
         hi: Vec<f32>,
     }
@@ -447,6 +449,7 @@ pub fn build_with(avatar: &Avatar, opts: GltfOptions) -> Result<(Root, Vec<u8>, 
             .map(|m| {
                 let q16: Vec<[i16; 3]> = if cmode.quantized() {
                     m.offsets
+                        .to_dense()
                         .iter()
                         .map(|&d| compact::quantize_delta_i16(d, &grid))
                         .collect::<Option<Vec<_>>>()
@@ -461,13 +464,7 @@ pub fn build_with(avatar: &Avatar, opts: GltfOptions) -> Result<(Root, Vec<u8>, 
                 } else {
                     Vec::new()
                 };
-                let nz: Vec<u32> = m
-                    .offsets
-                    .iter()
-                    .enumerate()
-                    .filter(|(_, o)| o.iter().any(|&x| x != 0.0))
-                    .map(|(i, _)| i as u32)
-                    .collect();
+                let (nz, moved) = m.offsets.moved();
                 let (lo, hi) = if cmode.quantized() {
                     let (mut lo, mut hi) = ([i16::MAX; 3], [i16::MIN; 3]);
                     for q in &q16 {
@@ -478,15 +475,27 @@ pub fn build_with(avatar: &Avatar, opts: GltfOptions) -> Result<(Root, Vec<u8>, 
                     }
                     (lo.map(f32::from).to_vec(), hi.map(f32::from).to_vec())
                 } else {
-                    bounds3(&m.offsets)
+                    offset_bounds(&m.offsets)
                 };
-                Ok(Scanned { q16, nz, lo, hi })
+                Ok(Scanned {
+                    q16,
+                    nz,
+                    moved,
+                    lo,
+                    hi,
+                })
             })
             .collect()
     };
     let morphs: &[Morph] = if cmode.meshopt() { &[] } else { &avatar.morphs };
     for (m, scan) in morphs.iter().zip(scanned) {
-        let Scanned { q16, nz, lo, hi } = scan?;
+        let Scanned {
+            q16,
+            nz,
+            moved,
+            lo,
+            hi,
+        } = scan?;
         if cmode.quantized() {
             decoded_deltas.push(
                 q16.iter()
@@ -502,14 +511,18 @@ pub fn build_with(avatar: &Avatar, opts: GltfOptions) -> Result<(Root, Vec<u8>, 
         };
         let acc = if nz.len() * (value_size + idx_size) < nv * value_size {
             sparse_targets += 1;
-            // An all-zero target still needs one sparse entry (count ≥ 1).
-            let nz = if nz.is_empty() { vec![0] } else { nz };
+            // An all-zero target still needs one sparse entry (count ≥ 1):
+            // vertex 0, which does not move.
+            let (nz, moved) = if nz.is_empty() {
+                (vec![0].into(), vec![[0.0; 3]].into())
+            } else {
+                (nz, moved)
+            };
             let vview = if cmode.quantized() {
                 let values: Vec<i16> = nz.iter().flat_map(|&i| q16[i as usize]).collect();
                 bin.view_of(&mut root, &values, None)
             } else {
-                let values: Vec<f32> = nz.iter().flat_map(|&i| m.offsets[i as usize]).collect();
-                bin.view_of(&mut root, &values, None)
+                bin.view_of(&mut root, moved.as_flattened(), None)
             };
             let (iview, ielem) = if idx_size == 2 {
                 let i16: Vec<u16> = nz.iter().map(|&i| i as u16).collect();
@@ -559,7 +572,11 @@ pub fn build_with(avatar: &Avatar, opts: GltfOptions) -> Result<(Root, Vec<u8>, 
                 Some((lo, hi)),
             )
         } else {
-            let view = bin.view_of(&mut root, &flat3(&m.offsets), Some(Target::ArrayBuffer));
+            let view = bin.view_of(
+                &mut root,
+                m.offsets.to_dense().as_flattened(),
+                Some(Target::ArrayBuffer),
+            );
             accessor(
                 &mut root,
                 Some(view),
@@ -1199,4 +1216,17 @@ pub fn write_with(
     let (bytes, report) = to_bytes_with(avatar, container, opts)?;
     crate::io::write_bytes_atomic(path, &bytes)?;
     Ok(report)
+}
+
+/// The accessor bounds of a morph target's offsets: over every vertex,
+/// the vertices a sparse target does not list being (0, 0, 0).
+fn offset_bounds(offsets: &crate::rig::Offsets) -> (Vec<f32>, Vec<f32>) {
+    let (mut lo, mut hi) = bounds3(offsets.values());
+    if offsets.values().len() < offsets.len() {
+        for c in 0..3 {
+            lo[c] = lo[c].min(0.0);
+            hi[c] = hi[c].max(0.0);
+        }
+    }
+    (lo, hi)
 }

@@ -153,7 +153,7 @@ fn check_finite(avatar: &Avatar) -> Result<()> {
     if !avatar
         .morphs
         .iter()
-        .all(|m| m.offsets.iter().flatten().all(|x| x.is_finite()))
+        .all(|m| m.offsets.values().iter().flatten().all(|x| x.is_finite()))
     {
         return bad("blend shapes");
     }
@@ -391,23 +391,30 @@ fn mesh(t: &mut Text, avatar: &Avatar, shape_names: &[String], report: &mut UsdR
         t.line("");
         t.line(&format!("def BlendShape \"{name}\""));
         t.open("{");
-        let offsets = &morph.offsets[..nv];
-        let nz: Vec<usize> = (0..nv)
-            .filter(|&i| offsets[i].iter().any(|&x| x != 0.0))
-            .collect();
-        if (nz.len() as f64) < SPARSE_SHARE * nv as f64 {
+        // The model's vertices only (the first nv of the avatar's).
+        let (moved, values) = morph.offsets.moved();
+        let n_moved = moved.partition_point(|&i| (i as usize) < nv);
+        if (n_moved as f64) < SPARSE_SHARE * nv as f64 {
             report.sparse_blend_shapes += 1;
             // An all-zero target keeps one entry: empty arrays read as "dense".
-            let nz = if nz.is_empty() { vec![0] } else { nz };
-            t.start("uniform vector3f[] offsets = ");
-            t.vec3_array(nz.iter().map(|&i| &offsets[i]));
-            t.end("");
-            t.start("uniform int[] pointIndices = ");
-            t.int_array(nz.iter().map(|&i| i as u64));
-            t.end("");
+            if n_moved == 0 {
+                t.start("uniform vector3f[] offsets = ");
+                t.vec3_array(std::iter::once(&[0.0f32; 3]));
+                t.end("");
+                t.start("uniform int[] pointIndices = ");
+                t.int_array(std::iter::once(0));
+                t.end("");
+            } else {
+                t.start("uniform vector3f[] offsets = ");
+                t.vec3_array(values[..n_moved].iter());
+                t.end("");
+                t.start("uniform int[] pointIndices = ");
+                t.int_array(moved[..n_moved].iter().map(|&i| i as u64));
+                t.end("");
+            }
         } else {
             t.start("uniform vector3f[] offsets = ");
-            t.vec3_array(offsets);
+            t.vec3_array(morph.offsets.to_dense()[..nv].iter());
             t.end("");
         }
         t.close("}");
