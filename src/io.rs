@@ -183,8 +183,16 @@ pub fn werr(path: &Path) -> impl Fn(std::io::Error) -> Error + '_ {
     move |e| Error::io(path, e)
 }
 
-/// Create `tmp`, run `fill`, flush and sync. Errors name `path` (the
-/// output the user asked for), never the temporary name.
+/// Create `tmp`, run `fill` and flush it to the operating system. Errors
+/// name `path` (the output the user asked for), never the temporary name.
+///
+/// The file is not forced to the disk (no `fsync`): the rename makes a
+/// finished output appear whole or not at all to every program, and a
+/// failed or interrupted run leaves none, which is the promise; surviving
+/// a power cut in the seconds after a run is the file system's write-back,
+/// as for any program that does not sync (numpy's `save`, Blender's
+/// exporters). Syncing would cost the disk's write time on every run:
+/// 0.17–0.19 s for an 82 MB output on the README's machine.
 fn fill_file<F>(path: &Path, tmp: &Path, fill: F) -> Result<()>
 where
     F: FnOnce(&mut BufWriter<File>) -> Result<()>,
@@ -197,10 +205,9 @@ where
     let mut w = BufWriter::new(file);
     fill(&mut w).map_err(rename)?;
     w.flush().map_err(|e| Error::io(path, e))?;
-    let file = w
-        .into_inner()
+    w.into_inner()
         .map_err(|e| Error::io(path, e.into_error()))?;
-    file.sync_all().map_err(|e| Error::io(path, e))
+    Ok(())
 }
 
 /// Several outputs of one command (e.g. a VAT's `.exr`, `.json` and

@@ -286,11 +286,10 @@ impl WriteBehind<'_> {
 }
 
 /// Run `produce` while a second thread writes the buffers it sends to the
-/// file behind `w`, in order: chunk i is written, and flushed to the disk,
-/// while chunk i + 1 is evaluated, so the final sync of
-/// [`write_atomic`] waits for one chunk instead of the whole file. At most
-/// two encoded chunks wait, so memory stays bounded. A write error stops
-/// the producer at its next send and is the error returned.
+/// file behind `w`, in order: chunk i is written while chunk i + 1 is
+/// evaluated. At most two encoded chunks wait, so memory stays bounded. A
+/// write error stops the producer at its next send and is the error
+/// returned.
 fn write_behind<T>(
     w: &mut std::io::BufWriter<std::fs::File>,
     path: &Path,
@@ -307,9 +306,6 @@ fn write_behind<T>(
         let writer = scope.spawn(move || -> std::io::Result<()> {
             for buf in to_write {
                 file.write_all(le_bytes(&buf))?;
-                // Start the disk write now, while the producer evaluates
-                // the next chunk (durability is still the final sync's).
-                file.sync_data()?;
                 // The producer may be gone already; the buffer is then dropped.
                 let _ = give_back.send(buf);
             }
