@@ -186,13 +186,14 @@ pub fn werr(path: &Path) -> impl Fn(std::io::Error) -> Error + '_ {
 /// Create `tmp`, run `fill` and flush it to the operating system. Errors
 /// name `path` (the output the user asked for), never the temporary name.
 ///
-/// The file is not forced to the disk (no `fsync`): the rename makes a
-/// finished output appear whole or not at all to every program, and a
-/// failed or interrupted run leaves none, which is the promise; surviving
-/// a power cut in the seconds after a run is the file system's write-back,
-/// as for any program that does not sync (numpy's `save`, Blender's
-/// exporters). Syncing would cost the disk's write time on every run:
-/// 0.17–0.19 s for an 82 MB output on the README's machine.
+/// The file is closed with its error checked, and not forced to the disk
+/// (no `fsync`): while the system runs, the rename makes a finished output
+/// appear whole or not at all to every program, and a failed or
+/// interrupted run leaves none, which is the promise. After a power cut in
+/// the seconds after a run, a just-written output may be empty or cut and
+/// a replaced one lost, as for any program that does not sync (numpy's
+/// `save`, Blender's exporters). Syncing would cost the disk's write time
+/// on every run: 0.17–0.19 s for an 82 MB output on the README's machine.
 fn fill_file<F>(path: &Path, tmp: &Path, fill: F) -> Result<()>
 where
     F: FnOnce(&mut BufWriter<File>) -> Result<()>,
@@ -205,9 +206,38 @@ where
     let mut w = BufWriter::new(file);
     fill(&mut w).map_err(rename)?;
     w.flush().map_err(|e| Error::io(path, e))?;
-    w.into_inner()
+    let file = w
+        .into_inner()
         .map_err(|e| Error::io(path, e.into_error()))?;
-    Ok(())
+    close_checked(file).map_err(|e| Error::io(path, e))
+}
+
+/// Close `file` and report the error a drop would ignore: on network and
+/// other file systems that write back on close (NFS, FUSE, a full quota),
+/// a failed write can first show here.
+fn close_checked(file: File) -> std::io::Result<()> {
+    #[cfg(unix)]
+    {
+        use std::os::fd::IntoRawFd;
+        extern "C" {
+            fn close(fd: i32) -> i32;
+        }
+        let fd = file.into_raw_fd();
+        // SAFETY: `into_raw_fd` gave up ownership of `fd`, which is closed
+        // exactly once, here. After EINTR Linux has closed it already.
+        if unsafe { close(fd) } != 0 {
+            let e = std::io::Error::last_os_error();
+            if e.kind() != std::io::ErrorKind::Interrupted {
+                return Err(e);
+            }
+        }
+        Ok(())
+    }
+    #[cfg(not(unix))]
+    {
+        drop(file);
+        Ok(())
+    }
 }
 
 /// Several outputs of one command (e.g. a VAT's `.exr`, `.json` and

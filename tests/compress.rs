@@ -821,3 +821,78 @@ fn meshopt_budget_holds_at_a_key_between_the_sampled_ones() {
     assert!((map_err - worst).abs() <= tolerance("vertex_m"), "{rec}");
     assert_eq!(rec["states"], frames, "{rec}");
 }
+
+/// Every morph target's accessor bounds are the min / max of its decoded
+/// values (a sparse target's unlisted vertices count as zero), plain and
+/// quantised, and a UV-seam copy of a vertex moves like its source.
+#[test]
+fn morph_target_bounds_are_those_of_the_decoded_values_and_seam_copies_follow_their_source() {
+    let dir = tempfile::tempdir().unwrap();
+    for compress in ["none", "quantize"] {
+        let out = dir.path().join(format!("{compress}.glb"));
+        let model = sample("makehuman.npz");
+        run(&[
+            "export",
+            &model,
+            "--shape-morphs",
+            "all",
+            "--compress",
+            compress,
+            "-o",
+            out.to_str().unwrap(),
+        ]);
+        let f = open(&std::fs::read(&out).unwrap());
+        let mesh = f.doc.meshes().next().unwrap();
+        let prim = mesh.primitives().next().unwrap();
+        let extras: Value = serde_json::from_str(mesh.extras().as_ref().unwrap().get()).unwrap();
+        let seams: Vec<usize> = extras["bodyport"]["seamSources"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|s| s.as_u64().unwrap() as usize)
+            .collect();
+        let n = prim.get(&gltf::Semantic::Positions).unwrap().count();
+        let n_model = n - seams.len();
+        assert!(!seams.is_empty(), "the sample has UV seams");
+        let (mut targets, mut sparse) = (0, 0);
+        for t in prim.morph_targets() {
+            let a = t.positions().expect("position deltas");
+            sparse += a.sparse().is_some() as usize;
+            targets += 1;
+            let v = read(&f, a.clone());
+            let bound = |key: &str| -> Vec<f32> {
+                f.json["accessors"][a.index()][key]
+                    .as_array()
+                    .unwrap()
+                    .iter()
+                    .map(|x| x.as_f64().unwrap() as f32)
+                    .collect()
+            };
+            let (lo, hi) = (bound("min"), bound("max"));
+            for c in 0..3 {
+                let col = v.chunks_exact(3).map(|p| p[c] as f32);
+                let (vlo, vhi) = col.fold((f32::INFINITY, f32::NEG_INFINITY), |(l, h), x| {
+                    (l.min(x), h.max(x))
+                });
+                assert_eq!(
+                    (lo[c], hi[c]),
+                    (vlo, vhi),
+                    "{compress}: target {} axis {c}",
+                    a.index()
+                );
+            }
+            for (k, &s) in seams.iter().enumerate() {
+                assert_eq!(
+                    &v[3 * (n_model + k)..3 * (n_model + k) + 3],
+                    &v[3 * s..3 * s + 3],
+                    "{compress}: seam copy {k} of vertex {s}"
+                );
+            }
+        }
+        // dense (shape) and sparse (corrective) targets both checked
+        assert!(
+            sparse >= 100 && targets > sparse,
+            "{targets} targets, {sparse} sparse"
+        );
+    }
+}

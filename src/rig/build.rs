@@ -663,28 +663,51 @@ fn build_morphs(model: &BodyModel, opts: &AvatarOptions, source: &[u32]) -> Resu
 /// written down ([`Offsets::from_moved`]): correctives supported near
 /// their joint never touch the rest of the mesh.
 fn gather_targets(dirs: &Dirs, comps: &[usize], source: &[u32]) -> Vec<Offsets> {
+    /// One target while it is gathered: its moved rows, until they are
+    /// as large as one offset per vertex (the [`Offsets`] rule), then
+    /// every vertex.
+    enum Gathered {
+        Moved(Vec<u32>, Vec<[f32; 3]>),
+        Dense(Vec<[f32; 3]>),
+    }
     let n = source.len();
     dirs.bands(comps, |band| {
         let w = band.components().len();
-        let mut vertices: Vec<Vec<u32>> = vec![Vec::new(); w];
-        let mut values: Vec<Vec<[f32; 3]>> = vec![Vec::new(); w];
+        let mut out: Vec<Gathered> = (0..w)
+            .map(|_| Gathered::Moved(Vec::new(), Vec::new()))
+            .collect();
         let mut xyz = [[0.0; DirsBand::WIDTH]; 3];
         for (i, &s) in source.iter().enumerate() {
             for (axis, row) in xyz.iter_mut().enumerate() {
                 band.coordinate(3 * s as usize + axis, &mut row[..w]);
             }
-            for j in 0..w {
+            for (j, g) in out.iter_mut().enumerate() {
                 let o = [xyz[0][j] as f32, xyz[1][j] as f32, xyz[2][j] as f32];
-                if o.iter().any(|&x| x != 0.0) {
-                    vertices[j].push(i as u32);
-                    values[j].push(o);
+                if !o.iter().any(|&x| x != 0.0) {
+                    continue;
+                }
+                match g {
+                    Gathered::Dense(d) => d[i] = o,
+                    Gathered::Moved(v, x) if 16 * (v.len() + 1) >= 12 * n => {
+                        let mut d = vec![[0.0; 3]; n];
+                        for (&k, &ok) in v.iter().zip(x.iter()) {
+                            d[k as usize] = ok;
+                        }
+                        d[i] = o;
+                        *g = Gathered::Dense(d);
+                    }
+                    Gathered::Moved(v, x) => {
+                        v.push(i as u32);
+                        x.push(o);
+                    }
                 }
             }
         }
-        vertices
-            .into_iter()
-            .zip(values)
-            .map(|(v, o)| Offsets::from_moved(n, v, o))
+        out.into_iter()
+            .map(|g| match g {
+                Gathered::Moved(v, x) => Offsets::from_moved(n, v, x),
+                Gathered::Dense(d) => Offsets::dense(d),
+            })
             .collect()
     })
 }

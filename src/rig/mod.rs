@@ -132,7 +132,8 @@ pub enum MorphKind {
     },
 }
 
-/// A morph target: per-vertex offsets in rest model space.
+/// A morph target: offsets over the avatar's vertices in rest model space
+/// ([`Offsets`], sparse or dense).
 #[derive(Debug, Clone)]
 pub struct Morph {
     /// Target name.
@@ -146,18 +147,21 @@ pub struct Morph {
     pub joint_offsets: Vec<[f64; 3]>,
 }
 
-/// A morph target's offsets over the avatar's `len()` vertices, held the
-/// way the glTF and USD writers store them: one per vertex (dense), or
-/// only the vertices the target moves (sparse) where that is smaller.
-/// A vertex moves when any coordinate of its offset is not zero; a vertex
-/// a sparse target does not list has the offset (0, 0, 0).
-#[derive(Debug, Clone, PartialEq)]
+/// A morph target's offsets over the avatar's `len()` vertices: one per
+/// vertex (dense), or only the vertices the target moves (sparse) where
+/// that is smaller by the float32 sparse-accessor rule (4 + 12 bytes per
+/// listed vertex against 12 per vertex). A vertex moves when any
+/// coordinate of its offset is not zero; a vertex a sparse target does not
+/// list has the offset (0, 0, 0).
+#[derive(Debug, Clone)]
 pub struct Offsets {
     n: usize,
     /// The moved vertices, ascending; `None` when dense.
     vertices: Option<Vec<u32>>,
     /// One offset per listed vertex (per vertex when dense).
     values: Vec<[f32; 3]>,
+    /// One offset per vertex of a sparse target, made on first use.
+    dense: std::sync::OnceLock<Vec<[f32; 3]>>,
 }
 
 impl Offsets {
@@ -167,14 +171,14 @@ impl Offsets {
             n: values.len(),
             vertices: None,
             values,
+            dense: std::sync::OnceLock::new(),
         }
     }
 
     /// A target over `n` vertices that moves `vertices` (ascending, each
-    /// below `n`) by `values` and no other vertex. It is kept sparse when
-    /// that is smaller (4 + 12 bytes per listed vertex against 12 per
-    /// vertex), else made dense; rows of `values` that are zero are not
-    /// listed.
+    /// below `n`) by `values` and no other vertex. Rows of `values` that
+    /// are zero are not listed; the rest is kept sparse when that is
+    /// smaller (see [`Offsets`]), else made dense.
     pub fn from_moved(n: usize, vertices: Vec<u32>, values: Vec<[f32; 3]>) -> Self {
         assert_eq!(vertices.len(), values.len(), "one offset per listed vertex");
         assert!(
@@ -183,14 +187,7 @@ impl Offsets {
             "listed vertices ascending and within the mesh"
         );
         let moved = |o: &[f32; 3]| o.iter().any(|&x| x != 0.0);
-        if 16 * vertices.len() >= 12 * n {
-            let mut dense = vec![[0.0; 3]; n];
-            for (&v, &o) in vertices.iter().zip(&values) {
-                dense[v as usize] = o;
-            }
-            return Offsets::dense(dense);
-        }
-        let (vertices, values) = if values.iter().all(moved) {
+        let (mut vertices, mut values): (Vec<u32>, Vec<[f32; 3]>) = if values.iter().all(moved) {
             (vertices, values)
         } else {
             vertices
@@ -199,10 +196,20 @@ impl Offsets {
                 .filter(|(_, o)| moved(o))
                 .unzip()
         };
+        if 16 * vertices.len() >= 12 * n {
+            let mut dense = vec![[0.0; 3]; n];
+            for (&v, &o) in vertices.iter().zip(&values) {
+                dense[v as usize] = o;
+            }
+            return Offsets::dense(dense);
+        }
+        vertices.shrink_to_fit();
+        values.shrink_to_fit();
         Offsets {
             n,
             vertices: Some(vertices),
             values,
+            dense: std::sync::OnceLock::new(),
         }
     }
 
@@ -226,8 +233,13 @@ impl Offsets {
         &self.values
     }
 
-    /// The offset of vertex `i`.
+    /// The offset of vertex `i` (below [`Offsets::len`]).
     pub fn get(&self, i: usize) -> [f32; 3] {
+        assert!(
+            i < self.n,
+            "vertex {i} of a target over {} vertices",
+            self.n
+        );
         match &self.vertices {
             None => self.values[i],
             Some(v) => v
@@ -236,39 +248,46 @@ impl Offsets {
         }
     }
 
-    /// One offset per vertex (a copy for a sparse target).
-    pub fn to_dense(&self) -> std::borrow::Cow<'_, [[f32; 3]]> {
+    /// One offset per vertex. A sparse target makes this copy once, on the
+    /// first call, and keeps it.
+    pub fn to_dense(&self) -> &[[f32; 3]] {
         match &self.vertices {
-            None => std::borrow::Cow::Borrowed(&self.values),
-            Some(v) => {
+            None => &self.values,
+            Some(v) => self.dense.get_or_init(|| {
                 let mut dense = vec![[0.0; 3]; self.n];
                 for (&i, &o) in v.iter().zip(&self.values) {
                     dense[i as usize] = o;
                 }
-                std::borrow::Cow::Owned(dense)
-            }
+                dense
+            }),
         }
     }
 
-    /// The vertices the target moves, ascending, and their offsets.
-    pub fn moved(
-        &self,
-    ) -> (
-        std::borrow::Cow<'_, [u32]>,
-        std::borrow::Cow<'_, [[f32; 3]]>,
-    ) {
-        use std::borrow::Cow;
+    /// The vertices the target moves, ascending.
+    pub fn moved_vertices(&self) -> std::borrow::Cow<'_, [u32]> {
         match &self.vertices {
-            Some(v) => (Cow::Borrowed(v), Cow::Borrowed(&self.values)),
-            None => {
-                let (v, o): (Vec<u32>, Vec<[f32; 3]>) = self
-                    .values
+            Some(v) => std::borrow::Cow::Borrowed(v),
+            None => std::borrow::Cow::Owned(
+                self.values
                     .iter()
                     .enumerate()
                     .filter(|(_, o)| o.iter().any(|&x| x != 0.0))
-                    .map(|(i, &o)| (i as u32, o))
-                    .unzip();
-                (Cow::Owned(v), Cow::Owned(o))
+                    .map(|(i, _)| i as u32)
+                    .collect(),
+            ),
+        }
+    }
+
+    /// The offsets of `moved`, a prefix of [`Offsets::moved_vertices`]:
+    /// in place for a sparse target, gathered for a dense one.
+    pub fn moved_values(&self, moved: &[u32]) -> std::borrow::Cow<'_, [[f32; 3]]> {
+        match &self.vertices {
+            Some(v) => {
+                debug_assert!(v.starts_with(moved), "a prefix of the moved vertices");
+                std::borrow::Cow::Borrowed(&self.values[..moved.len()])
+            }
+            None => {
+                std::borrow::Cow::Owned(moved.iter().map(|&i| self.values[i as usize]).collect())
             }
         }
     }
@@ -429,9 +448,11 @@ mod tests {
         assert_eq!(dense.len(), 8);
         assert_eq!(dense[1], [1.0, 0.0, 0.0]);
         assert_eq!(dense[0], [0.0; 3]);
-        let back = Offsets::dense(dense.into_owned());
-        let (v, x) = back.moved();
-        assert_eq!((&v[..], &x[..]), (&[1u32, 5][..], o.values()));
+        let back = Offsets::dense(dense.to_vec());
+        let v = back.moved_vertices();
+        assert_eq!(&v[..], &[1u32, 5][..]);
+        assert_eq!(&back.moved_values(&v)[..], o.values());
+        assert_eq!(&o.moved_values(&v[..1])[..], &o.values()[..1]);
     }
 
     #[test]
@@ -443,6 +464,9 @@ mod tests {
         let o = Offsets::from_moved(8, vec![2, 6], vec![[0.0, -0.0, 0.0], [0.0, 1.0, 0.0]]);
         assert_eq!(o.vertices(), Some(&[6u32][..]));
         assert_eq!(o.values(), &[[0.0, 1.0, 0.0]]);
+        // Zero rows do not count towards the dense threshold.
+        let o = Offsets::from_moved(4, vec![0, 1, 2], vec![[1.0; 3], [0.0; 3], [0.0; 3]]);
+        assert_eq!(o.vertices(), Some(&[0u32][..]));
     }
 
     #[test]

@@ -315,7 +315,7 @@ fn decoded_with(avatar: &Avatar, grid: &Grid, positions: &[[f64; 3]], ks: &[i32]
             .morphs
             .iter()
             .zip(ks)
-            .map(|(m, &k)| exp_decoded(&m.offsets.to_dense(), grid, k))
+            .map(|(m, &k)| exp_decoded(m.offsets.to_dense(), grid, k))
             .collect(),
         delta_steps: ks.iter().map(|&k| grid.step * 2f64.powi(-k)).collect(),
         rotations: Vec::new(),
@@ -643,8 +643,7 @@ fn state_errors(avatar: &Avatar, dec: &Decoded, states: &[&FrameState]) -> Vec<(
         .iter()
         .map(|p| p.map(|x| x as f64))
         .collect();
-    let dense: Vec<_> = avatar.morphs.iter().map(|m| m.offsets.to_dense()).collect();
-    let exact_d: Vec<&[[f32; 3]]> = dense.iter().map(|d| &d[..]).collect();
+    let exact_d: Vec<&[[f32; 3]]> = avatar.morphs.iter().map(|m| m.offsets.to_dense()).collect();
     let quant_d: Vec<&[[f32; 3]]> = dec.deltas.iter().map(|d| &d[..]).collect();
     let dmax: Vec<f64> = avatar
         .morphs

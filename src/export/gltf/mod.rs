@@ -330,7 +330,7 @@ pub fn build_with(avatar: &Avatar, opts: GltfOptions) -> Result<(Root, Vec<u8>, 
         let mut pending = Vec::with_capacity(avatar.morphs.len());
         for (m, &exp_k) in avatar.morphs.iter().zip(&delta_ks) {
             let offsets = m.offsets.to_dense();
-            decoded_deltas.push(compact::exp_decoded(&offsets, &grid, exp_k));
+            decoded_deltas.push(compact::exp_decoded(offsets, &grid, exp_k));
             let nz: Vec<u32> = (0..nv as u32)
                 .filter(|&i| offsets[i as usize] != [0.0; 3])
                 .collect();
@@ -437,7 +437,6 @@ pub fn build_with(avatar: &Avatar, opts: GltfOptions) -> Result<(Root, Vec<u8>, 
     struct Scanned<'m> {
         q16: Vec<[i16; 3]>,
         nz: std::borrow::Cow<'m, [u32]>,
-        moved: std::borrow::Cow<'m, [[f32; 3]]>,
         lo: Vec<f32>,
         hi: Vec<f32>,
     }
@@ -448,12 +447,7 @@ pub fn build_with(avatar: &Avatar, opts: GltfOptions) -> Result<(Root, Vec<u8>, 
             .par_iter()
             .map(|m| {
                 let q16: Vec<[i16; 3]> = if cmode.quantized() {
-                    m.offsets
-                        .to_dense()
-                        .iter()
-                        .map(|&d| compact::quantize_delta_i16(d, &grid))
-                        .collect::<Option<Vec<_>>>()
-                        .ok_or_else(|| {
+                    quantized_offsets(&m.offsets, &grid).ok_or_else(|| {
                             Error::Usage(format!(
                                 "--compress quantize: morph target {} moves a vertex by more than 32767 \
                                  position steps ({:.3} m): use --compress none or meshopt",
@@ -464,7 +458,7 @@ pub fn build_with(avatar: &Avatar, opts: GltfOptions) -> Result<(Root, Vec<u8>, 
                 } else {
                     Vec::new()
                 };
-                let (nz, moved) = m.offsets.moved();
+                let nz = m.offsets.moved_vertices();
                 let (lo, hi) = if cmode.quantized() {
                     let (mut lo, mut hi) = ([i16::MAX; 3], [i16::MIN; 3]);
                     for q in &q16 {
@@ -477,25 +471,13 @@ pub fn build_with(avatar: &Avatar, opts: GltfOptions) -> Result<(Root, Vec<u8>, 
                 } else {
                     offset_bounds(&m.offsets)
                 };
-                Ok(Scanned {
-                    q16,
-                    nz,
-                    moved,
-                    lo,
-                    hi,
-                })
+                Ok(Scanned { q16, nz, lo, hi })
             })
             .collect()
     };
     let morphs: &[Morph] = if cmode.meshopt() { &[] } else { &avatar.morphs };
     for (m, scan) in morphs.iter().zip(scanned) {
-        let Scanned {
-            q16,
-            nz,
-            moved,
-            lo,
-            hi,
-        } = scan?;
+        let Scanned { q16, nz, lo, hi } = scan?;
         if cmode.quantized() {
             decoded_deltas.push(
                 q16.iter()
@@ -513,17 +495,16 @@ pub fn build_with(avatar: &Avatar, opts: GltfOptions) -> Result<(Root, Vec<u8>, 
             sparse_targets += 1;
             // An all-zero target still needs one sparse entry (count ≥ 1):
             // vertex 0, which does not move.
-            let (nz, moved) = if nz.is_empty() {
-                (vec![0].into(), vec![[0.0; 3]].into())
-            } else {
-                (nz, moved)
-            };
             let vview = if cmode.quantized() {
+                let nz: &[u32] = if nz.is_empty() { &[0] } else { &nz };
                 let values: Vec<i16> = nz.iter().flat_map(|&i| q16[i as usize]).collect();
                 bin.view_of(&mut root, &values, None)
+            } else if nz.is_empty() {
+                bin.view_of(&mut root, &[0f32; 3], None)
             } else {
-                bin.view_of(&mut root, moved.as_flattened(), None)
+                bin.view_of(&mut root, m.offsets.moved_values(&nz).as_flattened(), None)
             };
+            let nz = if nz.is_empty() { vec![0].into() } else { nz };
             let (iview, ielem) = if idx_size == 2 {
                 let i16: Vec<u16> = nz.iter().map(|&i| i as u16).collect();
                 (bin.view_of(&mut root, &i16, None), Elem::U16)
@@ -1229,4 +1210,24 @@ fn offset_bounds(offsets: &crate::rig::Offsets) -> (Vec<f32>, Vec<f32>) {
         }
     }
     (lo, hi)
+}
+
+/// A morph target quantised to the position grid, one value per vertex
+/// (the vertices a sparse target does not list are zero, which always
+/// fits); `None` when an offset is beyond the grid's range.
+fn quantized_offsets(offsets: &crate::rig::Offsets, grid: &compact::Grid) -> Option<Vec<[i16; 3]>> {
+    match offsets.vertices() {
+        None => offsets
+            .values()
+            .iter()
+            .map(|&d| compact::quantize_delta_i16(d, grid))
+            .collect(),
+        Some(listed) => {
+            let mut q = vec![[0i16; 3]; offsets.len()];
+            for (&i, &d) in listed.iter().zip(offsets.values()) {
+                q[i as usize] = compact::quantize_delta_i16(d, grid)?;
+            }
+            Some(q)
+        }
+    }
 }

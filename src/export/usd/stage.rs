@@ -392,7 +392,7 @@ fn mesh(t: &mut Text, avatar: &Avatar, shape_names: &[String], report: &mut UsdR
         t.line(&format!("def BlendShape \"{name}\""));
         t.open("{");
         // The model's vertices only (the first nv of the avatar's).
-        let (moved, values) = morph.offsets.moved();
+        let moved = morph.offsets.moved_vertices();
         let n_moved = moved.partition_point(|&i| (i as usize) < nv);
         if (n_moved as f64) < SPARSE_SHARE * nv as f64 {
             report.sparse_blend_shapes += 1;
@@ -406,7 +406,7 @@ fn mesh(t: &mut Text, avatar: &Avatar, shape_names: &[String], report: &mut UsdR
                 t.end("");
             } else {
                 t.start("uniform vector3f[] offsets = ");
-                t.vec3_array(values[..n_moved].iter());
+                t.vec3_array(morph.offsets.moved_values(&moved[..n_moved]).iter());
                 t.end("");
                 t.start("uniform int[] pointIndices = ");
                 t.int_array(moved[..n_moved].iter().map(|&i| i as u64));
