@@ -158,6 +158,8 @@ pub enum Setting {
     /// Total morph-target budget.
     MorphBudget,
     // --- end basis ---
+    /// Screening poses of `learn-correctives`.
+    Screen,
 }
 
 impl std::fmt::Display for Setting {
@@ -191,6 +193,7 @@ impl std::fmt::Display for Setting {
             Setting::BasisPoses => "--basis-poses",
             Setting::BasisWeighting => "--basis-weighting",
             Setting::MorphBudget => "--morph-budget",
+            Setting::Screen => "--screen",
         })
     }
 }

@@ -159,6 +159,9 @@ enum Command {
         /// Seeded random poses within the random poses' joint ranges used
         /// only as constraints of the worst-case fit: each vertex breaking
         /// --margin on one is solved again with the worst of them (0: none).
+        /// At most 2 GiB of them (about 12.7 KB a pose on the MakeHuman
+        /// sample: 169 466 poses); more is refused before anything is
+        /// allocated.
         #[arg(long, default_value_t = 0)]
         screen: usize,
         /// Rounds of that screening at most; a vertex still breaking

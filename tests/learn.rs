@@ -437,3 +437,66 @@ fn screening_keeps_the_bounded_fit_within_its_margin_on_every_screening_pose() {
         "screening removed the correction: {f1:?}"
     );
 }
+
+#[test]
+fn too_many_screening_poses_is_an_error_naming_the_bound_before_any_allocation() {
+    // 10¹² screening poses of the sample need petabytes: without the bound
+    // the binary aborts on the allocation of their rotations; with it,
+    // `--screen` is refused up front, naming N, the memory and the largest
+    // N allowed, and no output is written.
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("learned.npz");
+    let n = "1000000000000";
+    let model = Path::new(env!("CARGO_MANIFEST_DIR")).join("samples/makehuman.npz");
+    let o = std::process::Command::new(common::bin())
+        .arg("learn-correctives")
+        .arg(&model)
+        .args(["--random", "1", "--test", "1", "--screen", n, "-o"])
+        .arg(&out)
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success(), "{err}");
+    assert!(!err.contains("panicked"), "{err}");
+    let opts = LearnOptions {
+        n_screen: 1,
+        ..LearnOptions::default()
+    };
+    let m = sample();
+    let per_pose = learn::screen::bytes_per_pose(m.n_joints(), 9, 0);
+    let most = learn::screen::MAX_BYTES / per_pose;
+    for needle in [
+        "--screen:".to_string(),
+        format!("{n} screening poses"),
+        "bytes".to_string(),
+        format!("limit of {} bytes", learn::screen::MAX_BYTES),
+        "at most".to_string(),
+    ] {
+        assert!(
+            err.contains(&needle),
+            "message should mention {needle:?}: {err}"
+        );
+    }
+    assert!(!out.exists(), "a partial output was written");
+    // The largest N the message names is accepted, one more is not, as a
+    // typed error of the setting.
+    let most_named: u64 = err
+        .split("at most ")
+        .nth(1)
+        .and_then(|s| s.split_whitespace().next())
+        .and_then(|s| s.parse().ok())
+        .unwrap_or_else(|| panic!("no largest N in {err}"));
+    assert!(most_named <= most, "{most_named} > {most}");
+    let with = |n_screen: u64| LearnOptions {
+        n_screen: n_screen as usize,
+        ..opts.clone()
+    };
+    learn::check_screen(&m, &with(most_named)).unwrap();
+    match learn::check_screen(&m, &with(most_named + 1)) {
+        Err(bodyport::Error::Setting {
+            setting: bodyport::error::Setting::Screen,
+            ..
+        }) => {}
+        other => panic!("expected a --screen setting error, got {other:?}"),
+    }
+}

@@ -128,6 +128,34 @@ impl Default for LearnOptions {
     }
 }
 
+impl LearnOptions {
+    /// Whether the screening poses are used: `n_screen > 0` and the
+    /// bounded fit (a margin, no reweighted refit).
+    pub fn screens(&self) -> bool {
+        self.n_screen > 0 && self.margin > 0.0 && self.robust_iterations == 0
+    }
+}
+
+/// The screening poses of `opts` fit in [`screen::MAX_BYTES`] on `model`
+/// ([`screen::check_size`]; nothing to check without screening). Called
+/// before anything is allocated by [`learn_file`] and [`learn`] (and by
+/// [`fit`] before the screening set, for its own callers).
+pub fn check_screen(model: &BodyModel, opts: &LearnOptions) -> Result<()> {
+    if !opts.screens() {
+        return Ok(());
+    }
+    let sup = supports(model, &learned_joints(model, &opts.leave_out));
+    let q = coefficient_entries(opts.symmetric).len();
+    screen::check_size(opts.n_screen, screen_bytes_per_pose(model, &sup, q))
+}
+
+/// [`screen::bytes_per_pose`] on `model` with the joint supports `sup`
+/// ([`supports`]) and `q` coefficients per joint.
+fn screen_bytes_per_pose(model: &BodyModel, sup: &[Vec<usize>], q: usize) -> u64 {
+    let widest = sup.iter().map(Vec::len).max().unwrap_or(0);
+    screen::bytes_per_pose(model.n_joints(), q, q * widest)
+}
+
 /// Rest-space target offsets per pose and vertex: the example the fit
 /// learns from. `pose` indexes the [`Poses`] given to [`fit`], `skinning`
 /// holds that pose's A_k, `shaped` the rest vertices.
@@ -427,12 +455,14 @@ pub fn fit(
     let space = PoseSpace::new(model);
     let rest_joints = crate::eval::rest_joints(model, &vec![0.0; model.n_shape_total()]);
     // Screening poses (bounded fit only): their own seed, the same box.
-    let screening =
-        (opts.n_screen > 0 && opts.margin > 0.0 && opts.robust_iterations == 0).then(|| {
-            let sp = random_poses(model, opts.n_screen, opts.seed.wrapping_add(4));
-            let f = fit_features(&sp, &entries);
-            screen::ScreenSet::new(model, &sp, f, p)
-        });
+    if opts.screens() {
+        screen::check_size(opts.n_screen, screen_bytes_per_pose(model, &sup, q))?;
+    }
+    let screening = opts.screens().then(|| {
+        let sp = random_poses(model, opts.n_screen, opts.seed.wrapping_add(4));
+        let f = fit_features(&sp, &entries);
+        screen::ScreenSet::new(model, &sp, f, p)
+    });
 
     // Per vertex: rest-space target offsets, right-hand side, solve.
     let solved: Vec<Option<Solved>> = (0..v)
@@ -1089,6 +1119,7 @@ pub fn learn(
     held_out_clips: &[(PathBuf, Poses)],
     opts: &LearnOptions,
 ) -> Result<(BodyModel, LearnReport)> {
+    check_screen(model, opts)?;
     let mut train = Poses::new(model.n_joints());
     for c in clips {
         train.extend(c);
@@ -1160,6 +1191,7 @@ fn read_poses(model: &BodyModel, path: &Path) -> Result<Poses> {
 /// Load, learn, write (atomically).
 pub fn learn_file(s: &LearnSettings) -> Result<LearnReport> {
     let model = crate::model::load(&s.model)?;
+    check_screen(&model, &s.options)?;
     let clips = s
         .clips
         .iter()

@@ -28,6 +28,7 @@ use nalgebra::{DMatrix, Matrix3, Vector3};
 
 use super::worst::PoseData;
 use super::{Poses, Target};
+use crate::error::{Error, Result, Setting};
 use crate::eval::kernels::Rigid;
 use crate::model::BodyModel;
 
@@ -36,6 +37,52 @@ use crate::model::BodyModel;
 pub const TOLERANCE: f64 = 1e-5;
 /// Screening poses added per round at most (the most violated).
 pub const ADD: usize = 24;
+
+/// The most memory the screening poses may take (2 GiB), checked from
+/// their number ([`check_size`]) before anything is allocated. The
+/// committed sample's 20 000 poses take about 250 MB of it (12.7 KB each
+/// on its 53 joints); like the readers' limits
+/// ([`crate::model::limits`]) it leaves an order of magnitude of room
+/// above that and stays far below what a laptop can hold.
+pub const MAX_BYTES: u64 = 2 << 30;
+
+/// Bytes one screening pose takes at the peak, for `k` joints, `q` fitted
+/// coefficients per joint and at most `m` feature columns per vertex:
+/// [`ScreenSet`] holds its skinning transforms (a `Vec` of `k` [`Rigid`],
+/// 96 bytes each, and its 24-byte header) and its features (`q·(k − 1)`
+/// f64); while the set is built the poses' local rotations (`k` 3×3 f64)
+/// are held too, and while a vertex is screened its [`ScreenData`]
+/// (`m` features, target offset, blended matrix and LBS error: `8·m + 104`
+/// bytes), whichever is larger. One vertex in flight is counted (each
+/// further worker thread holds one more, `8·m + 104` bytes per pose), so
+/// the bound does not depend on the thread count.
+pub fn bytes_per_pose(k: usize, q: usize, m: usize) -> u64 {
+    let (k, q, m) = (k as u64, q as u64, m as u64);
+    let rigid = std::mem::size_of::<Rigid>() as u64;
+    let header = std::mem::size_of::<Vec<Rigid>>() as u64;
+    let rotation = std::mem::size_of::<Matrix3<f64>>() as u64;
+    let vertex = 8 * m
+        + (std::mem::size_of::<Vector3<f64>>() + std::mem::size_of::<Matrix3<f64>>() + 8) as u64;
+    k * rigid + header + 8 * q * k.saturating_sub(1) + (k * rotation).max(vertex)
+}
+
+/// `n` screening poses of [`bytes_per_pose`] `per_pose` bytes each fit in
+/// [`MAX_BYTES`]; otherwise an error naming `--screen`, `n`, the memory it
+/// would need and the largest `n` allowed.
+pub fn check_size(n: usize, per_pose: u64) -> Result<()> {
+    let need = (n as u64).saturating_mul(per_pose);
+    if need > MAX_BYTES {
+        let most = MAX_BYTES / per_pose.max(1);
+        return Err(Error::setting(
+            Setting::Screen,
+            format!(
+                "{n} screening poses would need {need} bytes ({per_pose} per pose on this \
+                 model), above the limit of {MAX_BYTES} bytes: at most {most} are allowed"
+            ),
+        ));
+    }
+    Ok(())
+}
 
 /// The shared screening poses: their skinning transforms (β = 0) and fit
 /// features (as the training poses').
