@@ -153,6 +153,9 @@ def main():
         out.unlink()
         samples = []
         for _ in range(RUNS):
+            # Neither tool fsyncs its output: each timed run starts with the
+            # earlier runs' writes on the disk (outside the timer).
+            os.sync()
             samples.append(timed(cmd))
             summary = glb_summary(out)
             out.unlink()

@@ -90,12 +90,17 @@ def main():
     clip1k = tmp / "clip1000.npz"
     pose, trans, betas = clip(clip1k, 1000, rng)
     run(["pose", model_path, "--motion", clip1k, "-o", tmp / "warm.npy"])  # warm the page cache
+    # bodyport does not fsync its outputs, so the gigabytes the 10,000-frame
+    # runs above wrote would still be going to the disk during the timing;
+    # each timed run starts with the earlier runs' writes on the disk
+    # (os.sync outside the timer), as a user's run on a quiet machine does.
     # Each timed run writes a new file, as a user's first run does: replacing
     # an 82 MB file makes the rename wait for its old blocks to be discarded
     # on a filesystem mounted with `discard` (20-76 ms here), a cost of the
     # filesystem, not of the run. The files are removed after the timing.
     bp, bp_cpu = [], []
     for i in range(RUNS):
+        os.sync()
         bp.append(run(["pose", model_path, "--motion", clip1k, "-o", tmp / f"v{i}.npy"]))
         bp_cpu.append(run.cpu)
     for p in tmp.glob("*.npy"):
