@@ -84,6 +84,52 @@ pub fn open_input(path: &Path, limit: u64) -> Result<(File, u64)> {
     Ok((file, len))
 }
 
+/// A whole input file in memory: mapped from the page cache where the
+/// platform can, else read into a buffer ([`map_input`]).
+pub enum Input {
+    /// The file's pages, mapped read-only.
+    #[cfg(unix)]
+    Mapped(memmap2::Mmap),
+    /// The file's bytes, read.
+    Read(Vec<u8>),
+}
+
+impl std::ops::Deref for Input {
+    type Target = [u8];
+    fn deref(&self) -> &[u8] {
+        match self {
+            #[cfg(unix)]
+            Input::Mapped(m) => m,
+            Input::Read(v) => v,
+        }
+    }
+}
+
+/// A whole input file of at most `limit` bytes, for a parser that reads it
+/// once: on Unix the file is mapped (its page-cache pages are read in
+/// place: no buffer to allocate, clear and copy into), else, or where
+/// mapping fails, read as by [`read_input`]. Only regular files are
+/// opened, as there.
+pub fn map_input(path: &Path, limit: u64) -> Result<Input> {
+    #[cfg(unix)]
+    {
+        let (file, len) = open_input(path, limit)?;
+        if len > 0 {
+            // SAFETY: the map is private and read-only and nothing here
+            // writes the file. Another program truncating the file while it
+            // is parsed would make reads past the new end fault, as with
+            // any mapped file; every byte read is checked by the parser like
+            // any other input (a hostile file is handled the same either way).
+            if let Ok(m) = unsafe { memmap2::Mmap::map(&file) } {
+                if m.len() as u64 == len {
+                    return Ok(Input::Mapped(m));
+                }
+            }
+        }
+    }
+    read_input(path, limit).map(Input::Read)
+}
+
 /// Read a whole input file of at most `limit` bytes. Only regular files
 /// (after following symlinks) are opened, so a FIFO, a device such as
 /// `/dev/zero` or a folder is an error naming the path.

@@ -23,7 +23,7 @@ use crate::error::Result;
 /// Read the top-level dict of a model pickle as named arrays.
 pub fn read_pkl(path: &Path) -> Result<ArrayMap> {
     let limits = super::limits::Limits::from_env()?;
-    let bytes = crate::io::read_input(path, limits.file)?;
+    let bytes = crate::io::map_input(path, limits.file)?;
     pkl_from_bytes(path, &bytes)
 }
 
