@@ -20,7 +20,9 @@
 //! on the held-out clip itself (λ = 0, same N; plain and minimax); and the
 //! distribution, a basis fitted on 3000 poses of ten more clips of the same
 //! generator (λ = 0), what a basis reaches when it must hold for any clip
-//! of that kind rather than for the frames it was fitted on.
+//! of that kind rather than for the frames it was fitted on; and that
+//! distribution basis with the minimax reweighting on its 3000 poses
+//! ("distribution + minimax").
 //!
 //! Errors are max and RMS vertex distance of the corrective offset from the
 //! full correctives' (`rig::basis`: it bounds the posed vertex error).
@@ -620,8 +622,8 @@ fn minimax_table(
         (fac.error_curve(held), fac.rank)
     });
     let mm = |e: ErrorFigures| format!("{:.2} / {:.3}", e.max_m * 1e3, e.rms_m * 1e3);
-    println!("\n| N | weighted minimax: fit max before → after (mm) | held out max / rms | per-joint minimax: fit before → after | held out | oracle (fitted on the held-out clip) | oracle minimax | distribution ({}) | ÷ drop (max): weighted minimax / per-joint minimax / oracle / oracle minimax / distribution |", many.map_or("—".to_string(), |m| format!("{} poses of 10 more clips", m.n)));
-    println!("|---|---|---|---|---|---|---|---|---|");
+    println!("\n| N | weighted minimax: fit max before → after (mm) | held out max / rms | per-joint minimax: fit before → after | held out | oracle (fitted on the held-out clip) | oracle minimax | distribution ({}) | distribution + minimax | ÷ drop (max): weighted minimax / per-joint minimax / oracle / oracle minimax / distribution / distribution + minimax |", many.map_or("—".to_string(), |m| format!("{} poses of 10 more clips", m.n)));
+    println!("|---|---|---|---|---|---|---|---|---|---|");
     let t0 = Instant::now();
     for &n in ns.iter().filter(|&&n| n < f) {
         let run = |w: Weighting, on: &PoseSet| {
@@ -633,10 +635,12 @@ fn minimax_table(
         let (om, _) = run(Weighting::clip(held), held);
         let o = co[n.min(oracle.rank)];
         let di = dist.as_ref().map(|(c, r)| c[n.min(*r)]);
+        // weighted by and reweighted on the distribution's poses
+        let dm = many.map(|m| run(Weighting::clip(m), m).0);
         let best = |m: &[f64]| m.iter().copied().fold(f64::INFINITY, f64::min);
         let r = |e: ErrorFigures| format!("{:.4}", e.max_m / drop.max_m.max(1e-300));
         println!(
-            "| {n} | {:.2} → {:.2} | {} | {:.2} → {:.2} | {} | {} | {} | {} | {} / {} / {} / {} / {} |",
+            "| {n} | {:.2} → {:.2} | {} | {:.2} → {:.2} | {} | {} | {} | {} | {} | {} / {} / {} / {} / {} / {} |",
             wmx[0] * 1e3,
             best(&wmx) * 1e3,
             mm(wm),
@@ -646,11 +650,13 @@ fn minimax_table(
             mm(o),
             mm(om),
             di.map_or("—".to_string(), mm),
+            dm.map_or("—".to_string(), mm),
             r(wm),
             r(jm),
             r(o),
             r(om),
-            di.map_or("—".to_string(), r)
+            di.map_or("—".to_string(), r),
+            dm.map_or("—".to_string(), r)
         );
     }
     println!(
