@@ -688,11 +688,8 @@ fn gather_targets(dirs: &Dirs, comps: &[usize], source: &[u32]) -> Vec<Offsets> 
                 }
                 match g {
                     Gathered::Dense(d) => d[i] = o,
-                    Gathered::Moved(v, x) if 16 * (v.len() + 1) >= 12 * n => {
-                        let mut d = vec![[0.0; 3]; n];
-                        for (&k, &ok) in v.iter().zip(x.iter()) {
-                            d[k as usize] = ok;
-                        }
+                    Gathered::Moved(v, x) if Offsets::held_dense(v.len() + 1, n) => {
+                        let mut d = super::scatter(n, v, x);
                         d[i] = o;
                         *g = Gathered::Dense(d);
                     }

@@ -196,12 +196,8 @@ impl Offsets {
                 .filter(|(_, o)| moved(o))
                 .unzip()
         };
-        if 16 * vertices.len() >= 12 * n {
-            let mut dense = vec![[0.0; 3]; n];
-            for (&v, &o) in vertices.iter().zip(&values) {
-                dense[v as usize] = o;
-            }
-            return Offsets::dense(dense);
+        if Offsets::held_dense(vertices.len(), n) {
+            return Offsets::dense(scatter(n, &vertices, &values));
         }
         vertices.shrink_to_fit();
         values.shrink_to_fit();
@@ -211,6 +207,13 @@ impl Offsets {
             values,
             dense: std::sync::OnceLock::new(),
         }
+    }
+
+    /// Whether a target over `n` vertices that moves `moved` of them is
+    /// held dense: when listing them would take at least as many bytes
+    /// as one offset per vertex (4 + 12 against 12 bytes a vertex).
+    pub fn held_dense(moved: usize, n: usize) -> bool {
+        16 * moved >= 12 * n
     }
 
     /// Vertices of the mesh the target is over.
@@ -253,13 +256,7 @@ impl Offsets {
     pub fn to_dense(&self) -> &[[f32; 3]] {
         match &self.vertices {
             None => &self.values,
-            Some(v) => self.dense.get_or_init(|| {
-                let mut dense = vec![[0.0; 3]; self.n];
-                for (&i, &o) in v.iter().zip(&self.values) {
-                    dense[i as usize] = o;
-                }
-                dense
-            }),
+            Some(v) => self.dense.get_or_init(|| scatter(self.n, v, &self.values)),
         }
     }
 
@@ -291,6 +288,15 @@ impl Offsets {
             }
         }
     }
+}
+
+/// One offset per vertex of `n`: `values` at `vertices`, zero elsewhere.
+pub(crate) fn scatter(n: usize, vertices: &[u32], values: &[[f32; 3]]) -> Vec<[f32; 3]> {
+    let mut dense = vec![[0.0; 3]; n];
+    for (&v, &o) in vertices.iter().zip(values) {
+        dense[v as usize] = o;
+    }
+    dense
 }
 
 /// The render mesh in the bind pose.
