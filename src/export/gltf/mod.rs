@@ -331,9 +331,7 @@ pub fn build_with(avatar: &Avatar, opts: GltfOptions) -> Result<(Root, Vec<u8>, 
         for (m, &exp_k) in avatar.morphs.iter().zip(&delta_ks) {
             let offsets = m.offsets.to_dense();
             decoded_deltas.push(compact::exp_decoded(offsets, &grid, exp_k));
-            let nz: Vec<u32> = (0..nv as u32)
-                .filter(|&i| offsets[i as usize] != [0.0; 3])
-                .collect();
+            let nz = m.offsets.moved_vertices().into_owned();
             let sparse = nz.len() * 16 < nv * 12;
             let rows: Vec<u32> = match (sparse, nz.is_empty()) {
                 (true, true) => vec![0],
